@@ -1,0 +1,160 @@
+"""The one interface every arm implements: the MuJoCo twin, the CANopen arm, the MLP plant.
+
+A controller sees only this: read an :class:`Observation`, send motor velocities. The base
+class owns the safety rules every implementation shares (shape and NaN checks, clipping to
+the motor limits, stopping the motors when a command is refused), so an implementation only
+writes the command and reads the sensors.
+
+Conventions (DESIGN.md): SI units, radians. Motors theta_1..theta_3n, motors 3k..3k+2
+(0-based) drive joint k; joint angles beta_1..beta_2n, beta_2k and beta_2k+1 are the two
+hinge angles of joint k.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+
+
+class ArmError(RuntimeError):
+    """The arm refused a command or lost a device; the motors have been told to stop."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One sensor reading.
+
+    Attributes:
+        time: seconds since the arm was connected (or reset).
+        motor_angles: [3n] motor shaft angles, rad, zero at connect/home.
+        joint_angles: [2n] universal-joint hinge angles, rad, zero on the straight home pose.
+    """
+
+    time: float
+    motor_angles: np.ndarray
+    joint_angles: np.ndarray
+
+
+class Arm(ABC):
+    """A cable-driven arm commanded by motor velocities at a fixed control period.
+
+    Subclasses implement :meth:`_connect`, :meth:`_disconnect`, :meth:`_read` and
+    :meth:`_write`; the public methods add the checks every arm shares.
+
+    Attributes:
+        dt: control period, s.
+        n_motors: 3n.
+        n_joints: 2n (hinge angles).
+        u_max: [3n] motor velocity limit, rad/s; commands are clipped to [-u_max, u_max].
+    """
+
+    dt: float
+    n_motors: int
+    n_joints: int
+    u_max: np.ndarray
+
+    def __init__(self, dt: float, n_motors: int, n_joints: int, u_max: np.ndarray | float):
+        if dt <= 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        self.dt = float(dt)
+        self.n_motors = int(n_motors)
+        self.n_joints = int(n_joints)
+        self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (self.n_motors,)).copy()
+        if np.any(self.u_max <= 0):
+            raise ValueError(f"u_max must be positive, got {self.u_max}")
+        self._connected = False
+
+    # -- lifecycle -----------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def connect(self) -> None:
+        """Open the device (or the simulation) and hold the motors at zero velocity."""
+        if not self._connected:
+            self._connect()
+            self._connected = True
+
+    def disconnect(self) -> None:
+        """Stop the motors and release the device. Safe to call twice."""
+        if self._connected:
+            try:
+                self.stop()
+            finally:
+                self._disconnect()
+                self._connected = False
+
+    def __enter__(self) -> Arm:
+        self.connect()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.disconnect()
+
+    # -- I/O -----------------------------------------------------------------------------
+    def get_observation(self) -> Observation:
+        """The latest sensor reading."""
+        self._require_connected()
+        return self._read()
+
+    def send_action(self, u: np.ndarray) -> np.ndarray:
+        """Command motor velocities for one control period.
+
+        Args:
+            u: [3n] motor angular velocities, rad/s.
+
+        Returns:
+            [3n] the command actually sent, after clipping to [-u_max, u_max].
+
+        Raises:
+            ValueError: wrong shape or a non-finite value; the motors are stopped first.
+        """
+        self._require_connected()
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n_motors,):
+            self.stop()
+            raise ValueError(
+                f"send_action: u must have shape ({self.n_motors},), got {u.shape}; motors stopped"
+            )
+        if not np.all(np.isfinite(u)):
+            self.stop()
+            bad = np.flatnonzero(~np.isfinite(u)).tolist()
+            raise ValueError(f"send_action: non-finite command at motors {bad}; motors stopped")
+        sent = np.clip(u, -self.u_max, self.u_max)
+        self._write(sent)
+        return sent
+
+    def stop(self) -> None:
+        """Command zero velocity to every motor now."""
+        if self._connected:
+            self._write_stop()
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise ArmError(f"{type(self).__name__} is not connected; call connect() or use `with`")
+
+    # -- implementation hooks ------------------------------------------------------------
+    @abstractmethod
+    def _connect(self) -> None: ...
+
+    @abstractmethod
+    def _disconnect(self) -> None: ...
+
+    @abstractmethod
+    def _read(self) -> Observation: ...
+
+    @abstractmethod
+    def _write(self, u: np.ndarray) -> None:
+        """Send a checked, clipped [3n] velocity command (rad/s) for one control period."""
+
+    def _write_stop(self) -> None:
+        """Zero velocity now. Defaults to a zero command; devices override to act at once."""
+        self._write(np.zeros(self.n_motors))

@@ -1,0 +1,37 @@
+"""The `fcra` command line: one sub-command per job, each defined in the module that does it.
+
+A module joins the CLI by defining ``add_parser(subparsers)``, which adds its sub-command and
+sets ``func`` (called with the parsed arguments, returns an exit code). Listing the module in
+``COMMAND_MODULES`` is all the wiring there is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES: tuple[str, ...] = (
+    "fcra_sim.commands.demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fcra",
+        description="fcra-sim: the digital twin of a flexible cable-driven arm and its "
+        "data-driven controllers.",
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).add_parser(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""Every physical parameter of the twin, in one dataclass with defaults that work.
+
+The defaults describe a 3-segment arm of the paper's size (reach about 0.42 m straight along
++x, the paper's workspace points E_s = (340, 150, -40) mm and E_e = (360, 20, -90) mm inside
+it) with 1 mm UHMWPE cables, 2 mm-lead leadscrews and small BLDC motors. All values SI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """Geometry, mass, cable, drive, sensor and timing parameters of the twin.
+
+    Geometry (base frame: x along the straight arm, z up, gravity -z):
+        n_segments: number of universal joints / links (2, 3, 4, ... all build).
+        link_length: distance between consecutive joint centres, m.
+        tool_length: last joint centre to the end-effector site (the payload), m.
+        link_radius: outer radius of a link tube, m (visual and inertia).
+        link_mass: mass of one link with its guide discs, kg.
+        disc_radius: radius of the circle the cable guide holes lie on, m.
+        disc_offset: distance of a guide disc from the joint centre it faces, m.
+        cable_radius: cable radius, m (visual).
+        joint_range: symmetric range of every hinge, rad.
+        base_length: length of the cable run from the leadscrew slider to the base disc, m.
+
+    Cables (one tension-only spring per cable, MuJoCo spatial tendon with a spring dead band):
+        cable_ea: axial stiffness EA, N; a cable of length L has stiffness EA / L.
+        cable_damping: cable damping, N s/m.
+        cable_friction: dry friction of a cable in its guide holes, N (per cable).
+        cable_pretension: tension of every cable on the home pose with no payload, N.
+
+    Joints:
+        joint_damping: viscous damping of each hinge, N m s/rad.
+        joint_friction: dry friction of each hinge, N m.
+
+    Drives (motor -> leadscrew -> slider -> cable):
+        leadscrew_lead: slider travel per motor revolution, m.
+        motor_max_velocity: motor velocity limit, rad/s (commands are clipped to it).
+        motor_max_torque: motor torque limit, N m.
+        motor_inertia: rotor plus screw inertia, kg m^2 (reflected to the slider as armature).
+        motor_kp: stiffness of the drive's position loop on the integrated velocity command,
+            N m/rad (motor side).
+        slider_range: slider travel either side of home, m.
+
+    Payload:
+        payload: end-effector payload, kg (0 to payload_max).
+        payload_max: heaviest payload the arm is rated for, kg.
+
+    Sensors and timing:
+        joint_encoder_noise: standard deviation of joint encoder noise, rad.
+        joint_encoder_bits: joint encoder resolution, bits per revolution (0: continuous).
+        motor_encoder_noise: standard deviation of motor encoder noise, rad.
+        motor_encoder_counts: motor encoder counts per revolution (0: continuous).
+        latency: delay from send_action to the drives acting on the command, s.
+        timestep: physics timestep, s.
+        control_dt: control period, s (50 Hz in the paper).
+        gravity: m/s^2.
+    """
+
+    n_segments: int = 3
+    link_length: float = 0.125
+    tool_length: float = 0.045
+    link_radius: float = 0.022
+    link_mass: float = 0.30
+    disc_radius: float = 0.032
+    disc_offset: float = 0.012
+    cable_radius: float = 0.0005
+    joint_range: float = float(np.deg2rad(50.0))
+    base_length: float = 0.30
+
+    cable_ea: float = 6.0e4
+    cable_damping: float = 40.0
+    cable_friction: float = 4.0
+    cable_pretension: float = 120.0
+
+    joint_damping: float = 0.05
+    joint_friction: float = 0.03
+
+    leadscrew_lead: float = 0.002
+    motor_max_velocity: float = 200.0
+    motor_max_torque: float = 0.35
+    motor_inertia: float = 2.0e-6
+    motor_kp: float = 0.08
+    slider_range: float = 0.03
+
+    payload: float = 0.0
+    payload_max: float = 2.5
+
+    joint_encoder_noise: float = float(np.deg2rad(0.01))
+    joint_encoder_bits: int = 16
+    motor_encoder_noise: float = 0.0
+    motor_encoder_counts: int = 4096
+    latency: float = 0.004
+
+    timestep: float = 0.002
+    control_dt: float = 0.02
+    gravity: float = 9.81
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.n_segments < 1:
+            problems.append(f"n_segments must be >= 1, got {self.n_segments}")
+        for name in (
+            "link_length", "tool_length", "link_radius", "link_mass", "disc_radius",
+            "disc_offset", "cable_radius", "joint_range", "base_length", "cable_ea",
+            "leadscrew_lead", "motor_max_velocity", "motor_max_torque", "motor_inertia",
+            "motor_kp", "slider_range", "payload_max", "timestep", "control_dt",
+        ):  # fmt: skip
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be positive, got {getattr(self, name)}")
+        for name in (
+            "cable_damping", "cable_friction", "cable_pretension", "joint_damping",
+            "joint_friction", "joint_encoder_noise", "motor_encoder_noise", "latency",
+            "joint_encoder_bits", "motor_encoder_counts", "payload",
+        ):  # fmt: skip
+            if getattr(self, name) < 0:
+                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.payload <= self.payload_max:
+            problems.append(f"payload must be in [0, {self.payload_max}] kg, got {self.payload}")
+        if self.disc_offset * 2 >= self.link_length:
+            problems.append("disc_offset must be less than half of link_length")
+        ratio = self.control_dt / self.timestep
+        if abs(ratio - round(ratio)) > 1e-9:
+            problems.append(
+                f"control_dt ({self.control_dt}) must be a whole number of timesteps "
+                f"({self.timestep})"
+            )
+        if self.latency >= self.control_dt:
+            problems.append(f"latency ({self.latency}) must be shorter than control_dt")
+        if problems:
+            raise ValueError("ArmConfig: " + "; ".join(problems))
+
+    @classmethod
+    def ideal(cls, **overrides: Any) -> ArmConfig:
+        """The same arm with no friction, sensor noise, quantization or command latency."""
+        values: dict[str, Any] = dict(
+            cable_friction=0.0,
+            joint_friction=0.0,
+            joint_encoder_noise=0.0,
+            joint_encoder_bits=0,
+            motor_encoder_noise=0.0,
+            motor_encoder_counts=0,
+            latency=0.0,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> ArmConfig:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    # -- derived quantities ---------------------------------------------------------------
+    @property
+    def n_motors(self) -> int:
+        return 3 * self.n_segments
+
+    @property
+    def n_joints(self) -> int:
+        return 2 * self.n_segments
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control period."""
+        return round(self.control_dt / self.timestep)
+
+    @property
+    def latency_steps(self) -> int:
+        """Physics steps of command latency (latency rounded to the timestep)."""
+        return round(self.latency / self.timestep)
+
+    @property
+    def screw_gear(self) -> float:
+        """Motor angle per slider travel, rad/m (2 pi / lead)."""
+        return 2.0 * np.pi / self.leadscrew_lead
+
+    @property
+    def reach(self) -> float:
+        """Base to end effector on the straight home pose, m."""
+        return self.n_segments * self.link_length + self.tool_length
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON dict of every field (for dataset metadata)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ArmConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"ArmConfig: unknown fields {unknown}")
+        return cls(**d)
