@@ -1,0 +1,617 @@
+"""Log a closed-loop run to Rerun (``.rrd`` file, optionally a live viewer) and read it back.
+
+A :class:`Recorder` is called once per control step. The call only copies the step's numbers
+into preallocated buffers; every ``flush_every`` steps (and on :meth:`Recorder.close`) the
+buffered block goes out as a few ``send_columns`` calls, one per entity. That keeps the
+per-step cost at microseconds where one ``rr.log`` per signal costs about 0.1 ms each.
+
+Timelines:
+    ``step``: control-step counter, 0, 1, 2, ... (sequence).
+    ``time``: time of the step, s (duration; the ``t`` passed to :meth:`Recorder.log_step`).
+
+Entity paths (units SI; names beta_1..beta_2n and theta_1..theta_3n follow DESIGN.md):
+
+=================================  ====================  =======================================
+path                               archetype             value
+=================================  ====================  =======================================
+``/joints/beta_i/y``               Scalars               measured joint angle, rad
+``/joints/beta_i/y_ref``           Scalars               reference joint angle, rad
+``/motors/theta_j/u``              Scalars               motor velocity command sent, rad/s
+``/motors/theta_j/u_ref``          Scalars               reference motor velocity, rad/s
+``/solver/solve_time``             Scalars               controller solve time, s
+``/dsa/scores``                    Scalars (M series)    DSA score ||K_j|| of every dataset
+``/dsa/choice``                    Scalars               index of the selected dataset
+``/world``                         ViewCoordinates       base frame, z up (static)
+``/world/arm/links``               LineStrips3D          chain of link points (base to tip), m
+``/world/arm/joints``              Points3D              the same points as dots, m
+``/world/arm/cables``              LineStrips3D          every cable's path through its guides, m
+``/world/arm/end_effector``        Points3D              end-effector position, m
+``/world/arm/end_effector_ref``    Points3D              reference end-effector position, m
+``/world/ee_path``                 LineStrips3D          whole end-effector path (static, on close)
+``/world/ee_ref_path``             LineStrips3D          whole reference path (static, on close)
+=================================  ====================  =======================================
+
+Entities of optional values (``u_ref``, ``solve_time``, ``scores``, ``choice``, the 3D arm)
+appear only if the value was given on at least one step; steps where it was ``None`` have no
+row. Series styles (names, colours) are logged once as static ``SeriesLines``.
+
+The 3D arm comes from either ``arm_model`` (a ``mujoco.MjModel``) plus ``data`` (its
+``MjData``) on each step: the link chain is the world position of every body that carries a
+joint, followed by the end-effector site; the cables are the wrap paths of the model's
+spatial tendons. Or from explicit ``body_positions`` (and ``ee_position``) on each step, for
+an arm without a simulator (forward kinematics of the real arm).
+
+Reading back (tests, reports): :func:`read_scalars` and :func:`read_component` load a
+``.rrd`` with ``rerun.chunk.RrdReader`` (Rerun 0.41 has no ``rerun.dataframe`` module).
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
+
+if TYPE_CHECKING:
+    import mujoco
+
+_MEASURED_COLOR = (31, 119, 180)
+_REFERENCE_COLOR = (255, 127, 14)
+_LINK_COLOR = (90, 90, 90)
+_CABLE_COLOR = (200, 60, 40)
+_EE_COLOR = (31, 119, 180)
+
+
+class _Column:
+    """A preallocated [flush_every, *shape] float buffer with a per-row 'given' mask."""
+
+    def __init__(self, rows: int, shape: tuple[int, ...]):
+        self.values = np.zeros((rows, *shape))
+        self.given = np.zeros(rows, dtype=bool)
+        self.ever_given = False
+
+    def put(self, row: int, value: Any) -> None:
+        if value is None:
+            self.given[row] = False
+            return
+        self.values[row] = value
+        self.given[row] = True
+        self.ever_given = True
+
+
+class Recorder:
+    """Log one closed-loop run, step by step, to a Rerun recording.
+
+    Args:
+        path: ``.rrd`` file to write (parent folders are created); None for no file.
+        n_joints: 2n, the length of y and y_ref.
+        n_motors: 3n, the length of u and u_ref.
+        arm_model: the twin's ``mujoco.MjModel``; with it, ``log_step(data=...)`` logs the arm
+            in 3D (links, cables, end effector).
+        application_id: Rerun application id (the viewer groups recordings by it).
+        recording_name: shown in the viewer's recording list.
+        dataset_names: [M] names of the DSA datasets (e.g. "1.0 kg"); default "dataset j".
+        joint_names: [2n] names; default beta_1..beta_2n.
+        motor_names: [3n] names; default theta_1..theta_3n.
+        flush_every: steps buffered before a block is sent (memory per step is small; a live
+            viewer updates once per block).
+        spawn: also start a Rerun viewer and stream to it (never by default).
+        ee_site: name of the end-effector site in ``arm_model`` (default: the last site).
+
+    Use as a context manager, or call :meth:`close` at the end: nothing reaches the file
+    before the first block is sent.
+    """
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        n_joints: int,
+        n_motors: int,
+        arm_model: mujoco.MjModel | None = None,
+        application_id: str = "fcra",
+        recording_name: str | None = None,
+        dataset_names: Sequence[str] | None = None,
+        joint_names: Sequence[str] | None = None,
+        motor_names: Sequence[str] | None = None,
+        flush_every: int = 500,
+        spawn: bool = False,
+        ee_site: str | None = None,
+    ):
+        if path is None and not spawn:
+            raise ValueError("Recorder: give a path, spawn=True, or both")
+        if flush_every < 1:
+            raise ValueError(f"Recorder: flush_every must be >= 1, got {flush_every}")
+        self.path = None if path is None else Path(path)
+        self.n_joints = int(n_joints)
+        self.n_motors = int(n_motors)
+        self.joint_names = list(joint_names or [f"beta_{i + 1}" for i in range(self.n_joints)])
+        self.motor_names = list(motor_names or [f"theta_{j + 1}" for j in range(self.n_motors)])
+        if len(self.joint_names) != self.n_joints or len(self.motor_names) != self.n_motors:
+            raise ValueError("Recorder: joint_names/motor_names disagree with n_joints/n_motors")
+        self.dataset_names = None if dataset_names is None else list(dataset_names)
+        self.flush_every = int(flush_every)
+        self._geometry = None if arm_model is None else _ArmGeometry(arm_model, ee_site)
+
+        self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        blueprint = self.blueprint()
+        if spawn:
+            self._rec.spawn(connect=False)
+            sinks: list[Any] = [rr.GrpcSink()]
+            if self.path is not None:
+                sinks.append(rr.FileSink(str(self._prepare(self.path))))
+            self._rec.set_sinks(*sinks, default_blueprint=blueprint)
+        else:
+            self._rec.save(self._prepare(self.path), default_blueprint=blueprint)
+        if recording_name is not None:
+            self._rec.send_recording_name(recording_name)
+        self._rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_styles()
+
+        rows = self.flush_every
+        self._step = np.zeros(rows, dtype=np.int64)
+        self._time = np.zeros(rows)
+        self._cols: dict[str, _Column] = {
+            "y": _Column(rows, (self.n_joints,)),
+            "y_ref": _Column(rows, (self.n_joints,)),
+            "u": _Column(rows, (self.n_motors,)),
+            "u_ref": _Column(rows, (self.n_motors,)),
+            "solve_time": _Column(rows, ()),
+            "choice": _Column(rows, ()),
+            "ee": _Column(rows, (3,)),
+            "ee_ref": _Column(rows, (3,)),
+        }
+        self._scores: _Column | None = None
+        self._links: _Column | None = None
+        self._cables: _Column | None = None
+        self._cable_lengths: np.ndarray | None = None
+        self._ee_path: list[np.ndarray] = []
+        self._ee_ref_path: list[np.ndarray] = []
+        self._row = 0
+        self._n_steps = 0
+        self._closed = False
+
+    @staticmethod
+    def _prepare(path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    # -- per step ------------------------------------------------------------------------
+    def log_step(
+        self,
+        t: float,
+        y: np.ndarray,
+        y_ref: np.ndarray,
+        u: np.ndarray,
+        u_ref: np.ndarray | None = None,
+        solve_time: float | None = None,
+        scores: np.ndarray | None = None,
+        choice: int | None = None,
+        data: mujoco.MjData | None = None,
+        body_positions: np.ndarray | None = None,
+        ee_position: np.ndarray | None = None,
+        ee_ref: np.ndarray | None = None,
+    ) -> None:
+        """Buffer one control step.
+
+        Args:
+            t: time of the step, s.
+            y: [2n] measured joint angles, rad.
+            y_ref: [2n] reference joint angles, rad.
+            u: [3n] motor velocities sent, rad/s.
+            u_ref: [3n] reference motor velocities, rad/s.
+            solve_time: controller solve time, s.
+            scores: [M] DSA scores (the same M on every step that has them).
+            choice: index of the selected dataset.
+            data: the twin's ``mujoco.MjData`` (needs ``arm_model``): links, cables and end
+                effector are read from it.
+            body_positions: [B, 3] link chain points, m (base to tip), for an arm without a
+                simulator; ignored when ``data`` is given.
+            ee_position: [3] end-effector position, m (default: from ``data``, else the last
+                of ``body_positions``).
+            ee_ref: [3] reference end-effector position, m.
+        """
+        if self._closed:
+            raise RuntimeError("Recorder: log_step after close")
+        r = self._row
+        self._step[r] = self._n_steps
+        self._time[r] = t
+        cols = self._cols
+        cols["y"].put(r, y)
+        cols["y_ref"].put(r, y_ref)
+        cols["u"].put(r, u)
+        cols["u_ref"].put(r, u_ref)
+        cols["solve_time"].put(r, solve_time)
+        cols["choice"].put(r, choice)
+        cols["ee_ref"].put(r, ee_ref)
+        if scores is not None:
+            if self._scores is None:
+                self._scores = _Column(self.flush_every, (len(scores),))
+                self._log_score_style(len(scores))
+            self._scores.put(r, scores)
+        elif self._scores is not None:
+            self._scores.put(r, None)
+        self._put_arm(r, data, body_positions, ee_position)
+        if ee_ref is not None:
+            self._ee_ref_path.append(np.array(ee_ref, dtype=float))
+        self._row += 1
+        self._n_steps += 1
+        if self._row == self.flush_every:
+            self.flush()
+
+    def _put_arm(
+        self,
+        r: int,
+        data: mujoco.MjData | None,
+        body_positions: np.ndarray | None,
+        ee_position: np.ndarray | None,
+    ) -> None:
+        links = cables = None
+        if data is not None:
+            if self._geometry is None:
+                raise ValueError("Recorder.log_step: data given but the Recorder has no arm_model")
+            links = self._geometry.link_points(data)
+            cables = self._geometry.cable_points(data)
+            if ee_position is None:
+                ee_position = links[-1]
+        elif body_positions is not None:
+            links = np.asarray(body_positions, dtype=float)
+            if ee_position is None:
+                ee_position = links[-1]
+        if links is not None:
+            if self._links is None:
+                self._links = _Column(self.flush_every, links.shape)
+            self._links.put(r, links)
+        elif self._links is not None:
+            self._links.put(r, None)
+        if cables is not None:
+            if self._cables is None:
+                self._cables = _Column(self.flush_every, cables.shape)
+                self._cable_lengths = self._geometry.cable_lengths  # type: ignore[union-attr]
+            self._cables.put(r, cables)
+        elif self._cables is not None:
+            self._cables.put(r, None)
+        self._cols["ee"].put(r, ee_position)
+        if ee_position is not None:
+            self._ee_path.append(np.array(ee_position, dtype=float))
+
+    # -- sending -------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Send the buffered steps now (called every ``flush_every`` steps and on close)."""
+        n = self._row
+        if n == 0:
+            return
+        step, time = self._step[:n], self._time[:n]
+        cols = self._cols
+        for i, name in enumerate(self.joint_names):
+            self._send_scalars(f"/joints/{name}/y", cols["y"], n, step, time, i)
+            self._send_scalars(f"/joints/{name}/y_ref", cols["y_ref"], n, step, time, i)
+        for j, name in enumerate(self.motor_names):
+            self._send_scalars(f"/motors/{name}/u", cols["u"], n, step, time, j)
+            self._send_scalars(f"/motors/{name}/u_ref", cols["u_ref"], n, step, time, j)
+        self._send_scalars("/solver/solve_time", cols["solve_time"], n, step, time)
+        self._send_scalars("/dsa/choice", cols["choice"], n, step, time)
+        if self._scores is not None:
+            self._send_scalars("/dsa/scores", self._scores, n, step, time)
+        self._send_points("/world/arm/end_effector", cols["ee"], n, step, time, _EE_COLOR)
+        self._send_points(
+            "/world/arm/end_effector_ref", cols["ee_ref"], n, step, time, _REFERENCE_COLOR
+        )
+        if self._links is not None:
+            self._send_links(n, step, time)
+        if self._cables is not None:
+            self._send_cables(n, step, time)
+        self._row = 0
+
+    def _indexes(self, step: np.ndarray, time: np.ndarray, mask: np.ndarray) -> list[Any]:
+        return [
+            rr.TimeColumn("step", sequence=step[mask]),
+            rr.TimeColumn("time", duration=time[mask]),
+        ]
+
+    def _send_scalars(
+        self,
+        entity: str,
+        col: _Column,
+        n: int,
+        step: np.ndarray,
+        time: np.ndarray,
+        i: int | None = None,
+    ) -> None:
+        mask = col.given[:n]
+        if not mask.any():
+            return
+        values = col.values[:n][mask]
+        if i is not None:
+            values = values[:, i]
+        self._rec.send_columns(
+            entity,
+            indexes=self._indexes(step, time, mask),
+            columns=rr.Scalars.columns(scalars=values),
+        )
+
+    def _send_points(
+        self,
+        entity: str,
+        col: _Column,
+        n: int,
+        step: np.ndarray,
+        time: np.ndarray,
+        color: tuple[int, int, int],
+    ) -> None:
+        mask = col.given[:n]
+        if not mask.any():
+            return
+        points = col.values[:n][mask]
+        self._rec.send_columns(
+            entity,
+            indexes=self._indexes(step, time, mask),
+            columns=rr.Points3D.columns(
+                positions=points,
+                colors=np.tile(color, (len(points), 1)),
+                radii=np.full(len(points), 0.006),
+            ),
+        )
+
+    def _send_links(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+        col = self._links
+        assert col is not None
+        mask = col.given[:n]
+        if not mask.any():
+            return
+        chains = col.values[:n][mask]  # [T, B, 3]
+        rows, n_points = chains.shape[:2]
+        indexes = self._indexes(step, time, mask)
+        self._rec.send_columns(
+            "/world/arm/links",
+            indexes=indexes,
+            columns=rr.LineStrips3D.columns(strips=list(chains)).partition(np.ones(rows, int)),
+        )
+        self._rec.send_columns(
+            "/world/arm/joints",
+            indexes=indexes,
+            columns=rr.Points3D.columns(positions=chains.reshape(-1, 3)).partition(
+                np.full(rows, n_points)
+            ),
+        )
+
+    def _send_cables(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+        col = self._cables
+        assert col is not None and self._cable_lengths is not None
+        mask = col.given[:n]
+        if not mask.any():
+            return
+        points = col.values[:n][mask]  # [T, P, 3]
+        splits = np.cumsum(self._cable_lengths)[:-1]
+        strips = [s for row in points for s in np.split(row, splits)]
+        self._rec.send_columns(
+            "/world/arm/cables",
+            indexes=self._indexes(step, time, mask),
+            columns=rr.LineStrips3D.columns(strips=strips).partition(
+                np.full(len(points), len(self._cable_lengths))
+            ),
+        )
+
+    # -- static styling and layout -------------------------------------------------------
+    def _log_styles(self) -> None:
+        log = self._rec.log
+        for name in self.joint_names:
+            log(
+                f"/joints/{name}/y",
+                rr.SeriesLines(names=f"{name} (rad)", colors=_MEASURED_COLOR),
+                static=True,
+            )
+            log(
+                f"/joints/{name}/y_ref",
+                rr.SeriesLines(names=f"{name} ref (rad)", colors=_REFERENCE_COLOR),
+                static=True,
+            )
+        for name in self.motor_names:
+            log(
+                f"/motors/{name}/u",
+                rr.SeriesLines(names=f"{name} (rad/s)", colors=_MEASURED_COLOR),
+                static=True,
+            )
+            log(
+                f"/motors/{name}/u_ref",
+                rr.SeriesLines(names=f"{name} ref (rad/s)", colors=_REFERENCE_COLOR),
+                static=True,
+            )
+        log("/solver/solve_time", rr.SeriesLines(names="solve time (s)"), static=True)
+        log("/dsa/choice", rr.SeriesPoints(names="selected dataset", marker_sizes=2.0), static=True)
+        log(
+            "/world/arm/links",
+            rr.LineStrips3D.from_fields(colors=_LINK_COLOR, radii=0.004),
+            static=True,
+        )
+        log(
+            "/world/arm/joints",
+            rr.Points3D.from_fields(colors=_LINK_COLOR, radii=0.008),
+            static=True,
+        )
+        log(
+            "/world/arm/cables",
+            rr.LineStrips3D.from_fields(colors=_CABLE_COLOR, radii=0.0008),
+            static=True,
+        )
+
+    def _log_score_style(self, m: int) -> None:
+        names = self.dataset_names or [f"dataset {j}" for j in range(m)]
+        if len(names) != m:
+            raise ValueError(f"Recorder: {len(names)} dataset_names for {m} scores")
+        self._rec.log("/dsa/scores", rr.SeriesLines(names=names), static=True)
+
+    def blueprint(self) -> rrb.Blueprint:
+        """The default layout: 3D arm and solver/DSA plots left, joint and motor plots right."""
+        joints = [
+            rrb.TimeSeriesView(origin=f"/joints/{name}", name=name) for name in self.joint_names
+        ]
+        motors = [
+            rrb.TimeSeriesView(origin=f"/motors/{name}", name=name) for name in self.motor_names
+        ]
+        left = rrb.Vertical(
+            rrb.Spatial3DView(origin="/world", name="arm"),
+            rrb.TimeSeriesView(origin="/solver", name="solve time"),
+            rrb.TimeSeriesView(origin="/dsa", name="DSA scores and choice"),
+            row_shares=[3, 1, 1],
+        )
+        right = rrb.Tabs(
+            rrb.Grid(*joints, grid_columns=2, name="joints: y, y_ref"),
+            rrb.Grid(*motors, grid_columns=3, name="motors: u, u_ref"),
+        )
+        return rrb.Blueprint(
+            rrb.Horizontal(left, right, column_shares=[2, 3]), collapse_panels=True
+        )
+
+    # -- end -----------------------------------------------------------------------------
+    def close(self) -> None:
+        """Send what is buffered, the whole end-effector path, and close the file. Idempotent."""
+        if self._closed:
+            return
+        self.flush()
+        for entity, path, color in (
+            ("/world/ee_path", self._ee_path, _EE_COLOR),
+            ("/world/ee_ref_path", self._ee_ref_path, _REFERENCE_COLOR),
+        ):
+            if len(path) > 1:
+                self._rec.log(
+                    entity,
+                    rr.LineStrips3D([np.stack(path)], colors=color, radii=0.0015),
+                    static=True,
+                )
+        self._rec.flush()
+        self._rec.disconnect()
+        self._closed = True
+
+    @property
+    def n_steps(self) -> int:
+        """Steps logged so far."""
+        return self._n_steps
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class _ArmGeometry:
+    """Indices into a MuJoCo model for the 3D view: link chain bodies, EE site, cable paths."""
+
+    def __init__(self, model: mujoco.MjModel, ee_site: str | None):
+        import mujoco
+
+        jointed = sorted({int(b) for b in model.jnt_bodyid})
+        if not jointed:
+            raise ValueError("Recorder: arm_model has no jointed bodies")
+        self.chain = np.array([int(model.body_parentid[jointed[0]]), *jointed])
+        if ee_site is not None:
+            self.ee_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_site)
+            if self.ee_site < 0:
+                raise ValueError(f"Recorder: arm_model has no site {ee_site!r}")
+        elif model.nsite > 0:
+            self.ee_site = model.nsite - 1
+        else:
+            self.ee_site = -1
+        spatial = [
+            i
+            for i in range(model.ntendon)
+            if model.tendon_num[i] > 1
+            and all(
+                model.wrap_type[model.tendon_adr[i] + k] == mujoco.mjtWrap.mjWRAP_SITE
+                for k in range(model.tendon_num[i])
+            )
+        ]
+        self.cables = np.array(spatial, dtype=int)
+        self.cable_lengths = np.array([model.tendon_num[i] for i in spatial], dtype=int)
+        self._model = model
+
+    def link_points(self, data: mujoco.MjData) -> np.ndarray:
+        """[B, 3] base, every jointed body's origin, the EE site; m, world frame."""
+        points = data.xpos[self.chain]
+        if self.ee_site >= 0:
+            points = np.vstack([points, data.site_xpos[self.ee_site]])
+        return points
+
+    def cable_points(self, data: mujoco.MjData) -> np.ndarray | None:
+        """[P, 3] the wrap points of every cable, concatenated (split by cable_lengths)."""
+        if len(self.cables) == 0:
+            return None
+        return np.vstack(
+            [
+                data.wrap_xpos[data.ten_wrapadr[i] : data.ten_wrapadr[i] + data.ten_wrapnum[i]]
+                for i in self.cables
+            ]
+        )
+
+
+# -- reading back ------------------------------------------------------------------------
+def read_component(
+    path: str | Path, entity: str, component: str, timeline: str | None = "step"
+) -> tuple[np.ndarray, list[Any]]:
+    """Every row of one component of one entity in a ``.rrd``, sorted by ``timeline``.
+
+    Args:
+        path: the ``.rrd`` file.
+        entity: entity path, e.g. "/joints/beta_1/y" (leading slash optional).
+        component: column name, e.g. "Scalars:scalars", "LineStrips3D:strips".
+        timeline: "step" (index is int64 steps), "time" (index in seconds), or None for the
+            entity's static rows (index empty).
+
+    Returns:
+        index [T] and the T row values as Python objects (lists), in index order.
+
+    Raises:
+        KeyError: the entity or component is not in the file (the message lists what is).
+    """
+    entity = "/" + entity.lstrip("/")
+    index_parts: list[np.ndarray] = []
+    rows: list[Any] = []
+    seen: set[str] = set()
+    for chunk in RrdReader(path).stream():
+        seen.add(chunk.entity_path)
+        if chunk.entity_path != entity or chunk.is_static != (timeline is None):
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names:
+            continue
+        values = batch.column(component).to_pylist()
+        keep = [k for k, v in enumerate(values) if v is not None]
+        rows.extend(values[k] for k in keep)
+        if timeline is not None:
+            index = batch.column(timeline).to_numpy()
+            if np.issubdtype(index.dtype, np.timedelta64):
+                index = index.astype("timedelta64[ns]").astype(np.int64) * 1e-9
+            index_parts.append(index[keep])
+    if not rows:
+        where = "static" if timeline is None else f"on timeline {timeline!r}"
+        raise KeyError(
+            f"{path}: no {component!r} rows {where} for {entity!r}; entities: {sorted(seen)}"
+        )
+    if timeline is None:
+        return np.zeros(0), rows
+    index = np.concatenate(index_parts)
+    order = np.argsort(index, kind="stable")
+    return index[order], [rows[k] for k in order]
+
+
+def read_scalars(
+    path: str | Path, entity: str, timeline: str = "step"
+) -> tuple[np.ndarray, np.ndarray]:
+    """The scalar series of one entity in a ``.rrd``.
+
+    Returns:
+        index [T] (steps, or seconds for timeline="time") and values [T, k] (k series).
+    """
+    index, rows = read_component(path, entity, "Scalars:scalars", timeline)
+    return index, np.array(rows, dtype=float).reshape(len(rows), -1)
