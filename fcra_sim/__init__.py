@@ -24,8 +24,18 @@ _LAZY = {
     "FCRAEnv": ("fcra_sim.env", "FCRAEnv"),
 }
 _SUBMODULES = {
-    "datasets", "excitation", "kinematics", "hardware", "experiments", "model", "sim_arm",
-    "env", "training", "closed_loop", "logging", "twin_report",
+    "datasets",
+    "excitation",
+    "kinematics",
+    "hardware",
+    "experiments",
+    "model",
+    "sim_arm",
+    "env",
+    "training",
+    "closed_loop",
+    "logging",
+    "twin_report",
 }
 
 __all__ = ["Arm", "ArmConfig", "ArmError", "Observation", *_LAZY]

@@ -66,6 +66,12 @@ class Arm(ABC):
         if np.any(self.u_max <= 0):
             raise ValueError(f"u_max must be positive, got {self.u_max}")
         self._connected = False
+        self._last_command = np.zeros(self.n_motors)
+
+    @property
+    def last_command(self) -> np.ndarray:
+        """[3n] the last velocity command sent (rad/s); zeros after :meth:`stop`."""
+        return self._last_command.copy()
 
     # -- lifecycle -----------------------------------------------------------------------
     @property
@@ -130,12 +136,14 @@ class Arm(ABC):
             raise ValueError(f"send_action: non-finite command at motors {bad}; motors stopped")
         sent = np.clip(u, -self.u_max, self.u_max)
         self._write(sent)
+        self._last_command = sent
         return sent
 
     def stop(self) -> None:
         """Command zero velocity to every motor now."""
         if self._connected:
             self._write_stop()
+        self._last_command = np.zeros(self.n_motors)
 
     def _require_connected(self) -> None:
         if not self._connected:

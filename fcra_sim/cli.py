@@ -11,9 +11,7 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES: tuple[str, ...] = (
-    "fcra_sim.commands.demo",
-)
+COMMAND_MODULES: tuple[str, ...] = ("fcra_sim.commands.demo",)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -99,7 +99,7 @@ class ArmConfig:
     motor_encoder_counts: int = 4096
     latency: float = 0.004
 
-    timestep: float = 0.002
+    timestep: float = 0.004
     control_dt: float = 0.02
     gravity: float = 9.81
 

@@ -1,0 +1,173 @@
+"""The MuJoCo twin behind the :class:`~fcra_sim.arm.Arm` interface.
+
+Each :meth:`SimArm.send_action` advances one control period (``cfg.control_dt``): the
+previous command stays on the drives for ``cfg.latency`` seconds, then the new one acts for
+the rest of the period (one ``mj_step`` call with ``nstep``, no Python per physics step).
+Observations carry the encoder models of the config: Gaussian noise, then quantization to
+the encoder resolution.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from fcra_sim.arm import Arm, Observation
+from fcra_sim.config import ArmConfig
+from fcra_sim.model import build_model, cable_rest_lengths, cable_stiffness, set_payload
+
+SETTLE_TIME = 3.0
+"""Seconds of zero command simulated by :meth:`SimArm.reset` before time restarts at 0."""
+
+
+def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
+    """Round ``x`` to a multiple of ``resolution`` (no change when resolution is 0)."""
+    if resolution <= 0:
+        return x
+    return np.round(x / resolution) * resolution
+
+
+class SimArm(Arm):
+    """The twin: the MJCF arm of ``cfg`` with payload and seeded sensor noise.
+
+    Args:
+        cfg: the arm; ``ArmConfig()`` when None.
+        payload: end-effector payload, kg; ``cfg.payload`` when None.
+        seed: seed of the sensor-noise generator.
+
+    Attributes:
+        cfg: the config. model, data: the ``mujoco.MjModel`` / ``MjData`` (live, not copies).
+    """
+
+    def __init__(
+        self, cfg: ArmConfig | None = None, payload: float | None = None, seed: int | None = None
+    ):
+        self.cfg = cfg or ArmConfig()
+        super().__init__(
+            self.cfg.control_dt, self.cfg.n_motors, self.cfg.n_joints, self.cfg.motor_max_velocity
+        )
+        self.model = build_model(self.cfg)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._hinge_adr = np.array(
+            [m.joint(f"j{k}{c}").qposadr[0] for k in range(self.cfg.n_segments) for c in "ab"]
+        )
+        self._slider_adr = np.array([m.joint(f"s{i}").qposadr[0] for i in range(self.n_motors)])
+        self._ee_site = m.site("ee").id
+        # view of ctrl: [motor, (position loop, velocity loop)]
+        self._ctrl = self.data.ctrl.reshape(self.n_motors, 2)
+        self._rest = cable_rest_lengths(self.cfg)
+        self._stiffness = cable_stiffness(self.cfg)
+        self._joint_res = (
+            2 * np.pi / 2**self.cfg.joint_encoder_bits if self.cfg.joint_encoder_bits else 0.0
+        )
+        self._motor_res = (
+            2 * np.pi / self.cfg.motor_encoder_counts if self.cfg.motor_encoder_counts else 0.0
+        )
+        self._lead_steps = self.cfg.latency_steps
+        self._rest_steps = self.cfg.substeps - self._lead_steps
+        self._settled: dict[float, np.ndarray] = {}
+        self._slider_zero = np.zeros(self.n_motors)
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._payload = 0.0
+        self._seed = seed
+        self._rng = np.random.default_rng(seed)
+        self.set_payload(self.cfg.payload if payload is None else payload)
+
+    # -- Arm hooks ---------------------------------------------------------------------------
+    def _connect(self) -> None:
+        self.reset(seed=self._seed)
+
+    def _disconnect(self) -> None:
+        pass
+
+    def _read(self) -> Observation:
+        cfg = self.cfg
+        joints = self.data.qpos[self._hinge_adr]
+        motors = self.true_motor_angles()
+        if cfg.joint_encoder_noise:
+            joints = joints + self._rng.normal(0.0, cfg.joint_encoder_noise, joints.shape)
+        if cfg.motor_encoder_noise:
+            motors = motors + self._rng.normal(0.0, cfg.motor_encoder_noise, motors.shape)
+        return Observation(
+            time=float(self.data.time),
+            motor_angles=quantize(motors, self._motor_res),
+            joint_angles=quantize(joints, self._joint_res),
+        )
+
+    def _write(self, u: np.ndarray) -> None:
+        m, d = self.model, self.data
+        if self._lead_steps:
+            mujoco.mj_step(m, d, nstep=self._lead_steps)
+        self._ctrl[:] = u[:, None]
+        mujoco.mj_step(m, d, nstep=self._rest_steps)
+
+    def _write_stop(self) -> None:
+        self._ctrl[:] = 0.0
+
+    # -- twin-only API -----------------------------------------------------------------------
+    @property
+    def payload(self) -> float:
+        """End-effector payload, kg."""
+        return self._payload
+
+    def set_payload(self, mass: float) -> None:
+        """Change the payload (kg) in place; the arm keeps its state and responds from now on."""
+        if not 0.0 <= mass <= self.cfg.payload_max:
+            raise ValueError(f"payload must be in [0, {self.cfg.payload_max}] kg, got {mass}")
+        set_payload(self.model, mass)
+        self._payload = float(mass)
+
+    def reset(self, payload: float | None = None, seed: int | None = None) -> Observation:
+        """Straight home pose with the sliders at zero, settled under gravity; time restarts at 0.
+
+        Args:
+            payload: new payload, kg (the current one when None).
+            seed: reseeds the sensor noise when given.
+        """
+        if payload is not None:
+            self.set_payload(payload)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        m, d = self.model, self.data
+        state = self._settled.get(self._payload)
+        if state is None:
+            mujoco.mj_resetData(m, d)
+            mujoco.mj_step(m, d, nstep=round(SETTLE_TIME / m.opt.timestep))
+            state = np.empty(mujoco.mj_stateSize(m, self._state_spec))
+            mujoco.mj_getState(m, d, state, self._state_spec)
+            self._settled[self._payload] = state
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, state, self._state_spec)
+        d.time = 0.0
+        self._ctrl[:] = 0.0
+        self._slider_zero = d.qpos[self._slider_adr].copy()
+        mujoco.mj_forward(m, d)
+        self._last_command = np.zeros(self.n_motors)
+        return self._read()
+
+    def true_joint_angles(self) -> np.ndarray:
+        """[2n] hinge angles without sensor noise or quantization, rad."""
+        return self.data.qpos[self._hinge_adr].copy()
+
+    def true_motor_angles(self) -> np.ndarray:
+        """[3n] motor angles without encoder effects, rad; zero on the settled home pose.
+
+        The encoders are zeroed at reset, after the pretensioned cables have settled, as a
+        real arm's are zeroed after tensioning.
+        """
+        return (self.data.qpos[self._slider_adr] - self._slider_zero) * self.cfg.screw_gear
+
+    def joint_velocities(self) -> np.ndarray:
+        """[2n] hinge angular velocities, rad/s."""
+        return self.data.qvel[self._hinge_adr].copy()
+
+    def end_effector_position(self) -> np.ndarray:
+        """[3] end-effector site position in the base frame, m."""
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self._ee_site].copy()
+
+    def cable_tensions(self) -> np.ndarray:
+        """[3n] elastic tension of each cable, N (zero when slack)."""
+        stretch = self.data.ten_length - self._rest
+        return self._stiffness * np.maximum(stretch, 0.0)

@@ -1,0 +1,124 @@
+"""SimArm: the Arm contract, the MJCF generator, and the twin's bookkeeping."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from arm_contract import ArmContract
+
+from fcra_sim import ArmConfig, SimArm, build_model
+from fcra_sim.model import default_model_path, motor_joint_map, to_xml
+
+
+class TestSimArmContract(ArmContract):
+    def make_arm(self) -> SimArm:
+        return SimArm(payload=0.5, seed=0)
+
+
+class TestIdealSimArmContract(ArmContract):
+    def make_arm(self) -> SimArm:
+        return SimArm(ArmConfig.ideal(n_segments=2), payload=0.0, seed=1)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_checked_in_model_matches_generator(n: int):
+    path = default_model_path(n)
+    assert path.read_text() == to_xml(ArmConfig(n_segments=n)), (
+        f"{path} is stale: regenerate with `python -c "
+        "'from fcra_sim.model import write_default_models; write_default_models()'`"
+    )
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_model_sizes(n: int):
+    model = build_model(ArmConfig(n_segments=n))
+    assert model.ntendon == 3 * n
+    assert model.nu == 2 * 3 * n  # position loop + velocity loop per motor
+    assert model.nq == 2 * n + 3 * n
+    assert mujoco.MjModel.from_xml_path(str(default_model_path(n))).nq == model.nq
+
+
+def test_motor_angle_integrates_the_velocity_command():
+    cfg = ArmConfig.ideal()
+    rate = np.deg2rad([8.0, -5.0, 4.0, 6.0, -7.0, 3.0])  # joint rates, rad/s
+    u = motor_joint_map(cfg) @ rate  # tension-neutral motor velocities
+    with SimArm(cfg, seed=0) as arm:
+        for _ in range(50):
+            arm.send_action(u)
+        # encoders zeroed at home; a velocity drive integrates its command (small servo lag)
+        np.testing.assert_allclose(arm.true_motor_angles(), u * 50 * arm.dt, atol=0.1, rtol=0.03)
+
+
+def test_latency_delays_the_response():
+    lag = ArmConfig(latency=0.012)
+    with SimArm(lag, seed=0) as slow, SimArm(lag.replace(latency=0.0), seed=0) as fast:
+        u = np.zeros(9)
+        u[0] = 100.0
+        slow.send_action(u)
+        fast.send_action(u)
+        moved_slow = slow.true_motor_angles()[0]
+        moved_fast = fast.true_motor_angles()[0]
+        assert moved_slow < 0.6 * moved_fast
+
+
+def test_reset_restores_home_and_time():
+    with SimArm(seed=3) as arm:
+        obs0 = arm.reset()
+        for _ in range(20):
+            arm.send_action(np.full(9, 30.0))
+        obs1 = arm.reset()
+        assert obs1.time == 0.0
+        np.testing.assert_allclose(obs1.joint_angles, obs0.joint_angles, atol=np.deg2rad(0.05))
+        np.testing.assert_allclose(arm.true_motor_angles(), 0.0, atol=1e-9)
+
+
+def test_noise_is_seeded_and_quantized():
+    cfg = ArmConfig(joint_encoder_noise=np.deg2rad(0.05))
+    res = 2 * np.pi / 2**cfg.joint_encoder_bits
+    with SimArm(cfg, seed=7) as a, SimArm(cfg, seed=7) as b, SimArm(cfg, seed=8) as c:
+        ya, yb, yc = (arm.get_observation().joint_angles for arm in (a, b, c))
+    np.testing.assert_array_equal(ya, yb)
+    assert not np.array_equal(ya, yc)
+    np.testing.assert_allclose(ya / res, np.round(ya / res), atol=1e-9)
+
+
+def test_payload_changes_in_place_and_sags_the_arm():
+    with SimArm(ArmConfig.ideal(), payload=0.0) as arm:
+        light = arm.true_joint_angles()
+        arm.set_payload(2.5)
+        assert arm.model.body("payload").id >= 0
+        assert arm.model.body_mass[arm.model.body("payload").id] == 2.5
+        for _ in range(100):
+            arm.send_action(np.zeros(9))
+        heavy = arm.true_joint_angles()
+        # gravity (-z) bends the b hinges (about y) down: positive beta_b
+        assert np.all(heavy[1::2] - light[1::2] > np.deg2rad(0.1))
+        with pytest.raises(ValueError, match="payload"):
+            arm.set_payload(3.0)
+
+
+def test_cables_stay_tension_only():
+    with SimArm(ArmConfig.ideal()) as arm:
+        u = np.zeros(9)
+        u[3:6] = -arm.u_max[3:6]  # release joint 2's cables fast: they go slack, never negative
+        for _ in range(25):
+            arm.send_action(u)
+        tensions = arm.cable_tensions()
+        assert np.all(tensions >= 0.0)
+        assert np.any(tensions[3:6] == 0.0)
+
+
+def test_motor_joint_map_moves_one_joint():
+    cfg = ArmConfig.ideal()
+    M = motor_joint_map(cfg)
+    assert M.shape == (9, 6)
+    with SimArm(cfg) as arm:
+        beta0 = arm.true_joint_angles()
+        rate = np.zeros(6)
+        rate[2] = np.deg2rad(10.0)  # joint 2, hinge a
+        for _ in range(50):
+            arm.send_action(M @ rate)
+        delta = np.rad2deg(arm.true_joint_angles() - beta0)
+    assert delta[2] == pytest.approx(10.0, rel=0.1)
+    assert np.all(np.abs(np.delete(delta, 2)) < 1.0)
