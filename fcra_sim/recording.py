@@ -37,9 +37,11 @@ row. Series styles (names, colours) are logged once as static ``SeriesLines``.
 
 The 3D arm comes from either ``arm_model`` (a ``mujoco.MjModel``) plus ``data`` (its
 ``MjData``) on each step: the link chain is the world position of every body that carries a
-joint, followed by the end-effector site; the cables are the wrap paths of the model's
-spatial tendons. Or from explicit ``body_positions`` (and ``ee_position``) on each step, for
-an arm without a simulator (forward kinematics of the real arm).
+hinge (the joint centres), followed by the end-effector site ``ee``; the cables are the wrap
+paths of the model's site-routed spatial tendons. Positions are what ``data`` holds (from
+its last forward pass; the recorder recomputes nothing). Or from explicit ``body_positions``
+(and ``ee_position``) on each step, for an arm without a simulator (forward kinematics of the
+real arm).
 
 Reading back (tests, reports): :func:`read_scalars` and :func:`read_component` load a
 ``.rrd`` with ``rerun.chunk.RrdReader`` (Rerun 0.41 has no ``rerun.dataframe`` module).
@@ -102,7 +104,8 @@ class Recorder:
         flush_every: steps buffered before a block is sent (memory per step is small; a live
             viewer updates once per block).
         spawn: also start a Rerun viewer and stream to it (never by default).
-        ee_site: name of the end-effector site in ``arm_model`` (default: the last site).
+        ee_site: name of the end-effector site in ``arm_model`` (default "ee", else the last
+            site).
 
     Use as a context manager, or call :meth:`close` at the end: nothing reaches the file
     before the first block is sent.
@@ -511,18 +514,19 @@ class _ArmGeometry:
     def __init__(self, model: mujoco.MjModel, ee_site: str | None):
         import mujoco
 
-        jointed = sorted({int(b) for b in model.jnt_bodyid})
-        if not jointed:
-            raise ValueError("Recorder: arm_model has no jointed bodies")
-        self.chain = np.array([int(model.body_parentid[jointed[0]]), *jointed])
-        if ee_site is not None:
-            self.ee_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_site)
+        hinges = model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE
+        self.chain = np.array(sorted({int(b) for b in model.jnt_bodyid[hinges]}), dtype=int)
+        if len(self.chain) == 0:
+            raise ValueError("Recorder: arm_model has no hinged bodies")
+        name = ee_site or (
+            "ee" if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "ee") >= 0 else None
+        )
+        if name is not None:
+            self.ee_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
             if self.ee_site < 0:
-                raise ValueError(f"Recorder: arm_model has no site {ee_site!r}")
-        elif model.nsite > 0:
-            self.ee_site = model.nsite - 1
+                raise ValueError(f"Recorder: arm_model has no site {name!r}")
         else:
-            self.ee_site = -1
+            self.ee_site = model.nsite - 1
         spatial = [
             i
             for i in range(model.ntendon)
@@ -537,7 +541,7 @@ class _ArmGeometry:
         self._model = model
 
     def link_points(self, data: mujoco.MjData) -> np.ndarray:
-        """[B, 3] base, every jointed body's origin, the EE site; m, world frame."""
+        """[B, 3] every hinged body's origin (joint centres), then the EE site; m, world frame."""
         points = data.xpos[self.chain]
         if self.ee_site >= 0:
             points = np.vstack([points, data.site_xpos[self.ee_site]])
@@ -547,12 +551,9 @@ class _ArmGeometry:
         """[P, 3] the wrap points of every cable, concatenated (split by cable_lengths)."""
         if len(self.cables) == 0:
             return None
-        return np.vstack(
-            [
-                data.wrap_xpos[data.ten_wrapadr[i] : data.ten_wrapadr[i] + data.ten_wrapnum[i]]
-                for i in self.cables
-            ]
-        )
+        wrap = data.wrap_xpos.reshape(-1, 3)  # MuJoCo stores [nwrap, 6]: two points per row
+        adr, num = data.ten_wrapadr[self.cables], data.ten_wrapnum[self.cables]
+        return np.vstack([wrap[a : a + k] for a, k in zip(adr, num, strict=True)])
 
 
 # -- reading back ------------------------------------------------------------------------

@@ -133,3 +133,39 @@ def test_log_step_is_cheap(tmp_path):
 def test_needs_a_sink():
     with pytest.raises(ValueError, match="path"):
         Recorder(None, N_J, N_M)
+
+
+def test_arm_in_3d_from_the_twin(tmp_path):
+    """Links, cables and the end effector logged from the real MuJoCo twin read back exactly.
+
+    The recorder logs what MjData holds (positions of the last forward pass, no recompute).
+    """
+    from fcra_sim import SimArm
+
+    path = tmp_path / "twin.rrd"
+    ee, cable0, chain = [], [], []
+    with (
+        SimArm(seed=0) as arm,
+        Recorder(path, arm.n_joints, arm.n_motors, arm_model=arm.model) as rec,
+    ):
+        m, d = arm.model, arm.data
+        u = np.zeros(arm.n_motors)
+        u[0] = 60.0
+        for _ in range(5):
+            obs = arm.get_observation()
+            sent = arm.send_action(u)
+            rec.log_step(obs.time, obs.joint_angles, np.zeros(arm.n_joints), sent, data=d)
+            chain.append(d.xpos[[m.body(f"seg{k}").id for k in range(3)]].copy())
+            ee.append(d.site_xpos[m.site("ee").id].copy())
+            sites = ("slider_site0", "base_hole0", "hole_p0_0")
+            cable0.append([d.site_xpos[m.site(s).id].copy() for s in sites])
+    _, links = read_component(path, "/world/arm/links", "LineStrips3D:strips")
+    links = np.array([row[0] for row in links])  # [T, 3 joint centres + ee, 3]
+    assert links.shape == (5, 4, 3)
+    np.testing.assert_allclose(links[:, :3], chain, atol=1e-6)
+    np.testing.assert_allclose(links[:, 3], ee, atol=1e-6)
+    _, cables = read_component(path, "/world/arm/cables", "LineStrips3D:strips")
+    assert [len(c) for c in cables[0]] == [3, 3, 3, 5, 5, 5, 7, 7, 7]  # holes crossed per joint
+    np.testing.assert_allclose(np.array([row[0] for row in cables]), cable0, atol=1e-6)
+    # motor 0 turned forward: its slider moved away from the arm (-x), pulling its cable
+    assert cables[-1][0][0][0] < cables[0][0][0][0] - 1e-4
