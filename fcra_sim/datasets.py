@@ -206,6 +206,7 @@ def save(ds: Dataset, path: str | os.PathLike[str]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes 0o600; a dataset is not a secret
         with os.fdopen(fd, "wb") as f:
             np.savez(
                 f,

@@ -1,0 +1,423 @@
+"""Collect excitation datasets: one on any :class:`~fcra_sim.arm.Arm`, or the paper's set of
+payloads on the twin in parallel.
+
+:func:`collect_dataset` drives one arm with an excitation plus a range guard and returns a
+:class:`~fcra_sim.datasets.Dataset` (the CAN arm reuses it). :func:`collect_payloads` runs one
+twin per payload in worker processes and writes ``load_<kg>kg.npz`` files and a
+``collect.json`` summary; it is resumable: finished files whose settings match are skipped,
+files with other settings are an error (or replaced with ``overwrite=True``).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import queue
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fcra_sim.arm import Arm, ArmError
+from fcra_sim.config import ArmConfig
+from fcra_sim.datasets import Dataset, DatasetError, load, save
+from fcra_sim.excitation import Excitation, RangeGuard, excitation_from_dict
+
+PAPER_PAYLOADS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
+"""The paper's M = 6 loads, kg (Sec. V-A)."""
+PAPER_SAMPLES = 120_000
+"""The paper's N, samples per load at dt = 0.02 s."""
+SUMMARY_NAME = "collect.json"
+_PROGRESS_EVERY = 2000
+_SETTINGS = ("source", "seed", "payload_seed", "n_samples", "excitation", "guard", "arm_config")
+"""Metadata keys that must match for a finished file to count as done on a rerun."""
+
+
+def collect_dataset(
+    arm: Arm,
+    excitation: Excitation,
+    n_samples: int,
+    *,
+    payload: float,
+    rng: np.random.Generator,
+    guard: RangeGuard | None = None,
+    meta: dict[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Dataset:
+    """Excite a connected arm for ``n_samples`` control periods and record the trajectory.
+
+    Each period: observe (sample t: y, motor angles, time), add the guard's correction to the
+    excitation, send it, record what ``send_action`` returned (after clipping) as ``u[t]``.
+    So ``u[t]`` acts after ``y[t]`` is measured, as :mod:`fcra_sim.datasets` documents.
+
+    Args:
+        arm: a connected Arm, on its home pose.
+        excitation: the open-loop signal.
+        n_samples: N, control periods.
+        payload: the payload on the arm, kg (recorded; the arm is not changed).
+        rng: draws the excitation.
+        guard: keeps the joints in range; a fresh ``RangeGuard`` from ``arm``'s joint range
+            (``meta["arm_config"]`` or the default config) when None.
+        meta: extra metadata (``seed``, ``arm_config``, ``source``...), stored as given;
+            ``excitation``, ``guard``, ``n_samples``, ``created`` and ``version`` are added.
+        progress: called with the number of new samples every few thousand samples.
+
+    Returns:
+        The dataset, N samples.
+    """
+    from fcra_sim import __version__
+
+    meta = dict(meta or {})
+    if guard is None:
+        cfg = ArmConfig.from_dict(meta["arm_config"]) if "arm_config" in meta else ArmConfig()
+        guard = RangeGuard(cfg.joint_range)
+    m, c = arm.n_motors, arm.n_joints
+    u_exc = excitation.generate(n_samples, m, arm.dt, rng)
+    u = np.empty((n_samples, m))
+    y = np.empty((n_samples, c))
+    theta = np.empty((n_samples, m))
+    t_obs = np.empty(n_samples)
+    obs = arm.get_observation()
+    reported = 0
+    for t in range(n_samples):
+        y[t] = obs.joint_angles
+        theta[t] = obs.motor_angles
+        t_obs[t] = obs.time
+        u[t] = arm.send_action(guard.apply(u_exc[t], y[t], theta[t]))
+        obs = arm.get_observation()
+        if progress is not None and t + 1 - reported >= _PROGRESS_EVERY:
+            progress(t + 1 - reported)
+            reported = t + 1
+    arm.stop()
+    backwards = np.flatnonzero(np.diff(t_obs) <= 0)
+    if backwards.size:
+        raise ArmError(
+            f"collect_dataset: the arm's clock went back at sample {backwards[0] + 1} "
+            f"(t = {t_obs[backwards[0]]:.3f} s -> {t_obs[backwards[0] + 1]:.3f} s); "
+            "a simulation that went unstable resets itself"
+        )
+    if progress is not None and n_samples > reported:
+        progress(n_samples - reported)
+    meta.update(
+        n_samples=n_samples,
+        excitation=excitation.to_dict(),
+        guard=guard.to_dict(),
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+        version=__version__,
+    )
+    return Dataset(u, y, theta, t_obs, payload, arm.dt, meta)
+
+
+class CollectError(RuntimeError):
+    """A collection could not start (conflicting files) or some payloads failed."""
+
+
+@dataclass(frozen=True)
+class _Task:
+    """One payload's work, picklable for a spawned worker."""
+
+    path: str
+    payload: float
+    n_samples: int
+    cfg: dict[str, Any]
+    excitation: dict[str, Any]
+    settings: dict[str, Any]
+
+
+def file_name(payload: float) -> str:
+    """The file of one payload, e.g. ``load_1.50kg.npz``."""
+    return f"load_{payload:.2f}kg.npz"
+
+
+def payload_seed(seed: int, payload: float) -> int:
+    """The seed of one payload's run, derived from the base seed and the payload (in grams),
+    so a payload's data do not depend on which other payloads are collected."""
+    ss = np.random.SeedSequence(seed, spawn_key=(round(payload * 1000),))
+    return int(ss.generate_state(1)[0])
+
+
+def _expected_settings(
+    seed: int, payload: float, n_samples: int, excitation: Excitation, cfg: ArmConfig
+) -> dict[str, Any]:
+    """The metadata a file made with these settings holds (for the resume check)."""
+    guard = RangeGuard(cfg.joint_range).to_dict()
+    return {
+        "source": "sim",
+        "seed": seed,
+        "payload_seed": payload_seed(seed, payload),
+        "n_samples": n_samples,
+        "excitation": excitation.to_dict(),
+        "guard": _without_map(guard),
+        "arm_config": cfg.replace(payload=payload).to_dict(),
+    }
+
+
+def _without_map(guard: dict[str, Any]) -> dict[str, Any]:
+    """Guard settings without the map J it identifies from the data."""
+    return {k: v for k, v in guard.items() if k != "J"}
+
+
+def _differences(path: Path, expected: dict[str, Any], payload: float) -> list[str]:
+    """What differs between an existing file and the settings (empty when it is done).
+
+    Raises:
+        DatasetError: the file cannot be read.
+    """
+    ds = load(path)
+    found = {k: ds.meta.get(k) for k in _SETTINGS}
+    if isinstance(found["guard"], dict):
+        found["guard"] = _without_map(found["guard"])
+    diffs = [
+        f"{key}: file has {json.dumps(found[key])}, wanted {json.dumps(expected[key])}"
+        for key in _SETTINGS
+        if json.loads(json.dumps(found[key])) != json.loads(json.dumps(expected[key]))
+    ]
+    if ds.payload != payload:
+        diffs.append(f"payload: file has {ds.payload} kg, wanted {payload} kg")
+    if ds.n_samples != expected["n_samples"] and not diffs:
+        diffs.append(f"file holds {ds.n_samples} samples, wanted {expected['n_samples']}")
+    return diffs
+
+
+def _file_summary(ds: Dataset, path: Path, status: str, seconds: float) -> dict[str, Any]:
+    cfg = ds.arm_config or ArmConfig()
+    return {
+        "file": path.name,
+        "payload": ds.payload,
+        "payload_seed": ds.meta.get("payload_seed"),
+        "status": status,
+        "n_samples": ds.n_samples,
+        "seconds": round(seconds, 3),
+        "max_joint_range_fraction": float(np.max(np.abs(ds.y)) / cfg.joint_range),
+        "joint_std_deg": np.rad2deg(ds.y.std(axis=0)).round(3).tolist(),
+    }
+
+
+def _run_task(task: _Task, progress: Callable[[int], None] | None) -> dict[str, Any]:
+    """Collect one payload on a fresh twin and save it atomically; returns its summary."""
+    from fcra_sim.sim_arm import SimArm
+
+    start = time.perf_counter()
+    cfg = ArmConfig.from_dict(task.cfg)
+    seed = task.settings["payload_seed"]
+    with SimArm(cfg, payload=task.payload, seed=seed) as arm:
+        ds = collect_dataset(
+            arm,
+            excitation_from_dict(task.excitation),
+            task.n_samples,
+            payload=task.payload,
+            rng=np.random.default_rng([seed, 1]),
+            meta={k: v for k, v in task.settings.items() if k not in ("guard", "n_samples")},
+            progress=progress,
+        )
+    path = save(ds, task.path)
+    return _file_summary(ds, path, "collected", time.perf_counter() - start)
+
+
+_worker_queue: Any = None
+
+
+def _init_worker(progress_queue: Any) -> None:
+    global _worker_queue
+    _worker_queue = progress_queue
+
+
+def _worker(task: _Task) -> dict[str, Any]:
+    return _run_task(task, _worker_queue.put)
+
+
+def _plan(
+    payloads: Sequence[float],
+    n_samples: int,
+    out: Path,
+    seed: int,
+    excitation: Excitation,
+    cfg: ArmConfig,
+    overwrite: bool,
+) -> tuple[list[_Task], list[dict[str, Any]]]:
+    """Split the payloads into work to do and finished files; refuse conflicting files."""
+    names = [file_name(p) for p in payloads]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise CollectError(f"payloads give the same file name twice: {dupes}")
+    for p in payloads:
+        if not 0.0 <= p <= cfg.payload_max:
+            raise CollectError(f"payload {p} kg is outside [0, {cfg.payload_max}] kg")
+    if n_samples < 1:
+        raise CollectError(f"--samples must be >= 1, got {n_samples}")
+    todo, done, conflicts = [], [], []
+    for p, name in zip(payloads, names, strict=True):
+        path = out / name
+        expected = _expected_settings(seed, p, n_samples, excitation, cfg)
+        if path.exists() and not overwrite:
+            try:
+                diffs = _differences(path, expected, p)
+            except DatasetError as exc:
+                conflicts.append(f"{path}: unreadable ({exc})")
+                continue
+            if diffs:
+                conflicts.append(f"{path} was made with other settings: " + "; ".join(diffs))
+                continue
+            done.append(_file_summary(load(path), path, "skipped", 0.0))
+            continue
+        todo.append(
+            _Task(
+                str(path),
+                p,
+                n_samples,
+                cfg.replace(payload=p).to_dict(),
+                excitation.to_dict(),
+                expected,
+            )
+        )
+    if conflicts:
+        raise CollectError(
+            "\n".join(conflicts) + "\nUse other --out, the same settings, or --overwrite."
+        )
+    return todo, done
+
+
+def _remove_stale_temporaries(out: Path) -> list[str]:
+    """Delete the temporary files a killed run may have left (``.load_*.npz.*.tmp``)."""
+    stale = sorted(out.glob(".load_*.npz.*.tmp"))
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return [p.name for p in stale]
+
+
+def collect_payloads(
+    payloads: Sequence[float] = PAPER_PAYLOADS,
+    n_samples: int = PAPER_SAMPLES,
+    out: str | os.PathLike[str] = "data/loads",
+    *,
+    seed: int = 0,
+    jobs: int | None = None,
+    excitation: Excitation | None = None,
+    cfg: ArmConfig | None = None,
+    overwrite: bool = False,
+    show_progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Collect one twin dataset per payload into ``out`` (resumable), one process per job.
+
+    Files are ``out/load_<kg>kg.npz`` (:func:`file_name`), each written atomically; a file
+    already there with the same settings is skipped, one with other settings (or unreadable)
+    stops the run before any work with a list of the differences, unless ``overwrite``.
+    A failed payload does not stop the others; its error is raised at the end as
+    :class:`CollectError`, after the summary is written.
+
+    Args:
+        payloads: kg, one dataset each.
+        n_samples: samples per dataset.
+        out: folder (created).
+        seed: base seed; payload p uses :func:`payload_seed` (seed, p).
+        jobs: worker processes (default: CPU count); 1 runs in this process.
+        excitation: the signal (default :class:`~fcra_sim.excitation.PRBS`).
+        cfg: the arm (default ``ArmConfig()``); its payload field is replaced per file.
+        overwrite: replace files made with other settings.
+        show_progress: a tqdm bar over all samples of all payloads.
+        log: where one-line messages go.
+
+    Returns:
+        The summary also written to ``out/collect.json``.
+    """
+    from tqdm import tqdm
+
+    from fcra_sim.excitation import PRBS
+
+    out = Path(out)
+    excitation = excitation or PRBS()
+    cfg = cfg or ArmConfig()
+    payloads = [float(p) for p in payloads]
+    todo, done = _plan(payloads, n_samples, out, seed, excitation, cfg, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    stale = _remove_stale_temporaries(out)
+    if stale:
+        log(f"removed {len(stale)} unfinished temporary file(s) of an earlier run: {stale}")
+    for entry in done:
+        log(f"skip {out / entry['file']}: already collected with these settings")
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
+    start = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    errors: list[str] = []
+    with tqdm(
+        total=len(todo) * n_samples,
+        unit="sample",
+        unit_scale=True,
+        disable=not show_progress,
+        desc=f"collect {len(todo)} payload(s), {jobs} job(s)",
+    ) as bar:
+        if jobs == 1:
+            for task in todo:
+                try:
+                    results.append(_run_task(task, bar.update))
+                except Exception as exc:
+                    errors.append(f"{task.path}: {type(exc).__name__}: {exc}")
+        else:
+            results, errors = _run_pool(todo, jobs, bar)
+    for entry in results:
+        log(f"wrote {out / entry['file']} ({entry['n_samples']} samples, {entry['seconds']:.1f} s)")
+    summary = {
+        "settings": {
+            "payloads": payloads,
+            "n_samples": n_samples,
+            "seed": seed,
+            "jobs": jobs,
+            "excitation": excitation.to_dict(),
+            "arm_config": cfg.to_dict(),
+        },
+        "files": sorted(done + results, key=lambda e: e["payload"]),
+        "failed": errors,
+        "wall_seconds": round(time.perf_counter() - start, 3),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    _write_json(out / SUMMARY_NAME, summary)
+    if errors:
+        raise CollectError(
+            f"{len(errors)} of {len(payloads)} payload(s) failed (finished files are kept; "
+            "rerun the same command to finish):\n" + "\n".join(errors)
+        )
+    return summary
+
+
+def _run_pool(todo: list[_Task], jobs: int, bar: Any) -> tuple[list[dict[str, Any]], list[str]]:
+    """Run the tasks in spawned worker processes, feeding the progress bar from a queue."""
+    ctx = mp.get_context("spawn")
+    progress_queue = ctx.Queue()
+    results, errors = [], []
+    with ProcessPoolExecutor(
+        max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(progress_queue,)
+    ) as pool:
+        futures: dict[Future[dict[str, Any]], _Task] = {pool.submit(_worker, t): t for t in todo}
+        pending = set(futures)
+        while pending:
+            try:
+                bar.update(progress_queue.get(timeout=0.2))
+            except queue.Empty:
+                pass
+            for f in [f for f in pending if f.done()]:
+                pending.discard(f)
+                try:
+                    results.append(f.result())
+                except Exception as exc:
+                    errors.append(f"{futures[f].path}: {type(exc).__name__}: {exc}")
+        while not progress_queue.empty():
+            bar.update(progress_queue.get())
+    return results, errors
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    """Write JSON atomically (temporary file, fsync, rename)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
