@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES: tuple[str, ...] = ("fcra_sim.commands.demo",)
+COMMAND_MODULES: tuple[str, ...] = ("fcra_sim.commands.demo", "fcra_sim.commands.train", "fcra_sim.commands.collect")
 
 
 def build_parser() -> argparse.ArgumentParser:
