@@ -2,7 +2,8 @@
 
 The defaults describe a 3-segment arm of the paper's size (reach about 0.42 m straight along
 +x, the paper's workspace points E_s = (340, 150, -40) mm and E_e = (360, 20, -90) mm inside
-it) with 1 mm UHMWPE cables, 2 mm-lead leadscrews and small BLDC motors. All values SI.
+it) with 1 mm polymer-sheathed cables (EA 25 kN: a flexible arm that sags about 2 deg at joint 1
+under 2.5 kg), 2 mm-lead leadscrews and small BLDC motors. All values SI.
 """
 
 from __future__ import annotations
@@ -33,12 +34,13 @@ class ArmConfig:
     Cables (one tension-only spring per cable, MuJoCo spatial tendon with a spring dead band):
         cable_ea: axial stiffness EA, N; a cable of length L has stiffness EA / L.
         cable_damping: cable damping, N s/m.
-        cable_friction: dry friction of a cable in its guide holes, N (per cable).
+        cable_friction: dry friction of a cable sliding through the guide holes at one joint,
+            N; lumped on the hinges it crosses (see fcra_sim.model).
         cable_pretension: tension of every cable on the home pose with no payload, N.
 
     Joints:
         joint_damping: viscous damping of each hinge, N m s/rad.
-        joint_friction: dry friction of each hinge, N m.
+        joint_friction: dry friction of each hinge pin, N m (cable friction comes on top).
 
     Drives (motor -> leadscrew -> slider -> cable):
         leadscrew_lead: slider travel per motor revolution, m.
@@ -75,13 +77,13 @@ class ArmConfig:
     joint_range: float = float(np.deg2rad(50.0))
     base_length: float = 0.30
 
-    cable_ea: float = 6.0e4
+    cable_ea: float = 2.5e4
     cable_damping: float = 40.0
-    cable_friction: float = 4.0
+    cable_friction: float = 2.0
     cable_pretension: float = 120.0
 
     joint_damping: float = 0.05
-    joint_friction: float = 0.03
+    joint_friction: float = 0.05
 
     leadscrew_lead: float = 0.002
     motor_max_velocity: float = 200.0

@@ -16,8 +16,14 @@ Structure (base frame: x along the straight arm, z up):
   length (a spring dead band from 0 to the rest length), set so that each cable carries
   ``cable_pretension`` on the straight pose. Coupling between joints comes from this routing:
   bending joint j changes the length of every cable crossing it.
-  Guide-hole friction is dry friction on the cable's length (``frictionloss``), one
-  ``cable_friction`` per guide hole the cable slides through.
+  Guide-hole friction: a cable crossing joint j slides through the guide holes on either side
+  of it as the joint bends, so its dry friction ``cable_friction`` at lever arm
+  ``disc_radius`` opposes that joint's rotation. It is lumped on the hinges: hinge dry
+  friction is ``joint_friction + cable_friction * disc_radius * (cables crossing the joint)``.
+  Proximal joints, crossed by more cables, have more friction; this is the hysteresis between
+  motor and joint angles. The friction constraint is made stiff (time constant two timesteps,
+  impedance 0.99-0.999) so a loaded joint sticks instead of creeping as MuJoCo's default soft
+  dry friction would.
 * Motor i is two actuators on slider i sharing the command (motor velocity, rad/s), with gear
   ``2 pi / lead`` so actuator length is the motor angle: ``m{i}`` an integrated-velocity
   position loop (stiffness ``motor_kp``) and ``v{i}`` a velocity loop (gain ``motor_kv``,
@@ -70,9 +76,11 @@ def cable_rest_lengths(cfg: ArmConfig) -> np.ndarray:
     return cable_home_lengths(cfg) - cfg.cable_pretension / cable_stiffness(cfg)
 
 
-def guide_holes_passed(cfg: ArmConfig) -> np.ndarray:
-    """[3n] number of guide holes each cable slides through (base disc plus two per link)."""
-    return 1 + 2 * (np.arange(3 * cfg.n_segments) // 3)
+def hinge_friction(cfg: ArmConfig) -> np.ndarray:
+    """[n] dry friction of each joint's hinges, N m: pin friction plus the guide-hole friction
+    of the 3 (n - k) cables crossing joint k."""
+    crossing = 3 * (cfg.n_segments - np.arange(cfg.n_segments))
+    return cfg.joint_friction + cfg.cable_friction * cfg.disc_radius * crossing
 
 
 def motor_kv(cfg: ArmConfig) -> float:
@@ -97,6 +105,7 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
     gear = cfg.screw_gear
     armature = cfg.motor_inertia * gear**2
     link_inertia = _link_inertia(cfg)
+    friction = hinge_friction(cfg)
     rng = np.rad2deg(cfg.joint_range)
     lines = [
         f'<mujoco model="fcra{n}">',
@@ -107,8 +116,8 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         "  </option>",
         '  <visual><global offwidth="1280" offheight="960"/></visual>',
         "  <default>",
-        f'    <joint damping="{_f(cfg.joint_damping)}" frictionloss="{_f(cfg.joint_friction)}" '
-        f'range="{_f(-rng)} {_f(rng)}"/>',
+        f'    <joint damping="{_f(cfg.joint_damping)}" range="{_f(-rng)} {_f(rng)}" '
+        f'solreffriction="{_f(2 * cfg.timestep)} 1" solimpfriction="0.99 0.999 0.001"/>',
         '    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>',
         '    <site size="0.002" rgba="0.9 0.3 0.1 1"/>',
         "  </default>",
@@ -138,8 +147,10 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         pos = "0 0 0" if k == 0 else f"{_f(L)} 0 0"
         lines += [
             f'{indent}<body name="seg{k}" pos="{pos}">',
-            f'{indent}  <joint name="j{k}a" type="hinge" axis="0 0 1"/>',
-            f'{indent}  <joint name="j{k}b" type="hinge" axis="0 1 0"/>',
+            f'{indent}  <joint name="j{k}a" type="hinge" axis="0 0 1" '
+            f'frictionloss="{_f(friction[k])}"/>',
+            f'{indent}  <joint name="j{k}b" type="hinge" axis="0 1 0" '
+            f'frictionloss="{_f(friction[k])}"/>',
             f'{indent}  <inertial pos="{_f(L / 2)} 0 0" mass="{_f(cfg.link_mass)}" '
             f'diaginertia="{_vec(link_inertia)}"/>',
             f'{indent}  <geom name="link{k}" type="capsule" fromto="{_f(d)} 0 0 '
@@ -181,14 +192,13 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
 def _tendon_xml(cfg: ArmConfig) -> list[str]:
     stiffness = cable_stiffness(cfg)
     rest = cable_rest_lengths(cfg)
-    friction = cfg.cable_friction * guide_holes_passed(cfg)
     lines = ["  <tendon>"]
     for i in range(3 * cfg.n_segments):
         k = i // 3
         lines.append(
             f'    <spatial name="cable{i}" stiffness="{_f(stiffness[i])}" '
             f'springlength="0 {rest[i]:.9f}" damping="{_f(cfg.cable_damping)}" '
-            f'frictionloss="{_f(friction[i])}" width="{_f(cfg.cable_radius)}" '
+            f'width="{_f(cfg.cable_radius)}" '
             'rgba="0.85 0.85 0.2 1">'
         )
         sites = [f"slider_site{i}", f"base_hole{i}"]

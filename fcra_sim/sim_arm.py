@@ -118,27 +118,31 @@ class SimArm(Arm):
         set_payload(self.model, mass)
         self._payload = float(mass)
 
-    def reset(self, payload: float | None = None, seed: int | None = None) -> Observation:
+    def reset(
+        self, payload: float | None = None, seed: int | None = None, settle: bool = True
+    ) -> Observation:
         """Straight home pose with the sliders at zero, settled under gravity; time restarts at 0.
 
         Args:
             payload: new payload, kg (the current one when None).
             seed: reseeds the sensor noise when given.
+            settle: start from the state reached after ``SETTLE_TIME`` s at zero command
+                (cached per payload); False starts exactly straight and at rest, unsettled.
         """
         if payload is not None:
             self.set_payload(payload)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         m, d = self.model, self.data
-        state = self._settled.get(self._payload)
-        if state is None:
-            mujoco.mj_resetData(m, d)
-            mujoco.mj_step(m, d, nstep=round(SETTLE_TIME / m.opt.timestep))
-            state = np.empty(mujoco.mj_stateSize(m, self._state_spec))
-            mujoco.mj_getState(m, d, state, self._state_spec)
-            self._settled[self._payload] = state
         mujoco.mj_resetData(m, d)
-        mujoco.mj_setState(m, d, state, self._state_spec)
+        if settle:
+            state = self._settled.get(self._payload)
+            if state is None:
+                mujoco.mj_step(m, d, nstep=round(SETTLE_TIME / m.opt.timestep))
+                state = np.empty(mujoco.mj_stateSize(m, self._state_spec))
+                mujoco.mj_getState(m, d, state, self._state_spec)
+                self._settled[self._payload] = state
+            mujoco.mj_setState(m, d, state, self._state_spec)
         d.time = 0.0
         self._ctrl[:] = 0.0
         self._slider_zero = d.qpos[self._slider_adr].copy()

@@ -5,7 +5,7 @@
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>
   <default>
-    <joint damping="0.05" frictionloss="0.03" range="-50 50"/>
+    <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001"/>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
     <site size="0.002" rgba="0.9 0.3 0.1 1"/>
   </default>
@@ -51,8 +51,8 @@
       <site name="slider_site5"/>
     </body>
     <body name="seg0" pos="0 0 0">
-      <joint name="j0a" type="hinge" axis="0 0 1"/>
-      <joint name="j0b" type="hinge" axis="0 1 0"/>
+      <joint name="j0a" type="hinge" axis="0 0 1" frictionloss="0.434"/>
+      <joint name="j0b" type="hinge" axis="0 1 0" frictionloss="0.434"/>
       <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
       <geom name="link0" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
       <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -67,8 +67,8 @@
       <site name="hole_d0_4" pos="0.113 -0.032 3.91887e-18"/>
       <site name="hole_d0_5" pos="0.113 0.016 -0.0277128"/>
       <body name="seg1" pos="0.125 0 0">
-        <joint name="j1a" type="hinge" axis="0 0 1"/>
-        <joint name="j1b" type="hinge" axis="0 1 0"/>
+        <joint name="j1a" type="hinge" axis="0 0 1" frictionloss="0.242"/>
+        <joint name="j1b" type="hinge" axis="0 1 0" frictionloss="0.242"/>
         <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
         <geom name="link1" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
         <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -84,36 +84,36 @@
     </body>
   </worldbody>
   <tendon>
-    <spatial name="cable0" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable0" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site0"/>
       <site site="base_hole0"/>
       <site site="hole_p0_0"/>
     </spatial>
-    <spatial name="cable1" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable1" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site1"/>
       <site site="base_hole1"/>
       <site site="hole_p0_1"/>
     </spatial>
-    <spatial name="cable2" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable2" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site2"/>
       <site site="base_hole2"/>
       <site site="hole_p0_2"/>
     </spatial>
-    <spatial name="cable3" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable3" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site3"/>
       <site site="base_hole3"/>
       <site site="hole_p0_3"/>
       <site site="hole_d0_3"/>
       <site site="hole_p1_3"/>
     </spatial>
-    <spatial name="cable4" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable4" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site4"/>
       <site site="base_hole4"/>
       <site site="hole_p0_4"/>
       <site site="hole_d0_4"/>
       <site site="hole_p1_4"/>
     </spatial>
-    <spatial name="cable5" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable5" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site5"/>
       <site site="base_hole5"/>
       <site site="hole_p0_5"/>

@@ -5,7 +5,7 @@
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>
   <default>
-    <joint damping="0.05" frictionloss="0.03" range="-50 50"/>
+    <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001"/>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
     <site size="0.002" rgba="0.9 0.3 0.1 1"/>
   </default>
@@ -69,8 +69,8 @@
       <site name="slider_site8"/>
     </body>
     <body name="seg0" pos="0 0 0">
-      <joint name="j0a" type="hinge" axis="0 0 1"/>
-      <joint name="j0b" type="hinge" axis="0 1 0"/>
+      <joint name="j0a" type="hinge" axis="0 0 1" frictionloss="0.626"/>
+      <joint name="j0b" type="hinge" axis="0 1 0" frictionloss="0.626"/>
       <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
       <geom name="link0" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
       <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -91,8 +91,8 @@
       <site name="hole_d0_7" pos="0.113 -0.0300702 -0.0109446"/>
       <site name="hole_d0_8" pos="0.113 0.0245134 -0.0205692"/>
       <body name="seg1" pos="0.125 0 0">
-        <joint name="j1a" type="hinge" axis="0 0 1"/>
-        <joint name="j1b" type="hinge" axis="0 1 0"/>
+        <joint name="j1a" type="hinge" axis="0 0 1" frictionloss="0.434"/>
+        <joint name="j1b" type="hinge" axis="0 1 0" frictionloss="0.434"/>
         <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
         <geom name="link1" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
         <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -107,8 +107,8 @@
         <site name="hole_d1_7" pos="0.113 -0.0300702 -0.0109446"/>
         <site name="hole_d1_8" pos="0.113 0.0245134 -0.0205692"/>
         <body name="seg2" pos="0.125 0 0">
-          <joint name="j2a" type="hinge" axis="0 0 1"/>
-          <joint name="j2b" type="hinge" axis="0 1 0"/>
+          <joint name="j2a" type="hinge" axis="0 0 1" frictionloss="0.242"/>
+          <joint name="j2b" type="hinge" axis="0 1 0" frictionloss="0.242"/>
           <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
           <geom name="link2" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
           <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -125,43 +125,43 @@
     </body>
   </worldbody>
   <tendon>
-    <spatial name="cable0" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable0" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site0"/>
       <site site="base_hole0"/>
       <site site="hole_p0_0"/>
     </spatial>
-    <spatial name="cable1" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable1" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site1"/>
       <site site="base_hole1"/>
       <site site="hole_p0_1"/>
     </spatial>
-    <spatial name="cable2" stiffness="185185" springlength="0 0.323352000" damping="40" frictionloss="4" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable2" stiffness="77160.5" springlength="0 0.322444800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site2"/>
       <site site="base_hole2"/>
       <site site="hole_p0_2"/>
     </spatial>
-    <spatial name="cable3" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable3" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site3"/>
       <site site="base_hole3"/>
       <site site="hole_p0_3"/>
       <site site="hole_d0_3"/>
       <site site="hole_p1_3"/>
     </spatial>
-    <spatial name="cable4" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable4" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site4"/>
       <site site="base_hole4"/>
       <site site="hole_p0_4"/>
       <site site="hole_d0_4"/>
       <site site="hole_p1_4"/>
     </spatial>
-    <spatial name="cable5" stiffness="133630" springlength="0 0.448102000" damping="40" frictionloss="12" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable5" stiffness="55679.3" springlength="0 0.446844800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site5"/>
       <site site="base_hole5"/>
       <site site="hole_p0_5"/>
       <site site="hole_d0_5"/>
       <site site="hole_p1_5"/>
     </spatial>
-    <spatial name="cable6" stiffness="104530" springlength="0 0.572852000" damping="40" frictionloss="20" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable6" stiffness="43554" springlength="0 0.571244800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site6"/>
       <site site="base_hole6"/>
       <site site="hole_p0_6"/>
@@ -170,7 +170,7 @@
       <site site="hole_d1_6"/>
       <site site="hole_p2_6"/>
     </spatial>
-    <spatial name="cable7" stiffness="104530" springlength="0 0.572852000" damping="40" frictionloss="20" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable7" stiffness="43554" springlength="0 0.571244800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site7"/>
       <site site="base_hole7"/>
       <site site="hole_p0_7"/>
@@ -179,7 +179,7 @@
       <site site="hole_d1_7"/>
       <site site="hole_p2_7"/>
     </spatial>
-    <spatial name="cable8" stiffness="104530" springlength="0 0.572852000" damping="40" frictionloss="20" width="0.0005" rgba="0.85 0.85 0.2 1">
+    <spatial name="cable8" stiffness="43554" springlength="0 0.571244800" damping="40" width="0.0005" rgba="0.85 0.85 0.2 1">
       <site site="slider_site8"/>
       <site site="base_hole8"/>
       <site site="hole_p0_8"/>

@@ -1,0 +1,45 @@
+"""`fcra twin-report`: the twin's plausibility numbers (JSON) and plots (PNG)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fcra_sim.config import ArmConfig
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "twin-report",
+        help="measure reach, holding, payload effect, hysteresis and coupling of the twin",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/twin-report"), help="output folder")
+    p.add_argument("--segments", type=int, default=3, help="number of segments (default 3)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fcra_sim.twin_report import run_report
+
+    numbers = run_report(args.out, ArmConfig(n_segments=args.segments))
+    hold = numbers["holding"]
+    print(
+        f"reach: E_s residual {numbers['reach']['E_s']['residual_mm']:.4f} mm, "
+        f"E_e residual {numbers['reach']['E_e']['residual_mm']:.4f} mm"
+    )
+    print("holding (payload kg: settle s, drift deg/s, min tension N):")
+    for payload, n in hold.items():
+        print(
+            f"  {payload:>4}: {n['settle_time_s']:.2f} s, {n['drift_deg_s']:.4f} deg/s, "
+            f"{n['min_tension_n']:.0f} N"
+        )
+    print(f"payload 0 vs 2.5 kg: {numbers['payload_effect']['rms_difference_deg']:.2f} deg RMS")
+    print(
+        f"hysteresis loop width: {numbers['hysteresis']['loop_width_deg']:.2f} deg "
+        f"(ideal: {numbers['hysteresis_ideal']['loop_width_deg']:.4f} deg)"
+    )
+    print(
+        f"coupling, max change per joint [deg]: {numbers['coupling']['per_joint_max_change_deg']}"
+    )
+    print(f"wrote {args.out / 'twin_report.json'} and {args.out / 'twin_report.png'}")
+    return 0
