@@ -1,0 +1,567 @@
+"""Data-driven MPC (DDMPC) from input-output Hankel matrices on OSQP (paper Sec. IV-B, IV-C).
+
+Predictor (eq. 10-12). With ``L = n_ini + l`` and the stacked block Hankel matrices
+``[U_p; U_f] = H_L(u^d)``, ``[Y_p; Y_f] = H_L(y^d)`` (eq. 3), the minimum-norm ``K`` of
+eq. (10) gives the linear predictor::
+
+    y = G [u_ini; y_ini; u],        G = Y_f [U_p; Y_p; U_f]^+          [l*c, (m+c) n_ini + m l]
+
+``G`` is computed from the small triangular factor ``R`` of the Hankel Gram matrix
+(:func:`controllers.hankel.hankel_r_factor`): with ``H^T = Q R``, ``G = R_Yf^T (R_Z^T)^+``
+where ``R_Z``, ``R_Yf`` are ``R``'s columns of ``[U_p; Y_p; U_f]`` and ``Y_f``. So neither the
+pseudo-inverse of the ``[*, N]`` matrix nor ``K`` is ever formed, and the cost is one QR of
+``[N, L(m+c)]`` (blockwise) plus an SVD of a ``[L(m+c), (m+c) n_ini + m l]`` matrix.
+
+Noisy data (``regularization``):
+
+* ``None``: exact pseudo-inverse, singular values below ``s_max * max(rows, columns) * eps``
+  (numpy's rank tolerance) are dropped;
+* ``("rank", k)``: truncated SVD, keep the ``k`` largest singular values of ``[U_p; Y_p; U_f]``
+  (``mL + h`` is the rank of noise-free data from a system with ``h`` states);
+* ``("ridge", lam)``: Tikhonov, ``[.]^+`` becomes ``Z^T (Z Z^T + lam * s_max^2 I)^{-1}``,
+  ``lam`` dimensionless (relative to the largest squared singular value ``s_max^2``).
+
+Controller (eq. 14). Decision variables are the inputs ``u_1..u_l`` and output slacks only;
+``y = G [u_ini; y_ini; u]`` is substituted, so the QP size is independent of N::
+
+    min  ||y_l - y_ter||_S^2 + sum_k ||u_k - u_tar_k||_R^2 + ||y_k - y_tar_k||_Q^2
+                             + ||u_k - u_{k-1}||_F^2 + ||y_k - y_{k-1}||_P^2
+         + slack_weight ||e||^2 + slack_l1_weight sum(e)
+    s.t. u_min <= u_k <= u_max                                   (hard)
+         y_min - e_y <= y_k <= y_max + e_y,   e_y >= 0            (soft)
+         dy_min - e_dy <= y_k - y_{k-1} <= dy_max + e_dy, e_dy >= 0  (soft)
+
+The rate terms run over ``k = 1..l`` and connect to the past: ``u_0 = u_ini[-1]`` is the last
+applied input and ``y_0 = y_ini[-1]`` the last measured output, so the first move is
+penalized against what the arm is doing now (eq. 14's ``u_{k+1} - u_k`` shifted by one step;
+``u_{l+1}`` does not exist). Output and output-rate bounds are soft with an exact L1 penalty
+plus a small quadratic one, so the QP is always feasible; ``MPCResult.slack_active`` says when
+a bound had to be relaxed. OSQP is set up once in the constructor (``P`` and ``A`` are fixed);
+``solve`` only updates ``q``, ``l``, ``u`` and warm-starts from the last solution.
+
+Units follow the data: for the FCRA, u are motor velocities [rad/s] and y joint angles [rad].
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from controllers.hankel import check_persistently_exciting, hankel_r_factor
+
+__all__ = ["DDMPC", "MPCResult", "predictor_from_factor"]
+
+#: OSQP statuses whose solution is used; any other status gives the safe command.
+_USABLE_STATUSES = frozenset({"solved", "solved inaccurate"})
+
+_DEFAULT_OSQP = {
+    "verbose": False,
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
+    "max_iter": 4000,
+    "polishing": False,
+    "warm_starting": True,
+}
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """One DDMPC solve.
+
+    Attributes:
+        u: planned inputs [horizon, m] (``u[0]`` is the command to apply), inside the box.
+        y: predicted outputs [horizon, c] for ``u``.
+        status: OSQP status string ("solved", ...); ``u`` is the safe command (zero
+            velocity clipped to the box) unless it is "solved" or "solved inaccurate".
+        solve_time: wall time of the whole ``solve`` call [s].
+        slack_active: whether an output or output-rate bound was relaxed by more than
+            ``slack_tol`` (the prediction leaves the soft bounds).
+        slack_max: largest slack [units of y].
+        cost: value of eq. (14) (without slack penalties) at ``u``, ``y``.
+        iterations: OSQP iterations.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    status: str
+    solve_time: float
+    slack_active: bool
+    slack_max: float
+    cost: float
+    iterations: int
+
+    @property
+    def command(self) -> np.ndarray:
+        """The input to apply now, ``u[0]`` [m]."""
+        return self.u[0]
+
+    @property
+    def ok(self) -> bool:
+        """Whether the optimizer's solution is used (not the safe fallback)."""
+        return self.status in _USABLE_STATUSES
+
+
+Regularization = tuple[str, float] | None
+
+
+def predictor_from_factor(
+    R: np.ndarray,
+    m: int,
+    c: int,
+    n_ini: int,
+    horizon: int,
+    regularization: Regularization = None,
+    n_columns: int | None = None,
+) -> np.ndarray:
+    """The predictor ``G`` [horizon*c, (m+c) n_ini + m horizon] from the Hankel Gram factor.
+
+    Args:
+        R: factor from :func:`controllers.hankel.hankel_r_factor` at depth ``n_ini + horizon``
+            ([r, L(m+c)], ``R^T R = H H^T``).
+        m, c: numbers of inputs and outputs.
+        n_ini, horizon: past and future lengths.
+        regularization: see the module docstring.
+        n_columns: Hankel columns behind ``R`` (sets the default rank tolerance).
+    """
+    L = n_ini + horizon
+    if R.shape[1] != L * (m + c):
+        raise ValueError(f"factor has {R.shape[1]} columns, expected L(m+c) = {L * (m + c)}")
+    mu = m * L
+    z_cols = np.r_[0 : m * n_ini, mu : mu + c * n_ini, m * n_ini : mu]
+    R_z, R_yf = R[:, z_cols], R[:, mu + c * n_ini :]
+    # Z = R_z^T Q^T, so Z^+ = Q (R_z^T)^+ and G = Y_f Z^+ = R_yf^T (R_z^T)^+.
+    U, s, Vt = np.linalg.svd(R_z.T, full_matrices=False)
+    gain = _inverse_gains(s, regularization, max(R_z.shape[1], n_columns or R.shape[0]))
+    return (R_yf.T @ Vt.T) * gain @ U.T
+
+
+def _inverse_gains(s: np.ndarray, regularization: Regularization, size: int) -> np.ndarray:
+    """Factors replacing 1/s in the pseudo-inverse, per the regularization option."""
+    s_max = s[0] if s.size else 0.0
+    if regularization is None:
+        keep = s > s_max * size * np.finfo(float).eps
+        return np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    kind, value = regularization
+    if kind == "rank":
+        k = int(value)
+        if k != value or not 1 <= k <= s.size:
+            raise ValueError(
+                f"regularization ('rank', k) needs an integer 1 <= k <= {s.size}, got {value!r}"
+            )
+        gains = np.zeros_like(s)
+        gains[:k] = 1.0 / s[:k]
+        return gains
+    if kind == "ridge":
+        if not value > 0:
+            raise ValueError(f"regularization ('ridge', lam) needs lam > 0, got {value!r}")
+        return s / (s**2 + value * s_max**2)
+    raise ValueError(f"regularization must be None, ('rank', k) or ('ridge', lam), got {kind!r}")
+
+
+def _segments(u_data, y_data) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Normalize (u, y) arrays or a list of (u, y) segments into a list of segments."""
+    if y_data is None:
+        if not isinstance(u_data, Sequence) or len(u_data) == 0:
+            raise ValueError("pass u_data [N, m] and y_data [N, c], or a list of (u, y) segments")
+        return [(np.asarray(u, float), np.asarray(y, float)) for u, y in u_data]
+    return [(np.asarray(u_data, float), np.asarray(y_data, float))]
+
+
+def _weight(W, n: int, name: str) -> np.ndarray:
+    """Scalar, vector (diagonal) or matrix weight as a symmetric PSD matrix [n, n]."""
+    arr = np.asarray(W, dtype=float)
+    if arr.ndim == 0:
+        arr = arr * np.eye(n)
+    elif arr.ndim == 1:
+        if arr.shape != (n,):
+            raise ValueError(f"weight {name} as a vector must have {n} entries, got {arr.shape}")
+        arr = np.diag(arr)
+    elif arr.shape != (n, n):
+        raise ValueError(f"weight {name} must be a scalar, [{n}] or [{n}, {n}], got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"weight {name} contains NaN or inf")
+    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
+        raise ValueError(f"weight {name} must be symmetric")
+    if np.linalg.eigvalsh(arr).min() < -1e-10 * max(1.0, np.abs(arr).max()):
+        raise ValueError(f"weight {name} must be positive semidefinite")
+    return arr
+
+
+def _bound_pair(lo, hi, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds [n]; None is unbounded, a scalar applies to every channel."""
+    out = []
+    for value, default, side in ((lo, -np.inf, "min"), (hi, np.inf, "max")):
+        if value is None:
+            out.append(np.full(n, default))
+            continue
+        arr = (
+            np.broadcast_to(np.asarray(value, dtype=float), (n,))
+            if np.ndim(value) == 0
+            else np.asarray(value, dtype=float)
+        )
+        if arr.shape != (n,):
+            raise ValueError(f"{name}_{side} must be a scalar or [{n}], got shape {arr.shape}")
+        if np.any(np.isnan(arr)):
+            raise ValueError(f"{name}_{side} contains NaN")
+        out.append(arr.astype(float))
+    if np.any(out[0] > out[1]):
+        j = int(np.argmax(out[0] > out[1]))
+        raise ValueError(f"{name}_min > {name}_max at channel {j}: {out[0][j]} > {out[1][j]}")
+    return out[0], out[1]
+
+
+def _rows(x, rows: int, cols: int, name: str, hold: bool = False) -> np.ndarray:
+    """Check ``x`` is [rows, cols] (or [cols] when ``hold``: repeated over rows) and finite."""
+    arr = np.asarray(x, dtype=float)
+    if hold and arr.shape == (cols,):
+        arr = np.broadcast_to(arr, (rows, cols))
+    elif arr.shape != (rows, cols):
+        want = f"[{cols}] or [{rows}, {cols}]" if hold else f"[{rows}, {cols}]"
+        raise ValueError(f"{name} must be shaped {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
+
+
+def _difference(n_steps: int, width: int) -> np.ndarray:
+    """D [n_steps*width, n_steps*width] with (D x)_k = x_k - x_{k-1}, x_0 taken as 0."""
+    return np.eye(n_steps * width) - np.eye(n_steps * width, k=-width)
+
+
+class DDMPC:
+    """Data-driven MPC on one dataset (or several experiments pooled into one Hankel matrix).
+
+    Args:
+        u_data: inputs [N, m] (motor velocities, rad/s), or a list of ``(u [N_s, m],
+            y [N_s, c])`` segments with ``y_data`` omitted: their Hankel matrices are
+            concatenated horizontally (no window spans two experiments).
+        y_data: outputs [N, c] (joint angles, rad) sampled with ``u_data``.
+        n_ini: past samples that fix the initial condition.
+        horizon: prediction horizon l.
+        Q, R, S, F, P: weights of eq. (14) (scalar, vector = diagonal, or matrix); the
+            defaults are the paper's (Q = 1e4, R = 70, S = 0.01, F = 0.01, P = 0.1).
+        u_min, u_max: hard input box [m] or scalar (None = unbounded).
+        y_min, y_max: soft output box [c] or scalar.
+        dy_min, dy_max: soft bounds on ``y_k - y_{k-1}`` per step [c] or scalar.
+        regularization: None, ("rank", k) or ("ridge", lam); see the module docstring.
+        n_states: if given (h), the data must be PE of order ``n_ini + horizon + h``
+            (Willems' lemma); otherwise of order ``n_ini + horizon``.
+        slack_weight: quadratic slack penalty [1/unit(y)^2] (default 1e6).
+        slack_l1_weight: linear slack penalty [1/unit(y)] (default 1e5); large enough, it
+            makes the soft bounds exact whenever they can be met.
+        slack_tol: a slack above this [unit(y)] counts as active.
+        osqp_settings: overrides of the OSQP settings (defaults: eps 1e-5, warm start,
+            no polish, 4000 iterations).
+    """
+
+    def __init__(
+        self,
+        u_data: np.ndarray | Sequence[tuple[np.ndarray, np.ndarray]],
+        y_data: np.ndarray | None = None,
+        n_ini: int = 2,
+        horizon: int = 6,
+        *,
+        Q=1e4,
+        R=70.0,
+        S=0.01,
+        F=0.01,
+        P=0.1,
+        u_min=None,
+        u_max=None,
+        y_min=None,
+        y_max=None,
+        dy_min=None,
+        dy_max=None,
+        regularization: Regularization = None,
+        n_states: int | None = None,
+        slack_weight: float = 1e6,
+        slack_l1_weight: float = 1e5,
+        slack_tol: float = 1e-4,
+        osqp_settings: dict | None = None,
+    ) -> None:
+        if not (
+            isinstance(n_ini, int) and n_ini >= 1 and isinstance(horizon, int) and horizon >= 1
+        ):
+            raise ValueError(f"n_ini and horizon must be positive integers, got {n_ini}, {horizon}")
+        segments = _segments(u_data, y_data)
+        L = n_ini + horizon
+        factor = hankel_r_factor(segments, L)
+        m, c = segments[0][0].shape[1], segments[0][1].shape[1]
+        n_columns = sum(u.shape[0] - L + 1 for u, _ in segments)
+        _check_excitation(segments, factor[:, : L * m], L, n_columns, n_states)
+        G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
+        self._setup(
+            G,
+            m,
+            c,
+            n_ini,
+            horizon,
+            Q=Q,
+            R=R,
+            S=S,
+            F=F,
+            P=P,
+            u_min=u_min,
+            u_max=u_max,
+            y_min=y_min,
+            y_max=y_max,
+            dy_min=dy_min,
+            dy_max=dy_max,
+            slack_weight=slack_weight,
+            slack_l1_weight=slack_l1_weight,
+            slack_tol=slack_tol,
+            osqp_settings=osqp_settings,
+        )
+
+    @classmethod
+    def from_predictor(
+        cls, G: np.ndarray, m: int, c: int, n_ini: int = 2, horizon: int = 6, **options
+    ) -> DDMPC:
+        """A DDMPC on a given predictor ``G`` (e.g. saved, or from a shared Gram factor).
+
+        ``options`` are the constructor's keywords from ``Q`` to ``osqp_settings``.
+        """
+        obj = cls.__new__(cls)
+        defaults = {
+            "Q": 1e4,
+            "R": 70.0,
+            "S": 0.01,
+            "F": 0.01,
+            "P": 0.1,
+            "slack_weight": 1e6,
+            "slack_l1_weight": 1e5,
+            "slack_tol": 1e-4,
+        }
+        obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, **(defaults | options))
+        return obj
+
+    # ------------------------------------------------------------------ construction
+    def _setup(
+        self,
+        G,
+        m,
+        c,
+        n_ini,
+        horizon,
+        *,
+        Q,
+        R,
+        S,
+        F,
+        P,
+        u_min=None,
+        u_max=None,
+        y_min=None,
+        y_max=None,
+        dy_min=None,
+        dy_max=None,
+        slack_weight,
+        slack_l1_weight,
+        slack_tol,
+        osqp_settings=None,
+    ) -> None:
+        l = horizon
+        n_w, n_u = (m + c) * n_ini, m * l
+        if G.shape != (l * c, n_w + n_u):
+            raise ValueError(f"G must be [{l * c}, {n_w + n_u}], got {G.shape}")
+        if not np.all(np.isfinite(G)):
+            raise ValueError("G contains NaN or inf")
+        self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, l
+        self.G = G
+        G1, G2 = G[:, :n_w], G[:, n_w:]
+        self._G1, self._G2 = G1, G2
+        self.Q, self.R, self.S = _weight(Q, c, "Q"), _weight(R, m, "R"), _weight(S, c, "S")
+        self.F, self.P = _weight(F, m, "F"), _weight(P, c, "P")
+        self.u_min, self.u_max = _bound_pair(u_min, u_max, m, "u")
+        self.y_min, self.y_max = _bound_pair(y_min, y_max, c, "y")
+        self.dy_min, self.dy_max = _bound_pair(dy_min, dy_max, c, "dy")
+        self.slack_tol = float(slack_tol)
+        self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
+
+        eye_l = np.eye(l)
+        Qb, Rb, Pb, Fb = (np.kron(eye_l, W) for W in (self.Q, self.R, self.P, self.F))
+        E_last = np.zeros((c, l * c))
+        E_last[:, -c:] = np.eye(c)
+        Dc, Dm = _difference(l, c), _difference(l, m)
+        # Selectors of the last measured output y_0 = y_ini[-1] and last input u_0 = u_ini[-1]
+        # from w = [u_ini; y_ini] (flattened), placed at step 1 of a stacked vector.
+        sel_y0 = np.zeros((l * c, n_w))
+        sel_y0[:c, n_w - c :] = np.eye(c)
+        sel_u0 = np.zeros((n_u, n_w))
+        sel_u0[:m, m * (n_ini - 1) : m * n_ini] = np.eye(m)
+        W_y = Qb + E_last.T @ self.S @ E_last + Dc.T @ Pb @ Dc
+        H_u = G2.T @ W_y @ G2 + Rb + Dm.T @ Fb @ Dm
+        # q_u = 2 * M_q @ [w; y_tar; y_ter; u_tar]
+        self._M_q = 2.0 * np.hstack(
+            [
+                G2.T @ W_y @ G1 - G2.T @ Dc.T @ Pb @ sel_y0 - Dm.T @ Fb @ sel_u0,
+                -G2.T @ Qb,
+                -G2.T @ E_last.T @ self.S,
+                -Rb,
+            ]
+        )
+        # OSQP works on whitened inputs v with u = T v and T^T H_u T = I: ADMM then converges in
+        # a few tens of iterations instead of hundreds on the badly scaled H_u (Q = 1e4 I).
+        self._T = _whitening(H_u)
+        self._M_q = self._T.T @ self._M_q
+        # Cost of eq. (14) on stacked vectors (for reporting).
+        self._cost_mats = (Qb, Rb, Pb, Fb, Dc, Dm, sel_y0, sel_u0)
+
+        # Soft rows: outputs (y = y_free + G2 u) and output rates (dy = dy_free + Dc G2 u),
+        # only for channels with a finite bound.
+        y_idx = _bounded_rows(self.y_min, self.y_max, l)
+        dy_idx = _bounded_rows(self.dy_min, self.dy_max, l)
+        n_e = y_idx.size + dy_idx.size
+        soft_A = np.vstack([G2[y_idx], (Dc @ G2)[dy_idx]])
+        self._soft_free = np.vstack([G1[y_idx], (Dc @ G1 - sel_y0)[dy_idx]])
+        self._soft_hi = np.r_[np.tile(self.y_max, l)[y_idx], np.tile(self.dy_max, l)[dy_idx]]
+        self._soft_lo = np.r_[np.tile(self.y_min, l)[y_idx], np.tile(self.dy_min, l)[dy_idx]]
+        self._n_u, self._n_e = n_u, n_e
+        self._soft_rows = slice(n_u, n_u + 2 * n_e)
+
+        P_qp = sp.block_diag([2.0 * sp.eye(n_u), 2.0 * slack_weight * sp.eye(n_e)], format="csc")
+        I_e = sp.eye(n_e)
+        soft_v = sp.csc_matrix(soft_A @ self._T)
+        A_qp = sp.vstack(
+            [
+                sp.hstack([sp.csc_matrix(self._T), sp.csc_matrix((n_u, n_e))]),
+                sp.hstack([soft_v, -I_e]),
+                sp.hstack([soft_v, I_e]),
+                sp.hstack([sp.csc_matrix((n_e, n_u)), I_e]),
+            ],
+            format="csc",
+        )
+        self._q = np.r_[np.zeros(n_u), np.full(n_e, float(slack_l1_weight))]
+        self._l = np.r_[np.tile(self.u_min, l), np.full(n_e, -np.inf), np.zeros(n_e), np.zeros(n_e)]
+        self._u = np.r_[
+            np.tile(self.u_max, l), np.zeros(n_e), np.full(n_e, np.inf), np.full(n_e, np.inf)
+        ]
+        self._p = np.empty(n_w + l * c + c + n_u)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.triu(P_qp, format="csc"),
+            self._q,
+            A_qp,
+            self._l,
+            self._u,
+            **(_DEFAULT_OSQP | (osqp_settings or {})),
+        )
+
+    # ------------------------------------------------------------------ online
+    def _w(self, u_ini, y_ini) -> np.ndarray:
+        u_ini = _rows(u_ini, self.n_ini, self.m, "u_ini")
+        y_ini = _rows(y_ini, self.n_ini, self.c, "y_ini")
+        return np.concatenate([u_ini.ravel(), y_ini.ravel()])
+
+    def predict(self, u_ini: np.ndarray, y_ini: np.ndarray, u_future: np.ndarray) -> np.ndarray:
+        """Predicted outputs [horizon, c] for past u_ini [n_ini, m], y_ini [n_ini, c] and
+        future inputs u_future [horizon, m] (eq. 12)."""
+        w = self._w(u_ini, y_ini)
+        u_f = _rows(u_future, self.horizon, self.m, "u_future")
+        return (self._G1 @ w + self._G2 @ u_f.ravel()).reshape(self.horizon, self.c)
+
+    def solve(
+        self,
+        u_ini: np.ndarray,
+        y_ini: np.ndarray,
+        y_ref: np.ndarray,
+        u_ref: np.ndarray | None = None,
+        y_terminal: np.ndarray | None = None,
+    ) -> MPCResult:
+        """Solve eq. (14) for the current past window.
+
+        Args:
+            u_ini: last applied inputs [n_ini, m] (oldest first).
+            y_ini: last measured outputs [n_ini, c] (oldest first).
+            y_ref: output targets y_tar, [c] (held) or [horizon, c].
+            u_ref: input targets u_tar, [m] or [horizon, m]; None is zero (rest).
+            y_terminal: terminal target y_ter [c]; None is ``y_ref``'s last row.
+        """
+        t0 = time.perf_counter()
+        l, m, c = self.horizon, self.m, self.c
+        w = self._w(u_ini, y_ini)
+        y_tar = _rows(y_ref, l, c, "y_ref", hold=True)
+        u_tar = np.zeros((l, m)) if u_ref is None else _rows(u_ref, l, m, "u_ref", hold=True)
+        y_ter = y_tar[-1] if y_terminal is None else _rows(y_terminal, 1, c, "y_terminal", True)[0]
+        p, n_w = self._p, w.size
+        p[:n_w] = w
+        p[n_w : n_w + l * c] = y_tar.ravel()
+        p[n_w + l * c : n_w + l * c + c] = y_ter
+        p[n_w + l * c + c :] = u_tar.ravel()
+        self._q[: self._n_u] = self._M_q @ p
+        free = self._soft_free @ w
+        n_e = self._n_e
+        self._u[self._n_u : self._n_u + n_e] = self._soft_hi - free
+        self._l[self._n_u + n_e : self._n_u + 2 * n_e] = self._soft_lo - free
+        self._solver.update(q=self._q, l=self._l, u=self._u)
+        out = self._solver.solve(raise_error=False)
+        status = out.info.status
+        x = out.x
+        if status in _USABLE_STATUSES and np.all(np.isfinite(x)):
+            u = np.clip((self._T @ x[: self._n_u]).reshape(l, m), self.u_min, self.u_max)
+            slack_max = float(x[self._n_u :].max()) if n_e else 0.0
+        else:
+            u = self._safe_u.copy()
+            slack_max = 0.0
+            self._solver.warm_start(x=np.zeros(self._n_u + n_e))
+        y = (self._G1 @ w + self._G2 @ u.ravel()).reshape(l, c)
+        cost = self._cost(w, u.ravel(), y.ravel(), y_tar.ravel(), y_ter, u_tar.ravel())
+        return MPCResult(
+            u=u,
+            y=y,
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            slack_active=slack_max > self.slack_tol,
+            slack_max=slack_max,
+            cost=cost,
+            iterations=int(out.info.iter),
+        )
+
+    def _cost(self, w, u, y, y_tar, y_ter, u_tar) -> float:
+        Qb, Rb, Pb, Fb, Dc, Dm, sel_y0, sel_u0 = self._cost_mats
+        ey, eu = y - y_tar, u - u_tar
+        dy, du = Dc @ y - sel_y0 @ w, Dm @ u - sel_u0 @ w
+        et = y[-self.c :] - y_ter
+        return float(ey @ Qb @ ey + eu @ Rb @ eu + dy @ Pb @ dy + du @ Fb @ du + et @ self.S @ et)
+
+
+def _whitening(H: np.ndarray) -> np.ndarray:
+    """T with T^T H T = I for a symmetric PSD H (eigenvalues floored at 1e-10 of the largest,
+    so a singular H, e.g. R = F = 0 with inputs that move no output, is regularized)."""
+    lam, V = np.linalg.eigh(H)
+    lam = np.maximum(lam, 1e-10 * max(lam[-1], np.finfo(float).tiny))
+    return V / np.sqrt(lam)
+
+
+def _bounded_rows(lo: np.ndarray, hi: np.ndarray, l: int) -> np.ndarray:
+    """Flat indices k*c + j (k < l) of channels j with a finite lower or upper bound."""
+    bounded = np.isfinite(lo) | np.isfinite(hi)
+    return np.flatnonzero(np.tile(bounded, l))
+
+
+def _check_excitation(
+    segments, R_u: np.ndarray, L: int, n_columns: int, n_states: int | None
+) -> None:
+    """The data must be PE of order L (order L + n_states when given)."""
+    m = segments[0][0].shape[1]
+    if n_states is not None:
+        u_all = [u for u, _ in segments]
+        if len(u_all) == 1:
+            check_persistently_exciting(u_all[0], L + n_states)
+            return
+        L = L + n_states
+        R_u = hankel_r_factor([(u, u[:, :0]) for u in u_all], L)
+        n_columns = sum(u.shape[0] - L + 1 for u in u_all)
+    s = np.linalg.svd(R_u, compute_uv=False)
+    tol = s[0] * max(n_columns, L * m) * np.finfo(float).eps if s.size else 0.0
+    rank = int(np.sum(s > tol))
+    if rank < L * m:
+        raise ValueError(
+            f"input data are not persistently exciting of order L={L}: rank H_L(u) = {rank}, "
+            f"needed L*m = {L * m} (m={m}, {n_columns} Hankel columns), short by {L * m - rank}"
+        )

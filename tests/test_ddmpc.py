@@ -1,0 +1,366 @@
+"""DDMPC on random LTI systems: exact prediction, the QP's optimum, constraints, closed loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from lti import LTI, integrating_lti, random_lti
+
+from controllers.ddmpc import DDMPC, MPCResult
+from controllers.hankel import min_samples
+
+TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True}
+
+
+def _data(system: LTI, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((n, system.m))
+    y, _ = system.simulate(u, rng.standard_normal(system.h))
+    return u, y
+
+
+def _window(system: LTI, n_ini: int, horizon: int, seed: int):
+    """A fresh trajectory: (u_ini, y_ini, u_future, y_future)."""
+    u, y = _data(system, n_ini + horizon, seed)
+    return u[:n_ini], y[:n_ini], u[n_ini:], y[n_ini:]
+
+
+@pytest.mark.parametrize(
+    ("h", "m", "c", "direct", "n_ini", "horizon"),
+    [(4, 2, 2, False, 4, 5), (6, 3, 2, True, 6, 4), (5, 2, 3, False, 3, 6), (3, 1, 1, True, 3, 8)],
+)
+def test_predict_matches_true_response(h, m, c, direct, n_ini, horizon) -> None:
+    system = random_lti(h, m, c, seed=h * 10 + m, direct=direct)
+    n = 3 * min_samples(m, n_ini + horizon, h)
+    mpc = DDMPC(*_data(system, n, 0), n_ini=n_ini, horizon=horizon, n_states=h)
+    for seed in range(3):
+        u_ini, y_ini, u_f, y_f = _window(system, n_ini, horizon, 100 + seed)
+        y_pred = mpc.predict(u_ini, y_ini, u_f)
+        assert y_pred.shape == (horizon, c)
+        assert np.linalg.norm(y_pred - y_f) <= 1e-8 * np.linalg.norm(y_f)
+
+
+def test_pooled_segments_never_mix_experiments() -> None:
+    """Two experiments whose states jump between them: a window across the seam would be no
+    trajectory, so exact prediction shows the per-segment Hankel matrices were concatenated."""
+    system = random_lti(4, 2, 2, seed=7)
+    n_ini, horizon = 4, 4
+    segments = [_data(system, 60, s) for s in (1, 2, 3)]
+    mpc = DDMPC(segments, n_ini=n_ini, horizon=horizon)
+    u_ini, y_ini, u_f, y_f = _window(system, n_ini, horizon, 9)
+    assert np.linalg.norm(mpc.predict(u_ini, y_ini, u_f) - y_f) <= 1e-8 * np.linalg.norm(y_f)
+    # The same samples glued into one record give windows across the seams: worse predictor.
+    glued = DDMPC(
+        np.vstack([s[0] for s in segments]),
+        np.vstack([s[1] for s in segments]),
+        n_ini=n_ini,
+        horizon=horizon,
+    )
+    assert np.linalg.norm(glued.predict(u_ini, y_ini, u_f) - y_f) > 1e-6 * np.linalg.norm(y_f)
+
+
+def test_regularization_options() -> None:
+    system = random_lti(4, 2, 2, seed=3)
+    data = _data(system, 400, 0)
+    n_ini, horizon = 4, 4
+    exact = DDMPC(*data, n_ini=n_ini, horizon=horizon)
+    # Noise-free data have rank m L + h = 20: truncating there changes nothing.
+    rank = DDMPC(*data, n_ini=n_ini, horizon=horizon, regularization=("rank", 2 * 8 + 4))
+    np.testing.assert_allclose(rank.G, exact.G, rtol=1e-7, atol=1e-9 * np.abs(exact.G).max())
+    norms = [
+        np.linalg.norm(DDMPC(*data, n_ini=n_ini, horizon=horizon, regularization=("ridge", lam)).G)
+        for lam in (1e-6, 1e-2, 1.0)
+    ]
+    assert norms[0] > norms[1] > norms[2]
+    with pytest.raises(ValueError, match="integer 1 <= k <= 24"):
+        DDMPC(*data, n_ini=n_ini, horizon=horizon, regularization=("rank", 100))
+    with pytest.raises(ValueError, match="lam > 0"):
+        DDMPC(*data, n_ini=n_ini, horizon=horizon, regularization=("ridge", 0.0))
+    with pytest.raises(ValueError, match="must be None"):
+        DDMPC(*data, n_ini=n_ini, horizon=horizon, regularization=("lasso", 1.0))
+
+
+def _eq14_least_squares(mpc: DDMPC, u_ini, y_ini, y_tar, u_tar, y_ter) -> tuple[np.ndarray, float]:
+    """Unconstrained minimizer of eq. (14), written term by term as one least-squares problem."""
+    l, m, c = mpc.horizon, mpc.m, mpc.c
+    w = np.r_[u_ini.ravel(), y_ini.ravel()]
+    y_free, G2 = mpc.G[:, : w.size] @ w, mpc.G[:, w.size :]
+    rows, rhs = [], []
+
+    def add(weight: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:  # ||A u - b||_W^2
+        root = np.linalg.cholesky(weight + 1e-300 * np.eye(len(weight))).T
+        rows.append(root @ A)
+        rhs.append(root @ b)
+
+    Ym = [G2[k * c : (k + 1) * c] for k in range(l)]  # y_k = y_free_k + Ym[k] u
+    Um = [np.eye(l * m)[k * m : (k + 1) * m] for k in range(l)]
+    yf = y_free.reshape(l, c)
+    for k in range(l):
+        add(mpc.Q, Ym[k], y_tar[k] - yf[k])
+        add(mpc.R, Um[k], u_tar[k])
+        prev_y = (Ym[k - 1], yf[k - 1]) if k else (np.zeros((c, l * m)), y_ini[-1])
+        add(mpc.P, Ym[k] - prev_y[0], prev_y[1] - yf[k])
+        prev_u = (Um[k - 1], np.zeros(m)) if k else (np.zeros((m, l * m)), u_ini[-1])
+        add(mpc.F, Um[k] - prev_u[0], prev_u[1])
+    add(mpc.S, Ym[-1], y_ter - yf[-1])
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    u = np.linalg.lstsq(A, b, rcond=None)[0]
+    return u.reshape(l, m), float(np.sum((A @ u - b) ** 2))
+
+
+def test_unconstrained_optimum_matches_closed_form() -> None:
+    system = random_lti(5, 3, 2, seed=11, direct=True)
+    n_ini, horizon = 5, 4
+    rng = np.random.default_rng(5)
+    A = rng.standard_normal((3, 3))
+    mpc = DDMPC(
+        *_data(system, 300, 0),
+        n_ini=n_ini,
+        horizon=horizon,
+        Q=[10.0, 3.0],
+        R=A @ A.T + np.eye(3),
+        S=2.0,
+        F=[0.5, 1.0, 2.0],
+        P=0.3,
+        osqp_settings=TIGHT,
+    )
+    u_ini, y_ini, _, _ = _window(system, n_ini, horizon, 1)
+    y_tar = rng.standard_normal((horizon, 2))
+    u_tar = rng.standard_normal((horizon, 3))
+    y_ter = rng.standard_normal(2)
+    res = mpc.solve(u_ini, y_ini, y_tar, u_ref=u_tar, y_terminal=y_ter)
+    u_star, cost_star = _eq14_least_squares(mpc, u_ini, y_ini, y_tar, u_tar, y_ter)
+    assert res.status == "solved"
+    np.testing.assert_allclose(res.u, u_star, rtol=1e-6, atol=1e-8 * np.abs(u_star).max())
+    np.testing.assert_allclose(res.cost, cost_star, rtol=1e-8)
+    np.testing.assert_allclose(res.y, mpc.predict(u_ini, y_ini, res.u), rtol=1e-12)
+    assert not res.slack_active
+
+
+def test_held_references_equal_repeated_rows() -> None:
+    system = random_lti(3, 2, 2, seed=2)
+    mpc = DDMPC(*_data(system, 200, 0), n_ini=3, horizon=4, osqp_settings=TIGHT)
+    u_ini, y_ini, _, _ = _window(system, 3, 4, 1)
+    a = mpc.solve(u_ini, y_ini, np.array([0.3, -0.2]), u_ref=np.array([0.1, 0.0]))
+    b = mpc.solve(
+        u_ini,
+        y_ini,
+        np.tile([0.3, -0.2], (4, 1)),
+        u_ref=np.tile([0.1, 0.0], (4, 1)),
+        y_terminal=np.array([0.3, -0.2]),
+    )
+    np.testing.assert_allclose(a.u, b.u, rtol=1e-7, atol=1e-9)
+
+
+_SYS = random_lti(4, 2, 2, seed=21)
+_BASE = DDMPC(*_data(_SYS, 300, 0), n_ini=4, horizon=5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    u_lim=st.tuples(st.floats(-2.0, 0.5), st.floats(0.05, 2.0)),
+    y_half=st.floats(0.2, 5.0),
+    dy_half=st.floats(0.05, 2.0),
+    target=st.tuples(st.floats(-10, 10), st.floats(-10, 10)),
+    seed=st.integers(0, 1000),
+)
+def test_constraints_hold(u_lim, y_half, dy_half, target, seed) -> None:
+    u_min, u_max = u_lim[0], u_lim[0] + u_lim[1]
+    mpc = DDMPC.from_predictor(
+        _BASE.G,
+        2,
+        2,
+        4,
+        5,
+        u_min=u_min,
+        u_max=u_max,
+        y_min=-y_half,
+        y_max=y_half,
+        dy_min=-dy_half,
+        dy_max=dy_half,
+    )
+    u_ini, y_ini, _, _ = _window(_SYS, 4, 5, seed)
+    res = mpc.solve(u_ini, y_ini, np.array(target))
+    assert res.ok
+    assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.y))
+    assert np.all(res.u >= u_min) and np.all(res.u <= u_max)
+    # Soft bounds: either they hold (to the solver tolerance) or the result says a slack is on.
+    dy = np.diff(np.vstack([y_ini[-1], res.y]), axis=0)
+    violation = max(np.abs(res.y).max() - y_half, np.abs(dy).max() - dy_half)
+    assert violation <= 1e-3 or res.slack_active
+
+
+def test_reachable_soft_bounds_are_met_exactly() -> None:
+    # Start at rest at y = 0, ask for y = 3 beyond y_max = 1: the output stops at the bound.
+    system = integrating_lti(5, 3, 2, seed=4)
+    mpc = DDMPC(
+        *_data(system, 400, 0),
+        n_ini=5,
+        horizon=6,
+        Q=10.0,
+        R=0.01,
+        F=0.0,
+        P=0.0,
+        u_min=-5,
+        u_max=5,
+        y_max=1.0,
+    )
+    res = mpc.solve(np.zeros((5, 3)), np.zeros((5, 2)), np.array([3.0, 3.0]))
+    assert res.ok and not res.slack_active
+    assert res.y.max() <= 1.0 + 1e-4
+    assert res.y.max() >= 0.99  # it does go to the bound
+
+
+def test_unmeetable_output_bound_reports_active_slack() -> None:
+    mpc = DDMPC.from_predictor(_BASE.G, 2, 2, 4, 5, u_min=-0.01, u_max=0.01, y_min=-0.1, y_max=0.1)
+    u_ini, y_ini, _, _ = _window(_SYS, 4, 5, 3)
+    res = mpc.solve(u_ini, 5.0 + y_ini, np.zeros(2))  # far outside the box, tiny inputs
+    assert res.ok and res.slack_active and res.slack_max > 1.0
+    assert np.all(np.abs(res.u) <= 0.01)
+
+
+def _closed_loop(system: LTI, mpc: DDMPC, y_ref: np.ndarray, steps: int, u_ref=None):
+    n_ini = mpc.n_ini
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(system.h) * 0.1
+    u_hist = np.zeros((n_ini, system.m))
+    y_hist = np.zeros((n_ini, system.c))
+    for k in range(n_ini):  # measure before the controller starts
+        y_hist[k] = system.C @ x
+        x = system.A @ x
+    results: list[MPCResult] = []
+    for _ in range(steps):
+        res = mpc.solve(u_hist, y_hist, y_ref, u_ref=u_ref)
+        results.append(res)
+        u = res.command
+        y = system.C @ x + system.D @ u
+        x = system.A @ x + system.B @ u
+        u_hist = np.vstack([u_hist[1:], u])
+        y_hist = np.vstack([y_hist[1:], y])
+    return y_hist[-1], results
+
+
+def test_closed_loop_integrating_plant_zero_steady_state_error() -> None:
+    system = integrating_lti(5, 2, 2, seed=0)
+    mpc = DDMPC(
+        *_data(system, 400, 1),
+        n_ini=5,
+        horizon=6,
+        Q=1e2,
+        R=1.0,
+        S=1.0,
+        F=0.1,
+        P=0.1,
+        u_min=-2.0,
+        u_max=2.0,
+    )
+    y_ref = np.array([1.5, -0.7])
+    y_end, results = _closed_loop(system, mpc, y_ref, 150)
+    assert all(r.ok for r in results)
+    assert np.all(np.abs(np.array([r.command for r in results])) <= 2.0)
+    np.testing.assert_allclose(y_end, y_ref, atol=1e-6)
+
+
+def test_closed_loop_stable_plant_with_input_reference() -> None:
+    # Seed 13 is minimum phase (transmission zeros 0.55, 0.79); with non-minimum-phase zeros a
+    # six-step horizon without terminal ingredients can destabilize the loop (seed 12 does).
+    system = random_lti(4, 2, 2, seed=13)
+    y_ref = np.array([0.5, -0.3])
+    u_ss = np.linalg.solve(system.dc_gain(), y_ref)  # what an inverse model supplies
+    mpc = DDMPC(*_data(system, 300, 2), n_ini=4, horizon=6, Q=1e2, R=1.0, S=1.0, F=0.1, P=0.1)
+    y_end, _ = _closed_loop(system, mpc, y_ref, 150, u_ref=u_ss)
+    np.testing.assert_allclose(y_end, y_ref, atol=1e-6)
+
+
+def test_solver_failure_gives_safe_command() -> None:
+    mpc = DDMPC.from_predictor(
+        _BASE.G,
+        2,
+        2,
+        4,
+        5,
+        u_min=[0.2, -1.0],
+        u_max=[1.0, 1.0],
+        y_min=-0.1,
+        y_max=0.1,
+        osqp_settings={"max_iter": 1},
+    )
+    u_ini, y_ini, _, _ = _window(_SYS, 4, 5, 3)
+    res = mpc.solve(u_ini, y_ini, np.array([3.0, 3.0]))
+    assert not res.ok and res.status == "maximum iterations reached"
+    np.testing.assert_array_equal(res.u, np.tile([0.2, 0.0], (5, 1)))  # zero clipped to box
+    assert np.all(np.isfinite(res.y)) and np.isfinite(res.cost)
+
+
+def test_non_exciting_data_rejected() -> None:
+    t = np.arange(300)
+    u = np.c_[np.sin(0.2 * t), np.cos(0.5 * t)]
+    y, _ = random_lti(3, 2, 2, seed=1).simulate(u)
+    with pytest.raises(ValueError, match=r"not persistently exciting of order L=6.*short by 8"):
+        DDMPC(u, y, n_ini=2, horizon=4)
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((22, 2))
+    y, _ = random_lti(3, 2, 2, seed=1).simulate(u)
+    with pytest.raises(ValueError, match=r"order L=9.*short by 4"):  # 6 + 3 states
+        DDMPC(u, y, n_ini=2, horizon=4, n_states=3)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"y_data": np.zeros((99, 2))}, "u has 100 samples but y has 99"),
+        ({"y_data": np.full((100, 2), np.nan)}, "NaN or inf"),
+        ({"n_ini": 0}, "positive integers"),
+        ({"Q": np.ones(3)}, r"weight Q as a vector must have 2 entries"),
+        ({"R": -np.eye(2)}, "weight R must be positive semidefinite"),
+        ({"F": np.array([[1.0, 2.0], [0.0, 1.0]])}, "weight F must be symmetric"),
+        ({"u_min": 1.0, "u_max": 0.0}, r"u_min > u_max at channel 0"),
+        ({"y_max": np.ones(3)}, r"y_max must be a scalar or \[2\]"),
+    ],
+)
+def test_constructor_rejects_bad_input(kwargs, match) -> None:
+    u = np.random.default_rng(0).standard_normal((100, 2))
+    args = {
+        "y_data": np.random.default_rng(1).standard_normal((100, 2)),
+        "n_ini": 2,
+        "horizon": 3,
+    } | kwargs
+    with pytest.raises(ValueError, match=match):
+        DDMPC(u, **args)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (
+            lambda m: m.solve(np.zeros((3, 2)), np.zeros((4, 2)), np.zeros(2)),
+            r"u_ini must be shaped \[4, 2\], got \(3, 2\)",
+        ),
+        (
+            lambda m: m.solve(np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(3)),
+            r"y_ref must be shaped \[2\] or \[5, 2\]",
+        ),
+        (
+            lambda m: m.solve(np.zeros((4, 2)), np.full((4, 2), np.nan), np.zeros(2)),
+            "y_ini contains NaN",
+        ),
+        (
+            lambda m: m.solve(np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(2), u_ref=np.ones(5)),
+            r"u_ref must be shaped \[2\] or \[5, 2\]",
+        ),
+        (
+            lambda m: m.predict(np.zeros((4, 2)), np.zeros((4, 2)), np.zeros((4, 2))),
+            r"u_future must be shaped \[5, 2\]",
+        ),
+    ],
+)
+def test_online_calls_reject_bad_input(call, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        call(_BASE)
+
+
+def test_from_predictor_checks_shape() -> None:
+    with pytest.raises(ValueError, match=r"G must be \[10, 26\]"):
+        DDMPC.from_predictor(np.zeros((10, 17)), 2, 2, 4, 5)
