@@ -12,7 +12,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from fcra_sim.arm import Arm, Observation
+from fcra_sim.arm import Arm, ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.model import build_model, cable_rest_lengths, cable_stiffness, set_payload
 
@@ -101,6 +101,12 @@ class SimArm(Arm):
             mujoco.mj_step(m, d, nstep=self._lead_steps)
         self._ctrl[:] = u[:, None]
         mujoco.mj_step(m, d, nstep=self._rest_steps)
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+            self._ctrl[:] = 0.0
+            raise ArmError(
+                f"simulation diverged at t = {d.time:.3f} s (MuJoCo: bad acceleration); "
+                "reset() the arm"
+            )
 
     def _write_stop(self) -> None:
         self._ctrl[:] = 0.0
@@ -134,7 +140,7 @@ class SimArm(Arm):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         m, d = self.model, self.data
-        mujoco.mj_resetData(m, d)
+        mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters
         if settle:
             state = self._settled.get(self._payload)
             if state is None:

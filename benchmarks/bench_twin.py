@@ -1,0 +1,82 @@
+"""Speed of the twin: one 20 ms control period (send_action + get_observation), median.
+
+Goal (issue 2): at most 0.15 ms per period, i.e. at least 130x real time. The baseline in the
+same process is the bare ``mj_step`` of the same model for the same number of substeps, so
+the ratio shows what the Arm layer (checks, latency split, encoder model) costs.
+
+Run: ``.venv/bin/python benchmarks/bench_twin.py`` (writes benchmarks/results/twin.json).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from fcra_sim import ArmConfig, SimArm
+from fcra_sim.twin_report import probe_excitation
+
+REPEATS = 7
+PERIODS = 500
+
+
+def time_periods(cfg: ArmConfig, u: np.ndarray) -> float:
+    """Median over repeats of the mean seconds per control period through the Arm API."""
+    runs = []
+    with SimArm(cfg, payload=1.0, seed=0) as arm:
+        for _ in range(REPEATS):
+            arm.reset()
+            t0 = time.perf_counter()
+            for ut in u:
+                arm.send_action(ut)
+                arm.get_observation()
+            runs.append((time.perf_counter() - t0) / len(u))
+    return float(np.median(runs))
+
+
+def time_bare_steps(cfg: ArmConfig, u: np.ndarray) -> float:
+    """Same motion with bare mj_step(nstep=substeps): the physics alone."""
+    arm = SimArm(cfg, payload=1.0)
+    arm.connect()
+    m, d = arm.model, arm.data
+    runs = []
+    for _ in range(REPEATS):
+        arm.reset()
+        t0 = time.perf_counter()
+        for ut in u:
+            d.ctrl[0::2] = ut
+            d.ctrl[1::2] = ut
+            mujoco.mj_step(m, d, nstep=cfg.substeps)
+        runs.append((time.perf_counter() - t0) / len(u))
+    arm.disconnect()
+    return float(np.median(runs))
+
+
+def main() -> None:
+    results = {"machine": platform.processor() or platform.machine(), "periods": PERIODS}
+    for name, cfg in (("default", ArmConfig()), ("ideal", ArmConfig.ideal())):
+        u = probe_excitation(cfg, duration=PERIODS * cfg.control_dt)
+        arm_s = time_periods(cfg, u)
+        bare_s = time_bare_steps(cfg, u)
+        results[name] = {
+            "period_ms_median": arm_s * 1e3,
+            "bare_mj_step_ms_median": bare_s * 1e3,
+            "arm_over_bare": arm_s / bare_s,
+            "real_time_factor": cfg.control_dt / arm_s,
+            "substeps": cfg.substeps,
+        }
+        print(
+            f"{name:8s} period {arm_s * 1e3:.3f} ms (bare mj_step {bare_s * 1e3:.3f} ms, "
+            f"x{arm_s / bare_s:.2f}), {cfg.control_dt / arm_s:.0f}x real time"
+        )
+    out = Path(__file__).parent / "results" / "twin.json"
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
