@@ -147,15 +147,14 @@ class MLPModel:
         )
 
     def _single(self, x: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+        if not np.isfinite(x).all():
+            self._raise_non_finite(x)
         np.copyto(self._x, x)
         for w, h_in, h_out, relu in self._steps:
             np.dot(w, h_in, out=h_out)
             if relu:
                 np.maximum(h_out, 0.0, out=h_out)
         h = h_out
-        # NaN and inf propagate through every layer, so checking the few outputs is enough.
-        if not np.isfinite(h).all():
-            self._raise_non_finite(x)
         if out is None:
             return h.astype(np.float64)
         out[...] = h
@@ -178,8 +177,6 @@ class MLPModel:
 
     def _raise_non_finite(self, x: np.ndarray) -> None:
         bad = np.argwhere(~np.isfinite(x)).tolist()
-        if not bad:  # finite input, overflow inside the network
-            raise ValueError(f"{self!r}: non-finite output for the finite input {x.tolist()}")
         raise ValueError(f"{self!r}: non-finite input at index {bad[:5]}")
 
     # -- file I/O --------------------------------------------------------------------------
