@@ -35,6 +35,7 @@ _SUBMODULES = {
     "training",
     "closed_loop",
     "logging",
+    "recording",
     "twin_report",
 }
 

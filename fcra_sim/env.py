@@ -1,0 +1,357 @@
+"""The Gymnasium environment ``FCRA-v0``: joint-space goal reaching on the MuJoCo twin."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from typing import Any, ClassVar
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from fcra_sim.config import ArmConfig
+from fcra_sim.sim_arm import SimArm
+
+DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
+    "lookat": (0.06, 0.0, -0.03),
+    "distance": 0.8,
+    "azimuth": 135.0,
+    "elevation": -25.0,
+}
+"""Free camera of the ``rgb_array`` and ``human`` views: lookat (m), distance (m), angles (deg)."""
+
+JOINT_SLACK = 0.2
+"""Margin of the joint-angle observation bounds beyond the joint range, rad."""
+
+
+class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+    r"""Drive the flexible cable-driven arm's joints to a goal with motor velocities.
+
+    ## Description
+    The twin (:class:`fcra_sim.SimArm`) is an n-segment arm (default n = 3) of universal
+    joints, each bent by three tension-only, pretensioned, elastic cables with friction,
+    pulled by 3n leadscrew motors at the base. Cables of distal joints run through the guide
+    holes of the proximal ones, so every motor moves several joints (coupling), and the
+    payload at the tip (0 to 2.5 kg) changes the dynamics. An episode asks for one goal
+    vector of the 2n joint angles; the agent commands the motor velocities at 50 Hz.
+
+    ## Action Space
+    ``Box(-1, 1, (3n,), float32)``: normalized motor velocities. Action ``a`` commands
+    ``a * u_max`` rad/s (``u_max = cfg.motor_max_velocity``, 200 rad/s by default, about
+    0.064 m/s of slider travel), held for one control period. Values outside [-1, 1] are
+    clipped.
+
+    | Num        | Action                                         | Min | Max | Unit  |
+    |------------|------------------------------------------------|-----|-----|-------|
+    | 3k .. 3k+2 | velocity of theta_3k+1 .. theta_3k+3 (joint k) | -1  | 1   | rad/s |
+
+    ## Observation Space
+    ``Box((7n,), float64)``, in this order (n = 3: 6 + 9 + 6 = 21 elements):
+
+    | Num        | Observation                               | Min          | Max         | Unit |
+    |------------|-------------------------------------------|--------------|-------------|------|
+    | 0 .. 2n-1  | measured joint angles beta_1 .. beta_2n   | -range - 0.2 | range + 0.2 | rad  |
+    | 2n .. 5n-1 | measured motor angles theta_1 .. theta_3n | -3 s_max g   | 3 s_max g   | rad  |
+    | 5n .. 7n-1 | goal joint angles beta*_1 .. beta*_2n     | -range       | range       | rad  |
+
+    ``range`` is ``cfg.joint_range`` (50 deg); motor angles are zero on the settled home pose
+    and bounded by the slider travel ``s_max = cfg.slider_range`` times the screw gear
+    ``g = 2 pi / lead`` (a slider moves at most 2 s_max from home). Joint and motor angles
+    carry the twin's encoder noise and quantization; joint velocities are not observed
+    (stack frames if a policy needs them). Joints beta_2k, beta_2k+1 are the two hinges of
+    joint k (about z, then y).
+
+    ## Rewards
+    ``reward = reward_tracking + reward_action + reward_limit`` with
+
+    - ``reward_tracking = -tracking_weight * ||beta - beta*||_2`` on the true (noise-free)
+      joint angles after the step, rad;
+    - ``reward_action = -action_weight * mean(a^2)`` on the clipped normalized action;
+    - ``reward_limit = -limit_penalty`` on the step a joint reaches its limit (else 0). The
+      default (500) is more than the tracking cost of a whole 500-step episode spent at a
+      typical goal distance (about 0.5 rad), so crashing into a limit never pays.
+
+    ``info`` holds the terms and ``tracking_error`` (rad), ``max_joint_error`` (rad),
+    ``goal_reached``, ``joint_limit``, ``is_success``, ``payload`` (kg), ``time`` (s) and
+    ``true_joint_angles`` ([2n] rad).
+
+    ## Starting State
+    The straight home pose with the motors at zero velocity, settled under gravity with the
+    episode's payload (the arm sags slightly; time restarts at 0). The goal is drawn
+    uniformly from ``[-goal_range, goal_range]^{2n}`` (default 20 deg per joint) unless
+    ``options["goal"]`` gives it. The payload is ``payload`` kg, or drawn uniformly from
+    ``payload_range`` when that is given, unless ``options["payload"]`` gives it. Sensor
+    noise is seeded from the environment's generator, so ``reset(seed=s)`` reproduces an
+    episode exactly.
+
+    ## Episode End
+    ### Termination
+    - goal reached and held: every true joint angle within ``goal_tolerance`` (1 deg) of its
+      goal for ``hold_steps`` (25, 0.5 s) consecutive steps;
+    - a joint at its limit: some ``|beta_i| >= joint_range - limit_margin`` (49 deg by
+      default), when ``terminate_on_limit`` (default True).
+
+    ### Truncation
+    By the ``TimeLimit`` wrapper of ``gymnasium.make``: 500 steps (10 s) for ``FCRA-v0``.
+
+    ## Arguments
+    ```python
+    import gymnasium, fcra_sim
+    env = gymnasium.make("FCRA-v0", payload=0.5, goal_range=0.2)
+    ```
+
+    | Parameter            | Default       | Description                                        |
+    |----------------------|---------------|----------------------------------------------------|
+    | `cfg`                | `ArmConfig()` | the arm (segments, cables, sensors, timing)        |
+    | `payload`            | 0.0           | payload when `payload_range` is None, kg           |
+    | `payload_range`      | None          | (low, high): payload drawn per reset, kg           |
+    | `goal_range`         | 20 deg        | goal drawn from [-goal_range, goal_range]^2n, rad  |
+    | `goal_tolerance`     | 1 deg         | goal reached: every joint this close, rad          |
+    | `hold_steps`         | 25            | steps the goal must be held to terminate           |
+    | `tracking_weight`    | 1.0           | weight of the tracking term, 1/rad                 |
+    | `action_weight`      | 0.01          | weight of the action term                          |
+    | `limit_penalty`      | 500.0         | penalty on reaching a joint limit                  |
+    | `limit_margin`       | 1 deg         | "at the limit": this close to it, rad              |
+    | `terminate_on_limit` | True          | end the episode at a joint limit                   |
+    | `render_mode`        | None          | "rgb_array" (headless) or "human" (a window)       |
+    | `width`, `height`    | 480, 480      | rgb_array image size, px (at most 1280 x 960)      |
+    | `camera`             | None          | a camera of the model ("side"); None: free camera  |
+    | `camera_config`      | None          | free camera; None: `DEFAULT_CAMERA_CONFIG`         |
+
+    ## Version History
+    * v0: first version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        cfg: ArmConfig | None = None,
+        payload: float = 0.0,
+        payload_range: tuple[float, float] | None = None,
+        goal_range: float = float(np.deg2rad(20.0)),
+        goal_tolerance: float = float(np.deg2rad(1.0)),
+        hold_steps: int = 25,
+        tracking_weight: float = 1.0,
+        action_weight: float = 0.01,
+        limit_penalty: float = 500.0,
+        limit_margin: float = float(np.deg2rad(1.0)),
+        terminate_on_limit: bool = True,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+        camera: str | None = None,
+        camera_config: dict[str, Any] | None = None,
+    ):
+        self.cfg = cfg or ArmConfig()
+        if not 0 < goal_range <= self.cfg.joint_range - limit_margin:
+            raise ValueError(
+                f"goal_range must be in (0, joint_range - limit_margin = "
+                f"{self.cfg.joint_range - limit_margin:.4f}] rad, got {goal_range}"
+            )
+        if payload_range is not None and not (
+            0 <= payload_range[0] <= payload_range[1] <= self.cfg.payload_max
+        ):
+            raise ValueError(
+                f"payload_range must satisfy 0 <= low <= high <= {self.cfg.payload_max} kg, "
+                f"got {payload_range}"
+            )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        if render_mode == "human" and not _has_display():
+            raise gymnasium.error.Error(
+                "render_mode='human' opens a MuJoCo viewer window and needs a display "
+                "(DISPLAY/WAYLAND_DISPLAY is unset); use render_mode='rgb_array' headless"
+            )
+        self.payload = float(payload)
+        self.payload_range = payload_range
+        self.goal_range = float(goal_range)
+        self.goal_tolerance = float(goal_tolerance)
+        self.hold_steps = int(hold_steps)
+        self.tracking_weight = float(tracking_weight)
+        self.action_weight = float(action_weight)
+        self.limit_penalty = float(limit_penalty)
+        self.limit_margin = float(limit_margin)
+        self.terminate_on_limit = bool(terminate_on_limit)
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+        self.camera = camera
+        self.camera_config = dict(camera_config or DEFAULT_CAMERA_CONFIG)
+
+        self.arm = SimArm(self.cfg, payload=self.payload)
+        self.arm.connect()
+        self.dt = self.arm.dt
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
+        nj, nm = self.arm.n_joints, self.arm.n_motors
+        self.action_space = spaces.Box(-1.0, 1.0, (nm,), np.float32)
+        joint_bound = self.cfg.joint_range + JOINT_SLACK
+        motor_bound = 3.0 * self.cfg.slider_range * self.cfg.screw_gear
+        high = np.concatenate(
+            [np.full(nj, joint_bound), np.full(nm, motor_bound), np.full(nj, self.cfg.joint_range)]
+        )
+        self.observation_space = spaces.Box(-high, high, dtype=np.float64)
+
+        self._goal = np.zeros(nj)
+        self._held = 0
+        self._renderer: mujoco.Renderer | None = None
+        self._viewer: Any = None
+        self._last_frame_time = 0.0
+
+    # -- gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Home pose, settled, with a new goal and payload.
+
+        Args:
+            seed: reseeds the environment's generator (goal, payload draw, sensor noise).
+            options: ``{"payload": kg, "goal": [2n] rad}``, both optional, for this episode.
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        payload = options.get("payload")
+        if payload is None:
+            payload = (
+                self.payload
+                if self.payload_range is None
+                else float(self.np_random.uniform(*self.payload_range))
+            )
+        goal = options.get("goal")
+        if goal is None:
+            goal = self.np_random.uniform(-self.goal_range, self.goal_range, self.arm.n_joints)
+        self._goal = self._checked_goal(goal)
+        noise_seed = int(self.np_random.integers(2**32))
+        obs = self.arm.reset(payload=float(payload), seed=noise_seed)
+        self._held = 0
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(obs), self._info(self.arm.true_joint_angles(), 0.0, 0.0, 0.0)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Command ``action * u_max`` for one control period (20 ms)."""
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        self.arm.send_action(a * self.arm.u_max)
+        obs = self.arm.get_observation()
+        beta = self.arm.true_joint_angles()
+        error = beta - self._goal
+        r_track = -self.tracking_weight * float(np.linalg.norm(error))
+        r_action = -self.action_weight * float(np.mean(a**2))
+        at_limit = bool(np.any(np.abs(beta) >= self.cfg.joint_range - self.limit_margin))
+        r_limit = -self.limit_penalty if at_limit else 0.0
+        self._held = self._held + 1 if np.max(np.abs(error)) < self.goal_tolerance else 0
+        reached = self._held >= self.hold_steps
+        terminated = reached or (at_limit and self.terminate_on_limit)
+        if self.render_mode == "human":
+            self.render()
+        info = self._info(beta, r_track, r_action, r_limit)
+        return (
+            self._observation(obs),
+            r_track + r_action + r_limit,
+            terminated,
+            False,
+            info,
+        )
+
+    def render(self) -> np.ndarray | None:
+        """An [height, width, 3] uint8 image ("rgb_array"), or a viewer frame ("human")."""
+        if self.render_mode == "rgb_array":
+            return self._render_rgb()
+        if self.render_mode == "human":
+            self._render_human()
+        return None
+
+    def close(self) -> None:
+        """Release the renderer, the viewer and the twin. Safe to call twice."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self.arm.disconnect()
+
+    # -- helpers -------------------------------------------------------------------------
+    @property
+    def goal(self) -> np.ndarray:
+        """[2n] goal joint angles of the episode, rad (a copy)."""
+        return self._goal.copy()
+
+    def _checked_goal(self, goal: Any) -> np.ndarray:
+        goal = np.asarray(goal, dtype=float)
+        if goal.shape != (self.arm.n_joints,) or not np.all(np.isfinite(goal)):
+            raise ValueError(
+                f"goal must be {self.arm.n_joints} finite joint angles (rad), got {goal!r}"
+            )
+        limit = self.cfg.joint_range - self.limit_margin
+        if np.any(np.abs(goal) >= limit):
+            raise ValueError(f"goal must lie within +-{limit:.4f} rad of home, got {goal}")
+        return goal.copy()
+
+    def _observation(self, obs: Any) -> np.ndarray:
+        return np.concatenate([obs.joint_angles, obs.motor_angles, self._goal])
+
+    def _info(
+        self, beta: np.ndarray, r_track: float, r_action: float, r_limit: float
+    ) -> dict[str, Any]:
+        error = beta - self._goal
+        at_limit = bool(np.any(np.abs(beta) >= self.cfg.joint_range - self.limit_margin))
+        reached = self._held >= self.hold_steps
+        return {
+            "reward_tracking": r_track,
+            "reward_action": r_action,
+            "reward_limit": r_limit,
+            "tracking_error": float(np.linalg.norm(error)),
+            "max_joint_error": float(np.max(np.abs(error))),
+            "goal_reached": reached,
+            "joint_limit": at_limit,
+            "is_success": reached,
+            "payload": self.arm.payload,
+            "time": float(self.arm.data.time),
+            "true_joint_angles": beta.copy(),
+        }
+
+    def _set_free_camera(self, cam: mujoco.MjvCamera) -> None:
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = self.camera_config["lookat"]
+        cam.distance = self.camera_config["distance"]
+        cam.azimuth = self.camera_config["azimuth"]
+        cam.elevation = self.camera_config["elevation"]
+
+    def _render_rgb(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.arm.model, self.height, self.width)
+            if self.camera is None:
+                self._free_camera = mujoco.MjvCamera()
+                self._set_free_camera(self._free_camera)
+        camera: Any = self.camera if self.camera is not None else self._free_camera
+        self._renderer.update_scene(self.arm.data, camera=camera)
+        return self._renderer.render()
+
+    def _render_human(self) -> None:
+        if self._viewer is None:
+            import mujoco.viewer
+
+            self._viewer = mujoco.viewer.launch_passive(
+                self.arm.model, self.arm.data, show_left_ui=False, show_right_ui=False
+            )
+            self._set_free_camera(self._viewer.cam)
+        if not self._viewer.is_running():
+            return
+        self._viewer.sync()
+        # keep the window at real time: one control period per frame
+        wait = self.dt - (time.perf_counter() - self._last_frame_time)
+        if wait > 0:
+            time.sleep(wait)
+        self._last_frame_time = time.perf_counter()
+
+
+def _has_display() -> bool:
+    """Whether a window can be opened (always assumed on macOS and Windows)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

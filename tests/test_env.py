@@ -1,0 +1,212 @@
+"""FCRA-v0: Gymnasium's checker, make/make_vec, payload, seeding, rendering, an SB3 client."""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.utils.passive_env_checker import env_render_passive_checker
+
+import fcra_sim  # noqa: F401  (registers FCRA-v0)
+from fcra_sim import ArmConfig
+from fcra_sim.env import FCRAEnv
+
+
+@functools.cache
+def gl_available() -> bool:
+    """Whether this process can render offscreen (MUJOCO_GL chosen in conftest.py)."""
+    try:
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+        with mujoco.Renderer(model, 8, 8) as renderer:
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+    except Exception:
+        return False
+    return True
+
+
+needs_gl = pytest.mark.skipif("not gl_available()", reason="no OpenGL (tried EGL and OSMesa)")
+
+
+def rollout(env: gymnasium.Env, actions: np.ndarray, **reset_kwargs) -> tuple[np.ndarray, ...]:
+    """[T+1, obs] observations and [T] rewards of a fixed action sequence."""
+    obs, _ = env.reset(**reset_kwargs)
+    observations, rewards = [obs], []
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(a)
+        observations.append(obs)
+        rewards.append(reward)
+        assert not (terminated or truncated)
+    return np.array(observations), np.array(rewards)
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = FCRAEnv()
+    yield env
+    env.close()
+
+
+def test_gymnasium_checker_passes():
+    env = gymnasium.make("FCRA-v0", payload=0.5)
+    # The render check would also make a "human" env, which needs a display; rgb_array is
+    # checked in test_render_rgb_array.
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_make_spaces_and_units():
+    env = gymnasium.make("FCRA-v0", payload=0.5)
+    assert env.spec.max_episode_steps == 500
+    assert env.metadata["render_fps"] == 50 == round(1 / env.unwrapped.dt)
+    assert env.action_space.shape == (9,)
+    assert env.observation_space.shape == (21,)
+    obs, info = env.reset(seed=3)
+    assert info["payload"] == 0.5
+    base = env.unwrapped
+    np.testing.assert_array_equal(obs[15:], base.goal)  # goal is the last 2n entries
+    assert np.all(np.abs(base.goal) <= np.deg2rad(20))
+    np.testing.assert_allclose(obs[:6], base.arm.true_joint_angles(), atol=np.deg2rad(0.1))
+    np.testing.assert_allclose(obs[6:15], 0.0, atol=0.01)  # motor encoders zeroed at home
+    # a=+1 on motor 0 for one step: 200 rad/s for 20 ms minus latency and drive lag
+    obs, *_ = env.step(np.eye(9, dtype=np.float32)[0])
+    assert 1.0 < obs[6] <= 200 * 0.02
+    env.close()
+
+
+def test_reward_terms_and_goal_termination(env):
+    """At the goal with zero action the reward is ~0 and the episode ends after hold_steps."""
+    env.reset(seed=0)
+    goal = env.arm.true_joint_angles()  # the settled home pose itself
+    env.reset(seed=0, options={"goal": goal})
+    zero = np.zeros(9, dtype=np.float32)
+    for k in range(1, env.hold_steps + 1):
+        _, reward, terminated, truncated, info = env.step(zero)
+        assert reward == pytest.approx(-info["tracking_error"])
+        assert info["tracking_error"] < np.deg2rad(0.1)
+        assert terminated == (k == env.hold_steps)
+    assert info["is_success"] and not truncated
+    # the action term: -action_weight * mean(a^2)
+    env.reset(seed=0)
+    *_, info = env.step(np.full(9, 0.5, dtype=np.float32))
+    assert info["reward_action"] == pytest.approx(-0.01 * 0.25)
+
+
+def test_joint_limit_terminates_with_penalty(env):
+    """Releasing joint 1's first cable and pulling the other two bends beta_1 into its limit."""
+    env.reset(seed=0, options={"goal": np.zeros(6)})
+    pull = np.zeros(9, dtype=np.float32)
+    pull[0], pull[1:3] = -1.0, 1.0
+    for _ in range(100):
+        _, reward, terminated, _, info = env.step(pull)
+        if terminated:
+            break
+    assert terminated and info["joint_limit"] and not info["goal_reached"]
+    assert info["reward_limit"] == -500.0
+    assert reward == pytest.approx(-500.0 + info["reward_tracking"] + info["reward_action"])
+    beta = info["true_joint_angles"]
+    assert beta[0] <= -np.deg2rad(49.0)
+
+
+def test_payload_option_changes_the_dynamics(env):
+    actions = np.tile(np.array([0.3, -0.15, -0.15, 0, 0, 0, 0.2, -0.1, -0.1], np.float32), (50, 1))
+    goal = np.zeros(6)
+    light, _ = rollout(env, actions, seed=1, options={"payload": 0.0, "goal": goal})
+    heavy, _ = rollout(env, actions, seed=1, options={"payload": 2.5, "goal": goal})
+    assert env.arm.payload == 2.5
+    rms = np.sqrt(np.mean((light[:, :6] - heavy[:, :6]) ** 2))
+    assert rms > np.deg2rad(0.5), np.rad2deg(rms)
+    # the next reset without options goes back to the constructor's payload
+    _, info = env.reset()
+    assert info["payload"] == 0.0
+
+
+def test_seeding_is_reproducible():
+    a, b = FCRAEnv(), FCRAEnv()
+    actions = np.random.default_rng(0).uniform(-0.3, 0.3, (30, 9)).astype(np.float32)
+    obs_a, rew_a = rollout(a, actions, seed=7)
+    obs_b, rew_b = rollout(b, actions, seed=7)
+    np.testing.assert_array_equal(obs_a, obs_b)  # goal, sensor noise and physics
+    np.testing.assert_array_equal(rew_a, rew_b)
+    obs_c, _ = rollout(a, actions, seed=8)
+    assert not np.array_equal(obs_a[0, 15:], obs_c[0, 15:])  # another goal
+    # sensor noise is seeded too: same goal and physics, different noise
+    goal = a.goal
+    n1, _ = rollout(a, actions[:3], seed=1, options={"goal": goal})
+    n2, _ = rollout(a, actions[:3], seed=2, options={"goal": goal})
+    assert 0 < np.max(np.abs(n1[:, :6] - n2[:, :6])) < np.deg2rad(0.1)
+    a.close()
+    b.close()
+
+
+def test_payload_range_and_bad_options():
+    env = FCRAEnv(cfg=ArmConfig(n_segments=2), payload_range=(1.0, 2.0))
+    assert env.observation_space.shape == (4 + 6 + 4,)
+    payloads = {env.reset(seed=s)[1]["payload"] for s in range(5)}
+    assert len(payloads) == 5 and all(1.0 <= p <= 2.0 for p in payloads)
+    with pytest.raises(ValueError, match="goal"):
+        env.reset(options={"goal": np.zeros(3)})
+    with pytest.raises(ValueError, match="goal"):
+        env.reset(options={"goal": np.full(4, np.deg2rad(60))})
+    with pytest.raises(ValueError, match="payload"):
+        env.reset(options={"payload": 3.0})
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(5, np.float32))
+    env.close()
+    with pytest.raises(ValueError, match="goal_range"):
+        FCRAEnv(goal_range=1.0)
+
+
+def test_make_vec_sync():
+    envs = gymnasium.make_vec("FCRA-v0", num_envs=2, vectorization_mode="sync")
+    obs, _ = envs.reset(seed=[0, 1])
+    assert obs.shape == (2, 21)
+    assert not np.array_equal(obs[0, 15:], obs[1, 15:])
+    for _ in range(3):
+        obs, reward, terminated, _, _ = envs.step(envs.action_space.sample())
+    assert obs.shape == (2, 21) and reward.shape == (2,) and terminated.dtype == bool
+    envs.close()
+
+
+@needs_gl
+def test_render_rgb_array():
+    env = FCRAEnv(render_mode="rgb_array", width=96, height=64)
+    env.reset(seed=0)
+    env_render_passive_checker(env)
+    image = env.render()
+    assert image.shape == (64, 96, 3) and image.dtype == np.uint8
+    assert image.std() > 5  # the arm is in view, not a blank frame
+    for _ in range(25):
+        env.step(np.eye(9, dtype=np.float32)[0])
+    assert np.mean(np.abs(env.render().astype(int) - image)) > 0.1  # the arm moved
+    env.close()
+    env.close()
+
+
+def test_human_mode_needs_a_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    with pytest.raises(gymnasium.error.Error, match="display"):
+        FCRAEnv(render_mode="human")
+
+
+def test_stable_baselines3_agent_learns_without_error():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    env = gymnasium.make("FCRA-v0", payload=1.0)
+    model = PPO(
+        "MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=2, seed=0, device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    )  # fmt: skip
+    model.learn(total_timesteps=256)
+    assert model.num_timesteps >= 256
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
+    env.close()
