@@ -2,8 +2,11 @@
 
 A :class:`Recorder` is called once per control step. The call only copies the step's numbers
 into preallocated buffers; every ``flush_every`` steps (and on :meth:`Recorder.close`) the
-buffered block goes out as a few ``send_columns`` calls, one per entity. That keeps the
-per-step cost at microseconds where one ``rr.log`` per signal costs about 0.1 ms each.
+buffered block goes out as one ``send_columns`` call per entity. Measured on the 2-core dev
+machine (3-segment twin, every field and the 3D arm from MjData): ``log_step`` about 20 us
+median, a 500-step block flush about 20-30 ms; logging the same 30 scalars with ``rr.log``
+costs about 0.7 ms per step. Lower ``flush_every`` for a live viewer or a hard real-time loop
+(the flush runs inside the ``log_step`` that fills the block).
 
 Timelines:
     ``step``: control-step counter, 0, 1, 2, ... (sequence).
@@ -56,9 +59,11 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
+from rerun.components import LineStrip3DBatch
 
 if TYPE_CHECKING:
     import mujoco
@@ -373,7 +378,9 @@ class Recorder:
         self._rec.send_columns(
             "/world/arm/links",
             indexes=indexes,
-            columns=rr.LineStrips3D.columns(strips=list(chains)).partition(np.ones(rows, int)),
+            columns=rr.LineStrips3D.columns(
+                strips=_strips(chains.reshape(-1, 3), np.full(rows, n_points))
+            ).partition(np.ones(rows, int)),
         )
         self._rec.send_columns(
             "/world/arm/joints",
@@ -390,8 +397,7 @@ class Recorder:
         if not mask.any():
             return
         points = col.values[:n][mask]  # [T, P, 3]
-        splits = np.cumsum(self._cable_lengths)[:-1]
-        strips = [s for row in points for s in np.split(row, splits)]
+        strips = _strips(points.reshape(-1, 3), np.tile(self._cable_lengths, len(points)))
         self._rec.send_columns(
             "/world/arm/cables",
             indexes=self._indexes(step, time, mask),
@@ -508,6 +514,19 @@ class Recorder:
         self.close()
 
 
+def _strips(points: np.ndarray, lengths: np.ndarray) -> pa.Array:
+    """Line strips as one Arrow array: [P, 3] points, m, cut into strips of ``lengths``.
+
+    Built directly (offsets + flat float32) because ``rr.LineStrips3D`` converts a list of
+    strips one by one, at about 40 us a strip.
+    """
+    arrow_type = LineStrip3DBatch._ARROW_DATATYPE
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
+
+
 class _ArmGeometry:
     """Indices into a MuJoCo model for the 3D view: link chain bodies, EE site, cable paths."""
 
@@ -538,7 +557,7 @@ class _ArmGeometry:
         ]
         self.cables = np.array(spatial, dtype=int)
         self.cable_lengths = np.array([model.tendon_num[i] for i in spatial], dtype=int)
-        self._model = model
+        self._wrap_index: np.ndarray | None = None
 
     def link_points(self, data: mujoco.MjData) -> np.ndarray:
         """[B, 3] every hinged body's origin (joint centres), then the EE site; m, world frame."""
@@ -551,9 +570,13 @@ class _ArmGeometry:
         """[P, 3] the wrap points of every cable, concatenated (split by cable_lengths)."""
         if len(self.cables) == 0:
             return None
-        wrap = data.wrap_xpos.reshape(-1, 3)  # MuJoCo stores [nwrap, 6]: two points per row
-        adr, num = data.ten_wrapadr[self.cables], data.ten_wrapnum[self.cables]
-        return np.vstack([wrap[a : a + k] for a, k in zip(adr, num, strict=True)])
+        if self._wrap_index is None:  # site-only paths: the same wrap slots on every step
+            adr, num = data.ten_wrapadr[self.cables], data.ten_wrapnum[self.cables]
+            self._wrap_index = np.concatenate(
+                [np.arange(a, a + k) for a, k in zip(adr, num, strict=True)]
+            )
+        # MuJoCo stores wrap_xpos as [nwrap, 6]: two points per row
+        return data.wrap_xpos.reshape(-1, 3)[self._wrap_index]
 
 
 # -- reading back ------------------------------------------------------------------------
