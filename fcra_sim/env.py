@@ -339,7 +339,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             self._viewer = mujoco.viewer.launch_passive(
                 self.arm.model, self.arm.data, show_left_ui=False, show_right_ui=False
             )
-            self._set_free_camera(self._viewer.cam)
+            with self._viewer.lock():
+                self._set_free_camera(self._viewer.cam)
         if not self._viewer.is_running():
             return
         self._viewer.sync()
