@@ -228,7 +228,9 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._held = 0
         if self.render_mode == "human":
             self.render()
-        return self._observation(obs), self._info(self.arm.true_joint_angles(), 0.0, 0.0, 0.0)
+        beta = self.arm.true_joint_angles()
+        info = self._info(beta, *self._measure(beta), (0.0, 0.0, 0.0))
+        return self._observation(obs), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Command ``action * u_max`` for one control period (20 ms)."""
@@ -238,24 +240,16 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.arm.send_action(a * self.arm.u_max)
         obs = self.arm.get_observation()
         beta = self.arm.true_joint_angles()
-        error = beta - self._goal
-        r_track = -self.tracking_weight * float(np.linalg.norm(error))
-        r_action = -self.action_weight * float(np.mean(a**2))
-        at_limit = bool(np.any(np.abs(beta) >= self.cfg.joint_range - self.limit_margin))
+        distance, worst, at_limit = self._measure(beta)
+        r_track = -self.tracking_weight * distance
+        r_action = -self.action_weight * float(a @ a) / a.size
         r_limit = -self.limit_penalty if at_limit else 0.0
-        self._held = self._held + 1 if np.max(np.abs(error)) < self.goal_tolerance else 0
-        reached = self._held >= self.hold_steps
-        terminated = reached or (at_limit and self.terminate_on_limit)
+        self._held = self._held + 1 if worst < self.goal_tolerance else 0
+        terminated = self._held >= self.hold_steps or (at_limit and self.terminate_on_limit)
         if self.render_mode == "human":
             self.render()
-        info = self._info(beta, r_track, r_action, r_limit)
-        return (
-            self._observation(obs),
-            r_track + r_action + r_limit,
-            terminated,
-            False,
-            info,
-        )
+        info = self._info(beta, distance, worst, at_limit, (r_track, r_action, r_limit))
+        return self._observation(obs), r_track + r_action + r_limit, terminated, False, info
 
     def render(self) -> np.ndarray | None:
         """An [height, width, 3] uint8 image ("rgb_array"), or a viewer frame ("human")."""
@@ -295,24 +289,37 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _observation(self, obs: Any) -> np.ndarray:
         return np.concatenate([obs.joint_angles, obs.motor_angles, self._goal])
 
-    def _info(
-        self, beta: np.ndarray, r_track: float, r_action: float, r_limit: float
-    ) -> dict[str, Any]:
+    def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
+        """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit."""
         error = beta - self._goal
-        at_limit = bool(np.any(np.abs(beta) >= self.cfg.joint_range - self.limit_margin))
+        limit = self.cfg.joint_range - self.limit_margin
+        return (
+            float(np.sqrt(error @ error)),
+            float(np.max(np.abs(error))),
+            bool(np.max(np.abs(beta)) >= limit),
+        )
+
+    def _info(
+        self,
+        beta: np.ndarray,
+        distance: float,
+        worst: float,
+        at_limit: bool,
+        rewards: tuple[float, float, float],
+    ) -> dict[str, Any]:
         reached = self._held >= self.hold_steps
         return {
-            "reward_tracking": r_track,
-            "reward_action": r_action,
-            "reward_limit": r_limit,
-            "tracking_error": float(np.linalg.norm(error)),
-            "max_joint_error": float(np.max(np.abs(error))),
+            "reward_tracking": rewards[0],
+            "reward_action": rewards[1],
+            "reward_limit": rewards[2],
+            "tracking_error": distance,
+            "max_joint_error": worst,
             "goal_reached": reached,
             "joint_limit": at_limit,
             "is_success": reached,
             "payload": self.arm.payload,
             "time": float(self.arm.data.time),
-            "true_joint_angles": beta.copy(),
+            "true_joint_angles": beta,
         }
 
     def _set_free_camera(self, cam: mujoco.MjvCamera) -> None:
