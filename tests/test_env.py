@@ -14,6 +14,7 @@ from gymnasium.utils.passive_env_checker import env_render_passive_checker
 import fcra_sim  # noqa: F401  (registers FCRA-v0)
 from fcra_sim import ArmConfig
 from fcra_sim.env import FCRAEnv
+from fcra_sim.model import motor_joint_map
 
 
 @functools.cache
@@ -94,6 +95,38 @@ def test_reward_terms_and_goal_termination(env):
     env.reset(seed=0)
     *_, info = env.step(np.full(9, 0.5, dtype=np.float32))
     assert info["reward_action"] == pytest.approx(-0.01 * 0.25)
+
+
+@pytest.mark.parametrize("payload", [0.0, 2.5])
+def test_task_is_solvable(payload):
+    """A gentle joint-space P controller through the geometric motor-joint map reaches and
+    holds sampled goals well inside the time limit, with and without the heaviest payload."""
+    env = gymnasium.make("FCRA-v0")
+    gain = 2.0  # rad/s of joint motion per rad of joint error
+    to_motors = motor_joint_map(env.unwrapped.cfg) / env.unwrapped.arm.u_max[:, None]
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed, options={"payload": payload})
+        for _ in range(500):
+            action = np.clip(to_motors @ (gain * (obs[15:] - obs[:6])), -1, 1)
+            obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
+            if terminated or truncated:
+                break
+        assert info["is_success"] and not info["joint_limit"], seed
+        assert info["time"] < 4.0  # s, 200 of the 500 steps
+        assert info["max_joint_error"] < np.deg2rad(1.0)
+    env.close()
+
+
+def test_time_limit_truncates():
+    env = gymnasium.make("FCRA-v0")
+    env.reset(seed=0, options={"goal": np.full(6, 0.3)})
+    zero = np.zeros(9, dtype=np.float32)
+    for k in range(1, 501):
+        _, _, terminated, truncated, info = env.step(zero)
+        assert not terminated
+        assert truncated == (k == 500)
+    assert info["time"] == pytest.approx(500 * 0.02)
+    env.close()
 
 
 def test_joint_limit_terminates_with_penalty(env):
