@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -48,6 +48,17 @@ _REQUIRED = (
     "format", "format_version", "kind", "activation", "n_segments", "payload", "n_layers",
     "x_mean", "x_std", "y_mean", "y_std", "x_min", "x_max", "meta",
 )  # fmt: skip
+
+
+class MLPParams(NamedTuple):
+    """The stored (unfolded) parameters: W_i [out_i, in_i], b_i [out_i], normalization."""
+
+    weights: list[np.ndarray]
+    biases: list[np.ndarray]
+    x_mean: np.ndarray
+    x_std: np.ndarray
+    y_mean: np.ndarray
+    y_std: np.ndarray
 
 
 class MLPModel:
@@ -63,6 +74,8 @@ class MLPModel:
         x_min, x_max: [n_inputs] range of the training inputs (rad).
         meta: training settings and metrics (``trained_epochs``, RMSEs, ...).
         path: the file it was loaded from, or None.
+        params: the stored parameters (:class:`MLPParams`, float64), as in the file.
+        dtype: the arithmetic of a call, float32 or float64.
     """
 
     def __init__(
@@ -101,19 +114,28 @@ class MLPModel:
         self.dtype = np.dtype(dtype)
         if self.dtype not in (np.float32, np.float64):
             raise ValueError(f"{where}: dtype must be float32 or float64, got {self.dtype}")
-        self._raw = _check_layers(where, weights, biases, x_mean, x_std, y_mean, y_std, n_in, n_out)
+        self.params = _check_layers(
+            where, weights, biases, x_mean, x_std, y_mean, y_std, n_in, n_out
+        )
         self.x_min = _vector(where, "x_min", -np.inf if x_min is None else x_min, n_in)
         self.x_max = _vector(where, "x_max", np.inf if x_max is None else x_max, n_in)
-        weights, biases = _fold_normalization(self._raw)
-        self._layers = [
-            (w.astype(dtype), b.astype(dtype)) for w, b in zip(weights, biases, strict=True)
-        ]
-        self._x, self._steps = _single_sample_plan(self._layers)
+        weights, biases = _fold_normalization(self.params)
+        layers = [(w.astype(dtype), b.astype(dtype)) for w, b in zip(weights, biases, strict=True)]
+        self._x, self._steps = _single_sample_plan(layers)
+        # The batch path multiplies [B, in] @ W.T; a C-contiguous W.T is much faster for small B.
+        self._batch_layers = [(np.ascontiguousarray(w.T), b) for w, b in layers]
 
     @property
     def hidden(self) -> list[int]:
         """Widths of the hidden layers."""
-        return [len(b) for _, b in self._layers[:-1]]
+        return [len(b) for _, b in self._batch_layers[:-1]]
+
+    def astype(self, dtype: type[np.floating]) -> MLPModel:
+        """The same model computing in another precision (float32 or float64)."""
+        return MLPModel(
+            *self.params, kind=self.kind, n_segments=self.n_segments, payload=self.payload,
+            x_min=self.x_min, x_max=self.x_max, meta=self.meta, path=self.path, dtype=dtype,
+        )  # fmt: skip
 
     def __repr__(self) -> str:
         return (
@@ -164,9 +186,9 @@ class MLPModel:
         if not np.isfinite(x).all():
             self._raise_non_finite(x)
         h = x.astype(self.dtype)
-        last = len(self._layers) - 1
-        for i, (w, b) in enumerate(self._layers):
-            h = h @ w.T
+        last = len(self._batch_layers) - 1
+        for i, (w_t, b) in enumerate(self._batch_layers):
+            h = h @ w_t
             h += b
             if i < last:
                 np.maximum(h, 0.0, out=h)
@@ -185,7 +207,7 @@ class MLPModel:
         path = Path(path)
         if path.suffix != ".npz":
             raise ValueError(f"MLPModel.save: {path}: the file name must end in .npz")
-        weights, biases, x_mean, x_std, y_mean, y_std = self._raw
+        weights, biases, x_mean, x_std, y_mean, y_std = self.params
         arrays: dict[str, Any] = {
             "format": np.str_(FORMAT),
             "format_version": np.int64(FORMAT_VERSION),
@@ -365,7 +387,7 @@ def _check_layers(
     y_std: np.ndarray,
     n_in: int,
     n_out: int,
-) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> MLPParams:
     """Checked float64 copies of the layers and normalization; errors name the field."""
     if len(weights) == 0 or len(weights) != len(biases):
         raise ValueError(
@@ -391,7 +413,7 @@ def _check_layers(
         if not np.isfinite(v).all() or (name.endswith("std") and not np.all(v > 0)):
             raise ValueError(f"{where}: {name} must be finite (std positive), got {v}")
         norm.append(v)
-    return ws, bs, *norm
+    return MLPParams(ws, bs, *norm)
 
 
 def _single_sample_plan(
@@ -423,9 +445,7 @@ def _single_sample_plan(
     return buffers[0][:-1], steps
 
 
-def _fold_normalization(
-    raw: tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _fold_normalization(raw: MLPParams) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Layers computing y_mean + y_std * net((x - x_mean) / x_std) directly on x and y."""
     weights, biases, x_mean, x_std, y_mean, y_std = raw
     ws = [w.copy() for w in weights]

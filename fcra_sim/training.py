@@ -250,15 +250,17 @@ def train_models(
 
 def to_torch(model: MLPModel, dtype: torch.dtype = torch.float64) -> NormalizedMLP:
     """The torch module computing the same function as a numpy model (for checks)."""
-    weights, biases, x_mean, x_std, y_mean, y_std = model._raw
-    net = NormalizedMLP(
-        model.n_inputs, model.n_outputs, tuple(model.hidden), x_mean, x_std, y_mean, y_std
-    )
+    weights, biases, x_mean, x_std, y_mean, y_std = model.params
+    norm = {"x_mean": x_mean, "x_std": x_std, "y_mean": y_mean, "y_std": y_std}
+    net = NormalizedMLP(model.n_inputs, model.n_outputs, tuple(model.hidden), *norm.values())
+    net = net.to(dtype)
     with torch.no_grad():
         for lin, w, b in zip(net.linears(), weights, biases, strict=True):
             lin.weight.copy_(torch.as_tensor(w))
             lin.bias.copy_(torch.as_tensor(b))
-    return net.to(dtype)
+        for name, v in norm.items():  # in dtype, not rounded through float32
+            setattr(net, name, torch.as_tensor(v, dtype=dtype))
+    return net
 
 
 # -- helpers ---------------------------------------------------------------------------------

@@ -45,7 +45,7 @@ def random_model(kind: str = "forward", n: int = 3, seed: int = 0, **kw) -> MLPM
 
 def reference(model: MLPModel, x: np.ndarray) -> np.ndarray:
     """The unfolded formula y_mean + y_std * net((x - x_mean) / x_std), float64."""
-    weights, biases, x_mean, x_std, y_mean, y_std = model._raw
+    weights, biases, x_mean, x_std, y_mean, y_std = model.params
     h = (x - x_mean) / x_std
     for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
         h = h @ w.T + b

@@ -12,6 +12,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_mlp import random_model
 
 from controllers.mlp import MLPModel
 from fcra_sim import datasets
@@ -98,10 +99,10 @@ def test_seed_determinism():
     a = fit(THETA[:300], BETA[:300], kind="forward", config=SMALL.replace(epochs=3))
     b = fit(THETA[:300], BETA[:300], kind="forward", config=SMALL.replace(epochs=3))
     c = fit(THETA[:300], BETA[:300], kind="forward", config=SMALL.replace(epochs=3, seed=7))
-    for wa, wb in zip(a.model._raw[0], b.model._raw[0], strict=True):
+    for wa, wb in zip(a.model.params.weights, b.model.params.weights, strict=True):
         np.testing.assert_array_equal(wa, wb)
     assert a.metrics["val_history"] == b.metrics["val_history"]
-    assert not np.array_equal(a.model._raw[0][0], c.model._raw[0][0])
+    assert not np.array_equal(a.model.params.weights[0], c.model.params.weights[0])
 
 
 def _torch32(result: FitResult, x: np.ndarray) -> np.ndarray:
@@ -119,11 +120,20 @@ def test_numpy_equals_torch():
     y_std = inverse.network.y_std.double().numpy()  # motor outputs are tens of rad
     assert np.max(np.abs(inverse.model(y) - _torch32(inverse, y)) / y_std) < 1e-6
     # float64 numpy against torch in float64 on the same weights
-    exact = MLPModel(*inverse.model._raw, kind="inverse", n_segments=2, payload=1.0,
-                     dtype=np.float64)  # fmt: skip
+    exact = inverse.model.astype(np.float64)
     with torch.no_grad():
         torch64 = to_torch(inverse.model)(torch.as_tensor(y)).numpy()
     np.testing.assert_allclose(exact(y), torch64, rtol=0, atol=1e-10)
+
+
+def test_to_torch_is_the_same_function():
+    model = random_model("inverse")  # normalization not representable in float32
+    x = np.random.default_rng(3).normal(size=(50, 6))
+    with torch.no_grad():
+        torch64 = to_torch(model)(torch.as_tensor(x)).numpy()
+        torch32 = to_torch(model, torch.float32)(torch.as_tensor(x, dtype=torch.float32))
+    np.testing.assert_allclose(model.astype(np.float64)(x), torch64, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(model(x), torch32.double().numpy(), rtol=1e-5, atol=1e-5)
 
 
 def test_exported_file_round_trip(tmp_path: Path):

@@ -1,0 +1,178 @@
+"""MLP inference speed: numpy (controllers.mlp) against torch, and the cost of training.
+
+Run by hand (not by CI):
+
+    .venv/bin/python benchmarks/bench_mlp.py [--model models/mlp/X_inverse.npz] [--train]
+
+Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
+
+- single-call latency (one [in] vector, the control loop's case): numpy float32 (default),
+  numpy float64, torch float32 with ``no_grad`` and one thread;
+- batch throughput (samples/s) for B = 6 (an MPC horizon) and B = 10000;
+- ``motor_velocity_reference`` for a 6-step horizon;
+- equality: max |numpy - torch| in the model's output units and relative to the output std;
+- with ``--train``: seconds for one epoch of the paper's training (3 x 256, batch 128) on
+  N = 120000 samples (96000 in the training split) and the extrapolation to the paper's
+  100 epochs x 2 models x 6 datasets.
+
+Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
+weights and motor-radian-scale outputs; the speed does not depend on the weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from controllers.mlp import MLPModel, motor_velocity_reference
+from fcra_sim.training import TrainConfig, fit, to_torch
+
+RESULTS = Path(__file__).parent / "results" / "bench_mlp.json"
+
+
+def paper_size_model(seed: int = 0) -> MLPModel:
+    rng = np.random.default_rng(seed)
+    dims = [6, 256, 256, 256, 9]
+    weights = [rng.normal(size=(o, i)) / np.sqrt(i) for i, o in itertools.pairwise(dims)]
+    biases = [rng.normal(size=o) * 0.1 for o in dims[1:]]
+    return MLPModel(
+        weights, biases, np.zeros(6), np.full(6, 0.3), rng.normal(size=9) * 20,
+        np.full(9, 25.0), kind="inverse", n_segments=3, payload=0.0,
+        meta={"trained_epochs": 1},
+    )  # fmt: skip
+
+
+def per_call_us(f: Callable[[], object], calls: int, repeats: int) -> float:
+    """Median over repeats of the mean time of one call, microseconds."""
+    f()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            f()
+        times.append((time.perf_counter() - t0) / calls)
+    return float(np.median(times) * 1e6)
+
+
+def samples_per_s(f: Callable[[np.ndarray], object], x: np.ndarray, repeats: int) -> float:
+    return len(x) / per_call_us(lambda: f(x), max(3, 20000 // len(x)), repeats) * 1e6
+
+
+def bench_inference(model: MLPModel, repeats: int) -> dict:
+    exact = model.astype(np.float64)
+    t32, t64 = to_torch(model, torch.float32), to_torch(model, torch.float64)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=model.n_inputs) * 0.3
+    xt = torch.as_tensor(x, dtype=torch.float32)
+    out = np.empty(model.n_outputs)
+    with torch.no_grad():
+        single = {
+            "numpy_float32": per_call_us(lambda: model(x), 2000, repeats),
+            "numpy_float32_out": per_call_us(lambda: model(x, out=out), 2000, repeats),
+            "numpy_float64": per_call_us(lambda: exact(x), 2000, repeats),
+            "torch_float32": per_call_us(lambda: t32(xt), 2000, repeats),
+        }
+        batch = {}
+        for b in (6, 10000):
+            xb = rng.normal(size=(b, model.n_inputs)) * 0.3
+            batch[str(b)] = {
+                "numpy_float32_samples_per_s": samples_per_s(model, xb, repeats),
+                "torch_float32_samples_per_s": samples_per_s(
+                    t32, torch.as_tensor(xb, dtype=torch.float32), repeats
+                ),
+            }
+        xe = rng.normal(size=(1000, model.n_inputs)) * 0.3
+        y32 = t32(torch.as_tensor(xe, dtype=torch.float32)).double().numpy()
+        y64 = t64(torch.as_tensor(xe)).numpy()
+    y_std = model.params.y_std
+    equality = {
+        "numpy32_vs_torch32_max_abs": float(np.abs(model(xe) - y32).max()),
+        "numpy32_vs_torch32_max_rel_to_std": float((np.abs(model(xe) - y32) / y_std).max()),
+        "numpy64_vs_torch64_max_abs": float(np.abs(exact(xe) - y64).max()),
+        "torch32_vs_torch64_max_abs": float(np.abs(y32 - y64).max()),
+    }
+    reference = {}
+    if model.kind == "inverse":
+        y_ref = rng.normal(size=(6, model.n_inputs)) * 0.3
+        theta = np.zeros(model.n_outputs)
+        reference["motor_velocity_reference_l6_us"] = per_call_us(
+            lambda: motor_velocity_reference(model, y_ref, theta, 0.02, 200.0), 2000, repeats
+        )
+    return {"single_call_us": single, "batch": batch, "equality": equality, **reference}
+
+
+def bench_training_epoch(n: int = 120_000) -> dict:
+    """One epoch of the paper's training on n synthetic samples; extrapolated."""
+    rng = np.random.default_rng(0)
+    beta = rng.uniform(-0.6, 0.6, size=(n, 6))
+    theta = 20 * beta @ rng.normal(size=(9, 6)).T
+    t0 = time.perf_counter()
+    result = fit(beta, theta, kind="inverse", config=TrainConfig(epochs=1))
+    seconds = time.perf_counter() - t0
+    total = seconds * 100 * 2 * 6
+    return {
+        "n_samples": n,
+        "n_train": result.metrics["n_train"],
+        "torch_threads": torch.get_num_threads(),
+        "one_epoch_s": seconds,
+        "paper_training_estimate_s": total,
+        "paper_training_estimate_h": total / 3600,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", type=Path, help="a model .npz (default: random, paper size)")
+    parser.add_argument("--repeats", type=int, default=21)
+    parser.add_argument("--train", action="store_true", help="also time one training epoch")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    model = MLPModel.load(args.model) if args.model else paper_size_model()
+    results = {
+        "model": str(args.model or "random paper-size inverse model"),
+        "shape": f"{model.n_inputs} -> {model.hidden} -> {model.n_outputs}",
+        "machine": platform.processor() or platform.machine(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        **bench_inference(model, args.repeats),
+    }
+    single = results["single_call_us"]
+    print(f"model {results['shape']}  ({results['model']})")
+    print("single call, median us:")
+    for k, v in single.items():
+        print(f"  {k:<20} {v:8.2f}")
+    print(f"  torch / numpy_float32  {single['torch_float32'] / single['numpy_float32']:.2f}x")
+    for b, r in results["batch"].items():
+        ratio = r["numpy_float32_samples_per_s"] / r["torch_float32_samples_per_s"]
+        print(
+            f"batch {b:>5}: numpy {r['numpy_float32_samples_per_s']:12.0f}/s  torch "
+            f"{r['torch_float32_samples_per_s']:12.0f}/s  numpy/torch {ratio:.2f}x"
+        )
+    if "motor_velocity_reference_l6_us" in results:
+        print(f"motor_velocity_reference (l=6): {results['motor_velocity_reference_l6_us']:.2f} us")
+    for k, v in results["equality"].items():
+        print(f"{k:<36} {v:.3e}")
+    if args.train:
+        torch.set_num_threads(2)
+        results["training"] = bench_training_epoch()
+        t = results["training"]
+        print(
+            f"training: one epoch on {t['n_train']} samples = {t['one_epoch_s']:.1f} s "
+            f"({t['torch_threads']} threads); 100 epochs x 2 models x 6 datasets ~ "
+            f"{t['paper_training_estimate_h']:.2f} h"
+        )
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"written {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
