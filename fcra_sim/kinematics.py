@@ -91,16 +91,17 @@ class Kinematics:
         self,
         target: np.ndarray,
         beta0: np.ndarray | None = None,
-        tol: float = 1e-6,
-        max_iter: int = 300,
-        damping: float = 1e-3,
+        tol: float = 1e-5,
+        max_iter: int = 1000,
+        damping: float = 3e-4,
         posture_gain: float = 0.05,
     ) -> IKResult:
         """Joint angles placing the end effector at ``target``.
 
         Args:
             target: [3] position, m (base frame).
-            beta0: [2n] start, rad (the straight pose when None).
+            beta0: [2n] start, rad; None starts from a slight even bend (0.05 rad on every
+                hinge), off the straight pose where the Jacobian has no x row.
             tol: accepted residual, m.
             max_iter: iteration limit.
             damping: damped-least-squares lambda, m.
@@ -113,7 +114,7 @@ class Kinematics:
         target = np.asarray(target, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise ValueError(f"inverse: target must be a finite [3] position in m, got {target}")
-        beta = np.zeros(self.n_joints) if beta0 is None else np.array(beta0, dtype=float)
+        beta = np.full(self.n_joints, 0.05) if beta0 is None else np.array(beta0, dtype=float)
         eye = np.eye(self.n_joints)
         err = np.inf
         for it in range(1, max_iter + 1):
@@ -132,7 +133,7 @@ class Kinematics:
             f"+-{np.rad2deg(self.limit):.1f} deg"
         )
 
-    def inverse_path(self, targets: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    def inverse_path(self, targets: np.ndarray, tol: float = 1e-5) -> np.ndarray:
         """[T, 2n] joint angles for a [T, 3] task-space path (each solve warm-started)."""
         targets = np.asarray(targets, dtype=float)
         out = np.empty((len(targets), self.n_joints))
