@@ -39,7 +39,13 @@ plus a small quadratic one, so the QP is always feasible; ``MPCResult.slack_acti
 a bound had to be relaxed. OSQP is set up once in the constructor (``P`` and ``A`` are fixed);
 ``solve`` only updates ``q``, ``l``, ``u`` and warm-starts from the last solution.
 
+OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` the condensed
+Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
+with badly scaled weights (Q = 1e4 against R = 70).
+
 Units follow the data: for the FCRA, u are motor velocities [rad/s] and y joint angles [rad].
+The pairs ``(u_t, y_t)`` are used as given: the predicted ``y_1`` is whatever output the data
+pairs with ``u_1`` (on the arm, build the data from the outputs measured after each input).
 """
 
 from __future__ import annotations
@@ -61,8 +67,9 @@ _USABLE_STATUSES = frozenset({"solved", "solved inaccurate"})
 
 _DEFAULT_OSQP = {
     "verbose": False,
-    "eps_abs": 1e-5,
-    "eps_rel": 1e-5,
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "check_termination": 5,
     "max_iter": 4000,
     "polishing": False,
     "warm_starting": True,
@@ -255,8 +262,9 @@ class DDMPC:
         slack_l1_weight: linear slack penalty [1/unit(y)] (default 1e5); large enough, it
             makes the soft bounds exact whenever they can be met.
         slack_tol: a slack above this [unit(y)] counts as active.
-        osqp_settings: overrides of the OSQP settings (defaults: eps 1e-5, warm start,
-            no polish, 4000 iterations).
+        osqp_settings: overrides of the OSQP settings (defaults: eps_abs = eps_rel = 1e-4 on
+            the whitened inputs, termination checked every 5 iterations, warm start, adaptive
+            rho, no polishing, 4000 iterations).
     """
 
     def __init__(

@@ -12,6 +12,8 @@ from controllers.ddmpc import DDMPC, MPCResult
 from controllers.hankel import min_samples
 
 TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True}
+# Steady-state errors are bounded by the solver tolerance: 1e-6 needs tighter than the default.
+FINE = {"eps_abs": 1e-8, "eps_rel": 1e-8}
 
 
 def _data(system: LTI, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -255,6 +257,7 @@ def test_closed_loop_integrating_plant_zero_steady_state_error() -> None:
         P=0.1,
         u_min=-2.0,
         u_max=2.0,
+        osqp_settings=FINE,
     )
     y_ref = np.array([1.5, -0.7])
     y_end, results = _closed_loop(system, mpc, y_ref, 150)
@@ -269,7 +272,17 @@ def test_closed_loop_stable_plant_with_input_reference() -> None:
     system = random_lti(4, 2, 2, seed=13)
     y_ref = np.array([0.5, -0.3])
     u_ss = np.linalg.solve(system.dc_gain(), y_ref)  # what an inverse model supplies
-    mpc = DDMPC(*_data(system, 300, 2), n_ini=4, horizon=6, Q=1e2, R=1.0, S=1.0, F=0.1, P=0.1)
+    mpc = DDMPC(
+        *_data(system, 300, 2),
+        n_ini=4,
+        horizon=6,
+        Q=1e2,
+        R=1.0,
+        S=1.0,
+        F=0.1,
+        P=0.1,
+        osqp_settings=FINE,
+    )
     y_end, _ = _closed_loop(system, mpc, y_ref, 150, u_ref=u_ss)
     np.testing.assert_allclose(y_end, y_ref, atol=1e-6)
 
