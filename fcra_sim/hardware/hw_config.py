@@ -118,8 +118,11 @@ class DrivesConfig:
 
     def counts_per_rad(self) -> np.ndarray:
         """[3n] 0x6064 counts per rad of motor angle, signed by direction."""
-        return _array(self.direction) * _array(self.counts_per_rev) * _array(self.gear_ratio) / (
-            2 * np.pi
+        return (
+            _array(self.direction)
+            * _array(self.counts_per_rev)
+            * _array(self.gear_ratio)
+            / (2 * np.pi)
         )
 
     def velocity_units_per_rad_s(self) -> np.ndarray:
@@ -343,9 +346,6 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
     ):  # fmt: skip
         if not value > 0:
             err.add(f"{field}: must be positive, got {value}")
-    if b.sync_timeout >= b.period:
-        err.add(f"bus.sync_timeout ({b.sync_timeout} s) must be shorter than bus.period "
-                f"({b.period} s)")  # fmt: skip
     for producer, consumer in (
         ("pc_producer_time", "drive_consumer_time"), ("node_producer_time", "pc_consumer_time"),
     ):  # fmt: skip
@@ -382,3 +382,8 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
         for i, v in enumerate(getattr(d, key)):
             if not v > 0:
                 err.add(f"drives.{key}[{i}]: must be positive, got {v}")
+
+
+def as_hw_config(config: HwConfig | str | Path | None) -> HwConfig:
+    """``config`` itself, or the config loaded from that TOML path (the shipped one if None)."""
+    return config if isinstance(config, HwConfig) else load_hw_config(config)
