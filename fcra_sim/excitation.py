@@ -120,7 +120,7 @@ class RandomSteps(Excitation):
     kind: ClassVar[str] = "steps"
     amplitude: float = 40.0
     min_hold: int = 2
-    max_hold: int = 25
+    max_hold: int = 10
 
     def __post_init__(self) -> None:
         _require(
@@ -257,7 +257,7 @@ class RangeGuard:
 
     joint_range: float
     fraction: float = 0.8
-    centering: float = 0.2
+    centering: float = 0.4
     wall: float = 15.0
     tension: float = 2.0
     calibration_samples: int = 500

@@ -245,3 +245,18 @@ def test_file_is_a_plain_npz(tmp_path):
     with np.load(path) as npz:
         header = json.loads(str(npz["header"]))
     assert header["format_version"] == 1 and header["payload"] == 0.5 and header["dt"] == 0.02
+
+
+def test_crash_before_rename_keeps_the_old_file(tmp_path, monkeypatch):
+    """A failure after the data are written but before the rename (a kill at the worst
+    moment) leaves the previous file intact and no temporary file behind."""
+    path = datasets.save(make(payload=0.5), tmp_path / "d.npz")
+
+    def crash(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(datasets.os, "replace", crash)
+    with pytest.raises(KeyboardInterrupt):
+        datasets.save(make(payload=2.0), path)
+    assert datasets.load(path).payload == 0.5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz"]

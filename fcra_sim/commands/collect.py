@@ -1,0 +1,68 @@
+"""`fcra collect`: the paper's load-varied datasets on the twin (Sec. V-A), resumable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from fcra_sim.collect import PAPER_PAYLOADS, PAPER_SAMPLES, CollectError, collect_payloads
+from fcra_sim.datasets import DatasetError
+from fcra_sim.excitation import EXCITATIONS, make_excitation
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "collect",
+        help="collect excitation datasets on the twin, one file per payload",
+        description="Excite the twin with motor-velocity signals (a range guard keeps the "
+        "joints in range) and write one dataset per payload, load_<kg>kg.npz, plus "
+        "collect.json. Rerunning the same command skips finished files. The format is "
+        "described in data/README.md.",
+    )
+    p.add_argument(
+        "--payloads", type=float, nargs="+", default=list(PAPER_PAYLOADS), metavar="KG",
+        help="payloads, kg (default: the paper's 0 0.5 1 1.5 2 2.5)",
+    )  # fmt: skip
+    p.add_argument(
+        "--samples", type=int, default=PAPER_SAMPLES, metavar="N",
+        help=f"samples per payload at dt = 0.02 s (default {PAPER_SAMPLES})",
+    )  # fmt: skip
+    p.add_argument("--out", default="data/loads", metavar="DIR", help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument(
+        "--jobs", type=int, default=None, metavar="J",
+        help="worker processes (default: one per CPU core)",
+    )  # fmt: skip
+    p.add_argument(
+        "--excitation", choices=sorted(EXCITATIONS), default="prbs",
+        help="excitation signal (default prbs)",
+    )  # fmt: skip
+    p.add_argument(
+        "--amplitude", type=float, default=None, metavar="RAD_S",
+        help="excitation peak motor velocity, rad/s (default: the signal's default)",
+    )  # fmt: skip
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace files made with other settings"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    params = {} if args.amplitude is None else {"amplitude": args.amplitude}
+    try:
+        excitation = make_excitation(args.excitation, **params)
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        summary = collect_payloads(
+            args.payloads, args.samples, args.out, seed=args.seed, jobs=args.jobs,
+            excitation=excitation, overwrite=args.overwrite, show_progress=not args.quiet,
+        )  # fmt: skip
+    except (CollectError, DatasetError, ValueError) as exc:
+        print(f"fcra collect: error: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"{len(summary['files'])} dataset(s) in {args.out} "
+        f"({summary['wall_seconds']:.1f} s); summary in {args.out}/collect.json"
+    )
+    return 0

@@ -1,0 +1,255 @@
+"""Collection on the real twin: shapes, alignment, range, resumable parallel collection, and
+what a killed or failed run leaves behind."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcra_sim import ArmConfig, SimArm, datasets
+from fcra_sim.collect import (
+    CollectError,
+    collect_dataset,
+    collect_payloads,
+    file_name,
+    payload_seed,
+)
+from fcra_sim.commands import collect as collect_command
+from fcra_sim.excitation import PRBS, RangeGuard, make_excitation
+from fcra_sim.model import motor_joint_map
+
+N_SMALL = 300
+
+
+def run_on_twin(payload: float, n: int, kind: str = "prbs", seed: int = 0) -> datasets.Dataset:
+    with SimArm(payload=payload, seed=seed) as arm:
+        return collect_dataset(
+            arm, make_excitation(kind), n, payload=payload, rng=np.random.default_rng(seed),
+            meta={"seed": seed, "source": "sim", "arm_config": arm.cfg.to_dict()},
+        )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def heavy_run() -> datasets.Dataset:
+    """3000 samples (60 s) of the default excitation with the heaviest payload."""
+    return run_on_twin(2.5, 3000)
+
+
+def test_dataset_from_the_twin(heavy_run):
+    ds, cfg = heavy_run, ArmConfig()
+    assert ds.u.shape == (3000, 9) and ds.y.shape == (3000, 6)
+    assert ds.motor_angles.shape == (3000, 9) and ds.time.shape == (3000,)
+    assert ds.payload == 2.5 and ds.dt == cfg.control_dt
+    np.testing.assert_allclose(ds.time, np.arange(3000) * cfg.control_dt, atol=1e-9)
+    assert np.all(np.abs(ds.u) <= cfg.motor_max_velocity)
+    meta = ds.meta
+    assert meta["excitation"] == PRBS().to_dict() and meta["n_samples"] == 3000
+    assert meta["arm_config"]["payload"] == 0.0 and meta["source"] == "sim"
+    assert np.array(meta["guard"]["J"]).shape == (6, 9)
+
+
+def test_twin_run_stays_in_range_and_moves_every_joint(heavy_run):
+    y, R = heavy_run.y, ArmConfig().joint_range
+    assert np.max(np.abs(y)) < R
+    assert np.all(np.std(y, axis=0) > np.deg2rad(2.0))  # every hinge is excited
+    assert is_pe(heavy_run.u)
+
+
+def is_pe(u: np.ndarray) -> bool:
+    from controllers.hankel import is_persistently_exciting
+
+    return is_persistently_exciting(u, 2 + 6 + 15)
+
+
+def test_identified_map_matches_the_cable_geometry():
+    """The guard's J, fitted from the twin's data (no payload), inverts the MJCF's geometric
+    motor-per-joint map to within cable stretch and friction."""
+    J = np.array(run_on_twin(0.0, 600).meta["guard"]["J"])
+    assert np.max(np.abs(J @ motor_joint_map() - np.eye(6))) < 0.2
+
+
+def test_sample_alignment_by_replay():
+    """y[t] is measured before u[t] is sent: replaying u open loop on the same twin (same
+    noise seed) reproduces every observation."""
+    ds = run_on_twin(1.0, 200, kind="steps", seed=3)
+    with SimArm(payload=1.0, seed=3) as arm:
+        for t in range(ds.n_samples):
+            obs = arm.get_observation()
+            np.testing.assert_array_equal(obs.joint_angles, ds.y[t])
+            np.testing.assert_array_equal(obs.motor_angles, ds.motor_angles[t])
+            assert obs.time == ds.time[t]
+            arm.send_action(ds.u[t])
+
+
+def test_range_guard_bends_the_command_on_the_twin():
+    """Driven hard to bend joint 1 (hinge a), the guarded twin stops in the guard band and
+    keeps the other hinges still; unguarded, the joint runs further and the others follow."""
+    G = motor_joint_map()
+    push = 60.0 * G[:, 0] / np.max(np.abs(G[:, 0]))  # motor velocities, rad/s
+    final = {}
+    for guarded in (True, False):
+        with SimArm(payload=0.0, seed=0) as arm:
+            g = RangeGuard(arm.cfg.joint_range, J=np.linalg.pinv(G))
+            for _ in range(400):  # 8 s, enough to cross the whole range twice
+                obs = arm.get_observation()
+                arm.send_action(
+                    g.apply(push, obs.joint_angles, obs.motor_angles) if guarded else push
+                )
+            final[guarded] = np.abs(arm.true_joint_angles()) / arm.cfg.joint_range
+    assert 0.75 < final[True][0] < 0.9
+    assert np.max(final[True][1:]) < 0.1
+    assert final[False][0] > 0.85 and np.max(final[False][1:]) > 0.3
+
+
+def test_collect_payloads_parallel_then_resume(tmp_path):
+    out = tmp_path / "loads"
+    logs: list[str] = []
+    summary = collect_payloads(
+        [1.5, 0.0], N_SMALL, out, seed=7, jobs=2, show_progress=False, log=logs.append
+    )
+    assert sorted(p.name for p in out.iterdir()) == [
+        "collect.json", "load_0.00kg.npz", "load_1.50kg.npz",
+    ]  # fmt: skip
+    dss = datasets.load_all(out)
+    assert [ds.payload for ds in dss] == [0.0, 1.5]
+    for ds in dss:
+        assert ds.u.shape == (N_SMALL, 9) and ds.y.shape == (N_SMALL, 6)
+        assert np.all(np.isfinite(ds.y)) and np.max(np.abs(ds.y)) < ArmConfig().joint_range
+        assert ds.meta["seed"] == 7 and ds.meta["payload_seed"] == payload_seed(7, ds.payload)
+        assert ds.meta["arm_config"]["payload"] == ds.payload
+    assert not np.array_equal(dss[0].u, dss[1].u)  # per-payload seeds differ
+    on_disk = json.loads((out / "collect.json").read_text())
+    assert on_disk == summary and [f["status"] for f in on_disk["files"]] == ["collected"] * 2
+    # the same command again: nothing to do, and it says so
+    logs.clear()
+    again = collect_payloads(
+        [1.5, 0.0], N_SMALL, out, seed=7, jobs=2, show_progress=False, log=logs.append
+    )
+    assert [f["status"] for f in again["files"]] == ["skipped"] * 2
+    assert sum("skip" in line and "already collected" in line for line in logs) == 2
+    np.testing.assert_array_equal(datasets.load(out / "load_0.00kg.npz").u, dss[0].u)
+
+
+def test_other_settings_are_refused_then_overwritten(tmp_path):
+    collect_payloads([0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False)
+    before = (tmp_path / "load_0.50kg.npz").read_bytes()
+    with pytest.raises(CollectError, match=r"(?s)load_0\.50kg\.npz was made with other settings: "
+                       r"seed: file has 1, wanted 2.*--overwrite"):  # fmt: skip
+        collect_payloads([0.5], N_SMALL, tmp_path, seed=2, jobs=1, show_progress=False)
+    with pytest.raises(CollectError, match="excitation: file has"):
+        collect_payloads(
+            [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
+            excitation=PRBS(amplitude=30.0),
+        )  # fmt: skip
+    assert (tmp_path / "load_0.50kg.npz").read_bytes() == before  # nothing touched
+    collect_payloads([0.5], N_SMALL, tmp_path, seed=2, jobs=1, show_progress=False, overwrite=True)
+    assert datasets.load(tmp_path / "load_0.50kg.npz").meta["seed"] == 2
+
+
+def test_corrupt_existing_file_is_reported(tmp_path):
+    (tmp_path / "load_1.00kg.npz").write_bytes(b"PK\x03\x04 half")
+    with pytest.raises(CollectError, match=r"load_1\.00kg\.npz: unreadable"):
+        collect_payloads([1.0], N_SMALL, tmp_path, jobs=1, show_progress=False)
+
+
+def test_failed_worker_leaves_valid_files_and_rerun_completes(tmp_path, monkeypatch):
+    """One payload raises partway, after leaving a temporary file as a kill would: the other
+    files are complete, no broken file has a final name, and the rerun finishes the job."""
+    import fcra_sim.collect as collect_module
+
+    real = collect_module.collect_dataset
+
+    def dies_at_one_kg(arm, excitation, n_samples, **kw):
+        if kw["payload"] == 1.0:
+            (tmp_path / f".{file_name(1.0)}.abcd.tmp").write_bytes(b"PK\x03\x04 partial")
+            kw["progress"](n_samples // 2)
+            raise RuntimeError("worker killed")
+        return real(arm, excitation, n_samples, **kw)
+
+    monkeypatch.setattr(collect_module, "collect_dataset", dies_at_one_kg)
+    with pytest.raises(CollectError, match=r"(?s)1 of 3 payload\(s\) failed.*load_1\.00kg\.npz"):
+        collect_payloads([0.0, 1.0, 2.0], N_SMALL, tmp_path, jobs=1, show_progress=False)
+    assert sorted(p.name for p in tmp_path.glob("*.npz")) == ["load_0.00kg.npz", "load_2.00kg.npz"]
+    assert len(datasets.load_all(tmp_path)) == 2
+    summary = json.loads((tmp_path / "collect.json").read_text())
+    assert len(summary["failed"]) == 1 and "worker killed" in summary["failed"][0]
+
+    monkeypatch.setattr(collect_module, "collect_dataset", real)
+    logs: list[str] = []
+    done = collect_payloads(
+        [0.0, 1.0, 2.0], N_SMALL, tmp_path, jobs=1, show_progress=False, log=logs.append
+    )
+    assert [f["status"] for f in done["files"]] == ["skipped", "collected", "skipped"]
+    assert any("removed 1 unfinished temporary file" in line for line in logs)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "collect.json", "load_0.00kg.npz", "load_1.00kg.npz", "load_2.00kg.npz",
+    ]  # fmt: skip
+
+
+KILL_SCRIPT = """
+import sys
+from fcra_sim.collect import collect_payloads
+collect_payloads([0.0, 2.5], int(sys.argv[2]), sys.argv[1], jobs=1, show_progress=False)
+"""
+
+
+def test_sigkill_mid_collection_then_resume(tmp_path):
+    """A real SIGKILL while the second payload runs: the first file is valid, nothing broken
+    carries a final name, and the same command completes the set."""
+    n = 30000  # a few seconds per payload, so the kill lands inside the second one
+    cmd = [sys.executable, "-c", KILL_SCRIPT, str(tmp_path), str(n)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = tmp_path / "load_0.00kg.npz"
+    deadline = time.monotonic() + 120
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert first.exists(), "the first payload should have finished before the kill"
+    assert datasets.load(first).n_samples == n
+    assert not (tmp_path / "load_2.50kg.npz").exists()
+    subprocess.run(cmd, check=True, timeout=300, capture_output=True)
+    dss = datasets.load_all(tmp_path)
+    assert [ds.payload for ds in dss] == [0.0, 2.5]
+    summary = json.loads((tmp_path / "collect.json").read_text())
+    assert [f["status"] for f in summary["files"]] == ["skipped", "collected"]
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    ("payloads", "message"),
+    [([3.0], r"payload 3\.0 kg is outside \[0, 2\.5\]"), ([0.501, 0.502], "same file name")],
+)
+def test_bad_payloads(tmp_path, payloads, message):
+    with pytest.raises(CollectError, match=message):
+        collect_payloads(payloads, N_SMALL, tmp_path, jobs=1, show_progress=False)
+    assert not list(tmp_path.iterdir())
+
+
+def cli(*argv: str) -> int:
+    parser = argparse.ArgumentParser()
+    collect_command.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["collect", *argv])
+    return args.func(args)
+
+
+def test_cli(tmp_path, capsys):
+    out = str(tmp_path / "d")
+    common = ["--payloads", "0", "2", "--samples", "200", "--out", out, "--quiet"]
+    assert cli(*common, "--jobs", "1", "--excitation", "steps", "--seed", "4") == 0
+    assert "2 dataset(s)" in capsys.readouterr().out
+    ds = datasets.load(Path(out) / "load_2.00kg.npz")
+    assert ds.meta["excitation"]["kind"] == "steps" and ds.meta["seed"] == 4
+    assert cli(*common, "--jobs", "1", "--excitation", "steps", "--seed", "5") == 1
+    assert "seed: file has 4, wanted 5" in capsys.readouterr().err
+    assert cli(*common, "--jobs", "0") == 1
+    assert "--jobs must be >= 1" in capsys.readouterr().err
