@@ -48,6 +48,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     |------------|------------------------------------------------|-----|-----|-------|
     | 3k .. 3k+2 | velocity of theta_3k+1 .. theta_3k+3 (joint k) | -1  | 1   | rad/s |
 
+    (k = 0 .. n-1 counts joints from the base; entry i is motor theta_i+1.)
+
     ## Observation Space
     ``Box((7n,), float64)``, in this order (n = 3: 6 + 9 + 6 = 21 elements):
 
@@ -61,14 +63,14 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     and bounded by the slider travel ``s_max = cfg.slider_range`` times the screw gear
     ``g = 2 pi / lead`` (a slider moves at most 2 s_max from home). Joint and motor angles
     carry the twin's encoder noise and quantization; joint velocities are not observed
-    (stack frames if a policy needs them). Joints beta_2k, beta_2k+1 are the two hinges of
-    joint k (about z, then y).
+    (stack frames if a policy needs them). Entries 2k and 2k+1 (0-based) are the two hinges
+    of joint k, about z and then about y.
 
     ## Rewards
     ``reward = reward_tracking + reward_action + reward_limit`` with
 
-    - ``reward_tracking = -tracking_weight * ||beta - beta*||_2`` on the true (noise-free)
-      joint angles after the step, rad;
+    - ``reward_tracking = -tracking_weight * ||beta - beta*||_2``, the Euclidean joint error
+      in rad of the true (noise-free) joint angles after the step;
     - ``reward_action = -action_weight * mean(a^2)`` on the clipped normalized action;
     - ``reward_limit = -limit_penalty`` on the step a joint reaches its limit (else 0). The
       default (500) is more than the tracking cost of a whole 500-step episode spent at a
@@ -76,7 +78,9 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     ``info`` holds the terms and ``tracking_error`` (rad), ``max_joint_error`` (rad),
     ``goal_reached``, ``joint_limit``, ``is_success``, ``payload`` (kg), ``time`` (s) and
-    ``true_joint_angles`` ([2n] rad).
+    ``true_joint_angles`` ([2n] rad). The twin itself is ``env.unwrapped.arm`` (a
+    :class:`~fcra_sim.SimArm`: model, data, end effector, cable tensions); the episode's goal
+    is ``env.unwrapped.goal``.
 
     ## Starting State
     The straight home pose with the motors at zero velocity, settled under gravity with the
@@ -116,7 +120,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | `limit_penalty`      | 500.0         | penalty on reaching a joint limit                  |
     | `limit_margin`       | 1 deg         | "at the limit": this close to it, rad              |
     | `terminate_on_limit` | True          | end the episode at a joint limit                   |
-    | `render_mode`        | None          | "rgb_array" (headless) or "human" (a window)       |
+    | `render_mode`        | None          | "rgb_array" (headless) or "human" (real-time window) |
     | `width`, `height`    | 480, 480      | rgb_array image size, px (at most 1280 x 960)      |
     | `camera`             | None          | a camera of the model ("side"); None: free camera  |
     | `camera_config`      | None          | free camera; None: `DEFAULT_CAMERA_CONFIG`         |
