@@ -46,6 +46,18 @@ its last forward pass; the recorder recomputes nothing). Or from explicit ``body
 (and ``ee_position``) on each step, for an arm without a simulator (forward kinematics of the
 real arm).
 
+Example (view the file with ``rerun runs/demo.rrd``)::
+
+    with SimArm(payload=1.0) as arm, Recorder(
+        "runs/demo.rrd", arm.n_joints, arm.n_motors, arm_model=arm.model
+    ) as rec:
+        for k in range(T):
+            obs = arm.get_observation()
+            res = mpc.solve(u_ini, y_ini, y_ref[k])
+            sent = arm.send_action(res.u[0])
+            rec.log_step(obs.time, obs.joint_angles, y_ref[k], sent, u_ref=u_tar[k],
+                         solve_time=res.solve_time, scores=scores, choice=j, data=arm.data)
+
 Reading back (tests, reports): :func:`read_scalars` and :func:`read_component` load a
 ``.rrd`` with ``rerun.chunk.RrdReader`` (Rerun 0.41 has no ``rerun.dataframe`` module).
 """
