@@ -11,7 +11,12 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES: tuple[str, ...] = ("fcra_sim.commands.demo", "fcra_sim.commands.train", "fcra_sim.commands.collect")
+COMMAND_MODULES: tuple[str, ...] = (
+    "fcra_sim.commands.twin_report",
+    "fcra_sim.commands.view",
+    "fcra_sim.commands.train",
+    "fcra_sim.commands.collect",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

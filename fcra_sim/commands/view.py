@@ -1,0 +1,48 @@
+"""`fcra view`: open the twin in MuJoCo's viewer, still or moving through a smooth excitation."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("view", help="open the twin in the MuJoCo viewer (needs a display)")
+    p.add_argument("--segments", type=int, default=3, help="number of segments (default 3)")
+    p.add_argument("--payload", type=float, default=0.0, help="payload, kg (default 0)")
+    p.add_argument(
+        "--still", action="store_true", help="just the model (drag it, tweak it); no motion"
+    )
+    p.add_argument("--seconds", type=float, default=60.0, help="length of the motion, s")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        print(
+            "fcra view needs a display (DISPLAY is not set). Headless, use `fcra twin-report` "
+            "for plots, or FCRA-v0 with render_mode='rgb_array' for images."
+        )
+        return 2
+    import mujoco.viewer
+
+    from fcra_sim import ArmConfig, SimArm
+    from fcra_sim.twin_report import probe_excitation
+
+    cfg = ArmConfig(n_segments=args.segments)
+    arm = SimArm(cfg, payload=args.payload)
+    with arm:
+        if args.still:
+            mujoco.viewer.launch(arm.model, arm.data)
+            return 0
+        u = probe_excitation(cfg, duration=args.seconds)
+        with mujoco.viewer.launch_passive(arm.model, arm.data) as viewer:
+            for ut in u:
+                if not viewer.is_running():
+                    break
+                start = time.perf_counter()
+                arm.send_action(ut)
+                viewer.sync()
+                time.sleep(max(0.0, arm.dt - (time.perf_counter() - start)))
+    return 0
