@@ -201,6 +201,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._goal = np.zeros(nj)
         self._held = 0
         self._renderer: mujoco.Renderer | None = None
+        self._free_camera = mujoco.MjvCamera()
+        self._set_free_camera(self._free_camera)
         self._viewer: Any = None
         self._last_frame_time = 0.0
 
@@ -336,9 +338,6 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _render_rgb(self) -> np.ndarray:
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.arm.model, self.height, self.width)
-            if self.camera is None:
-                self._free_camera = mujoco.MjvCamera()
-                self._set_free_camera(self._free_camera)
         camera: Any = self.camera if self.camera is not None else self._free_camera
         self._renderer.update_scene(self.arm.data, camera=camera)
         return self._renderer.render()

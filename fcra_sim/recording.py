@@ -93,7 +93,6 @@ class _Column:
     def __init__(self, rows: int, shape: tuple[int, ...]):
         self.values = np.zeros((rows, *shape))
         self.given = np.zeros(rows, dtype=bool)
-        self.ever_given = False
 
     def put(self, row: int, value: Any) -> None:
         if value is None:
@@ -101,7 +100,6 @@ class _Column:
             return
         self.values[row] = value
         self.given[row] = True
-        self.ever_given = True
 
 
 class Recorder:
