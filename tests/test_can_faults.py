@@ -1,0 +1,205 @@
+"""Fault injection over the virtual bus: in each fault every drive is commanded to zero
+within 2 control periods, the error says what happened, and the recording survives.
+
+Times are ``time.monotonic()`` in this one process: the twin stamps every target velocity a
+drive receives (``TwinOnBus.command_log``) and every SYNC (``sync_log``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from test_can_arm import bench_config
+
+from fcra_sim import ArmError, datasets
+from fcra_sim.can_arm import CanArm
+from fcra_sim.hardware import TwinOnBus
+
+PERIOD = 0.02
+U = np.array([20.0, -10.0, -10.0, 10.0, -5.0, -5.0, 4.0, -2.0, -2.0])
+"""A gentle motion: cable 0 of each joint pulled, the other two released, rad/s."""
+
+
+def run_until(arm: CanArm, inject: Callable[[], None], at: int = 5, steps: int = 100):
+    """Drive ``U``; call ``inject`` before step ``at``; record (observation, sent) per step
+    until the arm raises. Returns the records and the exception."""
+    records = []
+    with pytest.raises(ArmError) as info:
+        for k in range(steps):
+            obs = arm.get_observation()
+            if k == at:
+                inject()
+            records.append((obs, arm.send_action(U)))
+    return records, info.value
+
+
+def assert_every_drive_zeroed(twin: TwinOnBus, since: float, within: float = 2 * PERIOD):
+    """Each drive got target 0 within ``within`` s after ``since`` and nothing else after."""
+    time.sleep(max(0.0, since + within - time.monotonic()))  # what came by then
+    for motor in range(9):
+        after = [(t, v) for t, m, v in twin.command_log if m == motor and t >= since]
+        assert after, f"motor {motor}: no command after the fault"
+        first_zero = next(t for t, v in after if v == 0.0)
+        assert first_zero - since <= within, (
+            f"motor {motor}: zero came {1000 * (first_zero - since):.1f} ms after the fault"
+        )
+        assert after[-1][1] == 0.0, f"motor {motor}: last command {after[-1][1]} rad/s"
+
+
+def assert_recording_kept(arm: CanArm, records, tmp_path):
+    """Every completed step is in the recording, the last sample is still readable, and the
+    recording saves as a dataset."""
+    times = np.array([obs.time for obs, _ in records])
+    np.testing.assert_allclose(times, PERIOD * np.arange(len(records)), atol=1e-9)
+    last = arm.get_observation()
+    assert round(last.time / PERIOD) in (len(records), len(records) + 1)
+    ds = datasets.Dataset(
+        u=[sent for _, sent in records],
+        y=[obs.joint_angles for obs, _ in records],
+        motor_angles=[obs.motor_angles for obs, _ in records],
+        time=times,
+        payload=0.0,
+        dt=PERIOD,
+        meta={"source": "can"},
+    )
+    back = datasets.load(datasets.save(ds, tmp_path / "partial.npz"))
+    assert back.n_samples == len(records) > 0
+
+
+def test_a_drive_that_stops_its_heartbeat(tmp_path):
+    hw = bench_config(pc_consumer_time=0.25)
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        silenced = {}
+
+        def inject():
+            silenced["t"] = time.monotonic()
+            twin.silence(4)
+
+        records, error = run_until(arm, inject)
+        assert isinstance(error, ArmError)
+        assert "heartbeat of drive node 4 (motor 3) lost" in str(error)
+        detection = arm.fault_time - silenced["t"]
+        assert 0.25 - 0.05 <= detection <= 0.25 + 0.05 + 0.5  # consumer time, one producer period
+        assert_every_drive_zeroed(twin, arm.fault_time)
+        assert_recording_kept(arm, records, tmp_path)
+
+
+def test_an_emcy_stops_the_arm(tmp_path):
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        sent = {}
+
+        def inject():
+            sent["t"] = time.monotonic()
+            twin.fault(3, code=0x2310)
+
+        records, error = run_until(arm, inject)
+        assert isinstance(error, ArmError)
+        assert "EMCY from drive node 3 (motor 2): code 0x2310 (Current)" in str(error)
+        assert_every_drive_zeroed(twin, sent["t"])
+        assert twin.drive_states()[2] == "FAULT"
+        assert_recording_kept(arm, records, tmp_path)
+
+
+def test_a_frame_that_never_arrives(tmp_path):
+    hw = bench_config(sync_timeout=0.015)
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        records, error = run_until(arm, lambda: twin.mute(10))
+        assert isinstance(error, ArmError)
+        assert "not answered within 15 ms by" in str(error)
+        assert "joint-encoder board (node 10) TPDO1" in str(error)
+        assert_every_drive_zeroed(twin, twin.sync_log[-1])
+        assert_recording_kept(arm, records, tmp_path)
+
+
+@pytest.mark.parametrize("pause", [1.6 * PERIOD, 10 * PERIOD], ids=["slow", "hung"])
+def test_a_slow_control_loop(tmp_path, pause: float):
+    hw = bench_config(max_missed_deadlines=2)
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        slow = {"on": False}
+        records = []
+        with pytest.raises(ArmError, match="control loop missed its deadline") as info:
+            for k in range(50):
+                obs = arm.get_observation()
+                slow["on"] = slow["on"] or k == 5
+                if slow["on"]:
+                    time.sleep(pause)
+                records.append((obs, arm.send_action(U)))
+        assert "(limit 2)" in str(info.value)
+        assert arm.late_calls <= 2
+        # two deadlines are missed by 2 periods after the last SYNC; zero within 2 more
+        assert_every_drive_zeroed(twin, twin.sync_log[-1], within=4 * PERIOD)
+        assert_recording_kept(arm, records, tmp_path)
+
+
+def test_a_nan_command(tmp_path):
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        bad = U.copy()
+        bad[4] = np.nan
+        for _ in range(5):
+            arm.send_action(U)
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match=r"non-finite command at motors \[4\]"):
+            arm.send_action(bad)
+        assert_every_drive_zeroed(twin, t0)
+        # not a latched fault: the loop may go on
+        assert arm.fault is None
+        arm.send_action(np.zeros(9))
+
+
+def test_ctrl_c_stops_the_motors_before_exit():
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin:
+        t0 = {}
+
+        def interrupt():
+            t0["t"] = time.monotonic()
+            signal.raise_signal(signal.SIGINT)
+
+        with pytest.raises(KeyboardInterrupt), CanArm(hw) as arm:
+            for k in range(100):
+                if k == 5:
+                    interrupt()
+                arm.send_action(U)
+        assert_every_drive_zeroed(twin, t0["t"])
+        assert twin.drive_states() == ["SWITCHED ON"] * 9
+
+
+def test_drives_stop_when_the_pc_goes_silent():
+    hw = bench_config(drive_consumer_time=0.25)
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        for _ in range(3):
+            arm.send_action(U)
+        t0 = time.monotonic()
+        arm._heartbeat_task.stop()  # the PC's heartbeat dies (as with a crashed process)
+        while arm.fault is None and time.monotonic() - t0 < 3.0:
+            time.sleep(0.01)
+        assert "code 0x8130 (Monitoring)" in arm.fault
+        assert arm.fault_time - t0 <= 0.25 + 0.05 + 0.5
+        assert twin.drive_states() == ["FAULT"] * 9
+        np.testing.assert_array_equal(twin.target_velocities(), np.zeros(9))
+        with pytest.raises(ArmError, match="EMCY from drive node"):
+            arm.send_action(U)
+
+
+def test_encoder_fault_and_joint_limit_stop_the_arm():
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        _, error = run_until(arm, lambda: twin.break_encoder(2))
+        assert "joint-encoder board (node 10) reports status 0x0004 (encoder fault: beta_3)" in str(
+            error
+        )
+    tight = bench_config()
+    tight = dataclasses.replace(
+        tight, joint_encoders=dataclasses.replace(tight.joint_encoders, max_angle=0.01)
+    )
+    with TwinOnBus(tight, seed=0) as twin, CanArm(tight) as arm:
+        _, error = run_until(arm, lambda: None, steps=200)
+        assert "beyond its limit 0.01 rad" in str(error)
+        assert_every_drive_zeroed(twin, arm.fault_time)
