@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from fcra_sim.arm import ArmError
 from fcra_sim.config import ArmConfig
 from fcra_sim.sim_arm import SimArm
 
@@ -22,9 +23,6 @@ DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
     "elevation": -25.0,
 }
 """Free camera of the ``rgb_array`` and ``human`` views: lookat (m), distance (m), angles (deg)."""
-
-JOINT_SLACK = 0.2
-"""Margin of the joint-angle observation bounds beyond the joint range, rad."""
 
 
 class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -55,13 +53,15 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     | Num        | Observation                               | Min          | Max         | Unit |
     |------------|-------------------------------------------|--------------|-------------|------|
-    | 0 .. 2n-1  | measured joint angles beta_1 .. beta_2n   | -range - 0.2 | range + 0.2 | rad  |
+    | 0 .. 2n-1  | measured joint angles beta_1 .. beta_2n   | -pi          | pi          | rad  |
     | 2n .. 5n-1 | measured motor angles theta_1 .. theta_3n | -3 s_max g   | 3 s_max g   | rad  |
     | 5n .. 7n-1 | goal joint angles beta*_1 .. beta*_2n     | -range       | range       | rad  |
 
     ``range`` is ``cfg.joint_range`` (50 deg); motor angles are zero on the settled home pose
     and bounded by the slider travel ``s_max = cfg.slider_range`` times the screw gear
-    ``g = 2 pi / lead`` (a slider moves at most 2 s_max from home). Joint and motor angles
+    ``g = 2 pi / lead`` (a slider moves at most 2 s_max from home). Joints stay within a few
+    degrees of ``range`` unless the twin buckles (all cables pulled hard), which can overrun
+    the limits; the observation is clipped to the bounds. Joint and motor angles
     carry the twin's encoder noise and quantization; joint velocities are not observed
     (stack frames if a policy needs them). Entries 2k and 2k+1 (0-based) are the two hinges
     of joint k, about z and then about y.
@@ -77,10 +77,10 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
       typical goal distance (about 0.5 rad), so crashing into a limit never pays.
 
     ``info`` holds the terms and ``tracking_error`` (rad), ``max_joint_error`` (rad),
-    ``goal_reached``, ``joint_limit``, ``is_success``, ``payload`` (kg), ``time`` (s) and
-    ``true_joint_angles`` ([2n] rad). The twin itself is ``env.unwrapped.arm`` (a
-    :class:`~fcra_sim.SimArm`: model, data, end effector, cable tensions); the episode's goal
-    is ``env.unwrapped.goal``.
+    ``goal_reached``, ``joint_limit``, ``is_success``, ``diverged``, ``payload`` (kg),
+    ``time`` (s) and ``true_joint_angles`` ([2n] rad). The twin itself is
+    ``env.unwrapped.arm`` (a :class:`~fcra_sim.SimArm`: model, data, end effector, cable
+    tensions); the episode's goal is ``env.unwrapped.goal``.
 
     ## Starting State
     The straight home pose with the motors at zero velocity, settled under gravity with the
@@ -96,7 +96,11 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     - goal reached and held: every true joint angle within ``goal_tolerance`` (1 deg) of its
       goal for ``hold_steps`` (25, 0.5 s) consecutive steps;
     - a joint at its limit: some ``|beta_i| >= joint_range - limit_margin`` (49 deg by
-      default), when ``terminate_on_limit`` (default True).
+      default), when ``terminate_on_limit`` (default True);
+    - the simulation diverged (:class:`~fcra_sim.SimArm` raised ``ArmError``, e.g. every
+      cable pulled hard into the slider end stops): reward ``-limit_penalty`` plus the
+      tracking term, ``info["diverged"]`` True, the observation repeats the last valid one,
+      and a warning is logged; ``step`` does not raise. ``reset()`` to go on.
 
     ### Truncation
     By the ``TimeLimit`` wrapper of ``gymnasium.make``: 500 steps (10 s) for ``FCRA-v0``.
@@ -191,7 +195,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         nj, nm = self.arm.n_joints, self.arm.n_motors
         self.action_space = spaces.Box(-1.0, 1.0, (nm,), np.float32)
-        joint_bound = self.cfg.joint_range + JOINT_SLACK
+        joint_bound = np.pi
         motor_bound = 3.0 * self.cfg.slider_range * self.cfg.screw_gear
         high = np.concatenate(
             [np.full(nj, joint_bound), np.full(nm, motor_bound), np.full(nj, self.cfg.joint_range)]
@@ -200,6 +204,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
         self._goal = np.zeros(nj)
         self._held = 0
+        self._last: tuple[np.ndarray, np.ndarray] = (np.zeros(high.shape), np.zeros(nj))
         self._renderer: mujoco.Renderer | None = None
         self._free_camera = mujoco.MjvCamera()
         self._set_free_camera(self._free_camera)
@@ -230,22 +235,29 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             goal = self.np_random.uniform(-self.goal_range, self.goal_range, self.arm.n_joints)
         self._goal = self._checked_goal(goal)
         noise_seed = int(self.np_random.integers(2**32))
-        obs = self.arm.reset(payload=float(payload), seed=noise_seed)
+        obs = self._observation(self.arm.reset(payload=float(payload), seed=noise_seed))
         self._held = 0
         if self.render_mode == "human":
             self.render()
         beta = self.arm.true_joint_angles()
-        info = self._info(beta, *self._measure(beta), (0.0, 0.0, 0.0))
-        return self._observation(obs), info
+        self._last = (obs, beta)
+        info = self._info(beta.copy(), *self._measure(beta), (0.0, 0.0, 0.0))
+        return obs.copy(), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Command ``action * u_max`` for one control period (20 ms)."""
         a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        self.arm.send_action(a * self.arm.u_max)
-        obs = self.arm.get_observation()
+        try:
+            self.arm.send_action(a * self.arm.u_max)
+        except ArmError as err:
+            if not self.arm.connected:
+                raise
+            return self._diverged(err)
+        obs = self._observation(self.arm.get_observation())
         beta = self.arm.true_joint_angles()
+        self._last = (obs, beta)
         distance, worst, at_limit = self._measure(beta)
         r_track = -self.tracking_weight * distance
         r_action = -self.action_weight * float(a @ a) / a.size
@@ -255,7 +267,16 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         info = self._info(beta, distance, worst, at_limit, (r_track, r_action, r_limit))
-        return self._observation(obs), r_track + r_action + r_limit, terminated, False, info
+        return obs.copy(), r_track + r_action + r_limit, terminated, False, info
+
+    def _diverged(self, err: ArmError) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """End the episode on a diverged simulation: last valid observation, limit penalty."""
+        gymnasium.logger.warn(f"FCRA-v0: {err}; episode terminated")
+        obs, beta = self._last
+        distance, worst, at_limit = self._measure(beta)
+        rewards = (-self.tracking_weight * distance, 0.0, -self.limit_penalty)
+        info = self._info(beta.copy(), distance, worst, at_limit, rewards, diverged=True)
+        return obs.copy(), sum(rewards), True, False, info
 
     def render(self) -> np.ndarray | None:
         """An [height, width, 3] uint8 image ("rgb_array"), or a viewer frame ("human")."""
@@ -293,7 +314,9 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return goal.copy()
 
     def _observation(self, obs: Any) -> np.ndarray:
-        return np.concatenate([obs.joint_angles, obs.motor_angles, self._goal])
+        space = self.observation_space
+        flat = np.concatenate([obs.joint_angles, obs.motor_angles, self._goal])
+        return np.clip(flat, space.low, space.high, out=flat)
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
         """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit."""
@@ -312,6 +335,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         worst: float,
         at_limit: bool,
         rewards: tuple[float, float, float],
+        diverged: bool = False,
     ) -> dict[str, Any]:
         reached = self._held >= self.hold_steps
         return {
@@ -323,6 +347,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             "goal_reached": reached,
             "joint_limit": at_limit,
             "is_success": reached,
+            "diverged": diverged,
             "payload": self.arm.payload,
             "time": float(self.arm.data.time),
             "true_joint_angles": beta,

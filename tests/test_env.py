@@ -145,6 +145,28 @@ def test_joint_limit_terminates_with_penalty(env):
     assert beta[0] <= -np.deg2rad(49.0)
 
 
+def test_diverged_simulation_ends_the_episode_without_raising():
+    """Every motor at full pull buckles the arm and the twin diverges; step() ends the episode.
+
+    (With the default terminate_on_limit the episode ends earlier, at the joint limit.)
+    """
+    env = FCRAEnv(terminate_on_limit=False)
+    env.reset(seed=0)
+    pull = np.ones(9, dtype=np.float32)
+    with pytest.warns(UserWarning, match="diverged"):
+        for _ in range(200):
+            obs, reward, terminated, _, info = env.step(pull)
+            if info["diverged"]:
+                break
+    assert terminated and info["diverged"]
+    assert reward == pytest.approx(-500.0 + info["reward_tracking"])
+    assert env.observation_space.contains(obs)
+    obs, info = env.reset(seed=0)  # and the twin runs again after a reset
+    _, _, terminated, _, info = env.step(np.zeros(9, dtype=np.float32))
+    assert not terminated and not info["diverged"]
+    env.close()
+
+
 def test_payload_option_changes_the_dynamics(env):
     actions = np.tile(np.array([0.3, -0.15, -0.15, 0, 0, 0, 0.2, -0.1, -0.1], np.float32), (50, 1))
     goal = np.zeros(6)
