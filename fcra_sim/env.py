@@ -129,6 +129,10 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | `camera`             | None          | a camera of the model ("side"); None: free camera  |
     | `camera_config`      | None          | free camera; None: `DEFAULT_CAMERA_CONFIG`         |
 
+    Headless ``rgb_array`` rendering needs an offscreen OpenGL backend chosen before
+    ``mujoco`` is first imported: ``MUJOCO_GL=egl`` (GPU or Mesa EGL) or ``MUJOCO_GL=osmesa``.
+    ``human`` opens a passive MuJoCo viewer, paced at real time, and needs a display.
+
     ## Version History
     * v0: first version.
     """
