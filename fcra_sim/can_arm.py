@@ -74,7 +74,8 @@ class CanArm(Arm):
         hw: the hardware config.
         dry_run: as given.
         fault: why the arm was stopped, or None.
-        fault_time: ``time.monotonic()`` when it was stopped, or None.
+        fault_time: when it was stopped, ``time.time()`` (the clock of python-can's frame
+            timestamps), or None.
         motor_velocities: [3n] velocity actual (0x606C) of the latest sample, rad/s.
         late_calls: ``send_action`` calls that came after their SYNC slot.
     """
@@ -439,7 +440,7 @@ class CanArm(Arm):
         with self._tx_lock:
             if self.fault is None:
                 self.fault = reason
-                self.fault_time = time.monotonic()
+                self.fault_time = time.time()
                 logger.error("CanArm stopping the motors: %s", reason)
             self._armed = False
             if self.network is not None and self.network.bus is not None:

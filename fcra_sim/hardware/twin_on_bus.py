@@ -18,8 +18,8 @@ board on a python-can bus, with the object dictionaries shipped in this package,
 
 Fault injection for tests: :meth:`TwinOnBus.silence` (a node stops its heartbeat),
 :meth:`TwinOnBus.mute` (a node stops answering SYNC), :meth:`TwinOnBus.fault` (an EMCY;
-a drive also enters FAULT). :attr:`TwinOnBus.command_log` records every target velocity a
-drive received, with its arrival time.
+a drive also enters FAULT), :meth:`TwinOnBus.break_encoder`. :attr:`TwinOnBus.command_log`
+records every target velocity a drive received, with the time it went on the bus.
 """
 
 from __future__ import annotations
@@ -109,10 +109,11 @@ class TwinOnBus:
 
     Attributes:
         sim: the :class:`SimArm` behind the nodes.
-        command_log: (monotonic time s, motor index, target velocity rad/s) for every
-            target velocity a drive received, in arrival order.
+        command_log: (time s, motor index, target velocity rad/s) for every target velocity
+            a drive received, in arrival order; the time is the frame's bus timestamp
+            (python-can's, ``time.time()`` clock), when the command went on the bus.
         sync_count: SYNCs answered.
-        sync_log: monotonic arrival time of every SYNC, s.
+        sync_log: bus timestamp of every SYNC, s (``time.time()`` clock).
     """
 
     def __init__(
@@ -143,6 +144,7 @@ class TwinOnBus:
         self.sync_log: list[float] = []
         self._lock = threading.RLock()
         self._muted: set[int] = set()
+        self._rx_time: float | None = None
         self._operational: set[int] = set()
         self._heartbeat_seen: dict[int, float] = {}
         self._stop_monitor = threading.Event()
@@ -270,8 +272,10 @@ class TwinOnBus:
         if node.nmt.state != NMT_OPERATIONAL:
             return
         with self._lock:
+            self._rx_time = pdo.timestamp
             for var in pdo:
                 node.set_data(var.index, var.subindex, var.get_data())
+            self._rx_time = None
 
     def _on_write(self, node_id: int, *, index: int, subindex: int, od, data: bytes) -> None:
         """Every OD write (SDO or RPDO) to node ``node_id`` passes here, before it is stored."""
@@ -294,9 +298,8 @@ class TwinOnBus:
             self._publish_status(drive)
         else:
             drive.target = value if drive.enabled else 0
-            self.command_log.append(
-                (time.monotonic(), drive.motor, value / self._drive_velocity[drive.motor])
-            )
+            stamp = self._rx_time or time.time()
+            self.command_log.append((stamp, drive.motor, value / self._drive_velocity[drive.motor]))
 
     def _on_controlword(self, drive: _Drive, controlword: int) -> None:
         rising = controlword & ~drive.controlword
@@ -317,7 +320,7 @@ class TwinOnBus:
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
         with self._lock:
             self.sync_count += 1
-            self.sync_log.append(time.monotonic())
+            self.sync_log.append(timestamp)
             u = np.array([d.target if d.enabled else 0 for d in self.drives]) / self._drive_velocity
             if any(d.enabled for d in self.drives):
                 self.sim.send_action(u)
