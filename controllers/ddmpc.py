@@ -292,10 +292,7 @@ class DDMPC:
         slack_tol: float = 1e-4,
         osqp_settings: dict | None = None,
     ) -> None:
-        if not (
-            isinstance(n_ini, int) and n_ini >= 1 and isinstance(horizon, int) and horizon >= 1
-        ):
-            raise ValueError(f"n_ini and horizon must be positive integers, got {n_ini}, {horizon}")
+        _check_horizons(n_ini, horizon)
         segments = _segments(u_data, y_data)
         L = n_ini + horizon
         factor = hankel_r_factor(segments, L)
@@ -325,6 +322,30 @@ class DDMPC:
             slack_tol=slack_tol,
             osqp_settings=osqp_settings,
         )
+
+    @classmethod
+    def from_factor(
+        cls,
+        factor: np.ndarray,
+        m: int,
+        c: int,
+        n_ini: int = 2,
+        horizon: int = 6,
+        *,
+        n_columns: int,
+        regularization: Regularization = None,
+        **options,
+    ) -> DDMPC:
+        """A DDMPC from a Gram factor of depth ``n_ini + horizon`` (shared with a selector).
+
+        ``factor`` comes from :func:`controllers.hankel.hankel_r_factor`, ``n_columns`` is the
+        number of Hankel columns behind it; the data must be PE of order ``n_ini + horizon``.
+        ``options`` are the constructor's keywords from ``Q`` to ``osqp_settings``.
+        """
+        L = n_ini + horizon
+        _check_factor_excitation(factor[:, : L * m], L, n_columns)
+        G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
+        return cls.from_predictor(G, m, c, n_ini, horizon, **options)
 
     @classmethod
     def from_predictor(
@@ -373,6 +394,7 @@ class DDMPC:
         slack_tol,
         osqp_settings=None,
     ) -> None:
+        _check_horizons(n_ini, horizon)
         l = horizon
         n_w, n_u = (m + c) * n_ini, m * l
         if G.shape != (l * c, n_w + n_u):
@@ -538,6 +560,11 @@ class DDMPC:
         return float(ey @ Qb @ ey + eu @ Rb @ eu + dy @ Pb @ dy + du @ Fb @ du + et @ self.S @ et)
 
 
+def _check_horizons(n_ini: int, horizon: int) -> None:
+    if not (isinstance(n_ini, int) and n_ini >= 1 and isinstance(horizon, int) and horizon >= 1):
+        raise ValueError(f"n_ini and horizon must be positive integers, got {n_ini}, {horizon}")
+
+
 def _whitening(H: np.ndarray) -> np.ndarray:
     """T with T^T H T = I for a symmetric PSD H (eigenvalues floored at 1e-10 of the largest,
     so a singular H, e.g. R = F = 0 with inputs that move no output, is regularized)."""
@@ -556,20 +583,27 @@ def _check_excitation(
     segments, R_u: np.ndarray, L: int, n_columns: int, n_states: int | None
 ) -> None:
     """The data must be PE of order L (order L + n_states when given)."""
-    m = segments[0][0].shape[1]
-    if n_states is not None:
-        u_all = [u for u, _ in segments]
-        if len(u_all) == 1:
-            check_persistently_exciting(u_all[0], L + n_states)
-            return
-        L = L + n_states
-        R_u = hankel_r_factor([(u, u[:, :0]) for u in u_all], L)
-        n_columns = sum(u.shape[0] - L + 1 for u in u_all)
+    if n_states is None:
+        _check_factor_excitation(R_u, L, n_columns)
+        return
+    u_all = [u for u, _ in segments]
+    if len(u_all) == 1:
+        check_persistently_exciting(u_all[0], L + n_states)
+        return
+    L = L + n_states
+    R_u = hankel_r_factor([(u, u[:, :0]) for u in u_all], L)
+    _check_factor_excitation(R_u, L, sum(u.shape[0] - L + 1 for u in u_all))
+
+
+def _check_factor_excitation(R_u: np.ndarray, L: int, n_columns: int) -> None:
+    """Rank of the (mosaic) H_L(u) from its R factor R_u [r, L*m] must be L*m."""
+    needed = R_u.shape[1]
     s = np.linalg.svd(R_u, compute_uv=False)
-    tol = s[0] * max(n_columns, L * m) * np.finfo(float).eps if s.size else 0.0
+    tol = s[0] * max(n_columns, needed) * np.finfo(float).eps if s.size else 0.0
     rank = int(np.sum(s > tol))
-    if rank < L * m:
+    if rank < needed:
         raise ValueError(
             f"input data are not persistently exciting of order L={L}: rank H_L(u) = {rank}, "
-            f"needed L*m = {L * m} (m={m}, {n_columns} Hankel columns), short by {L * m - rank}"
+            f"needed L*m = {needed} (m={needed // L}, {n_columns} Hankel columns), "
+            f"short by {needed - rank}"
         )

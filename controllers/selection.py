@@ -1,0 +1,287 @@
+"""The data selection algorithm (DSA, paper Sec. IV-D, eq. 15) and a controller that uses it.
+
+For each stored dataset j (inputs u_j [N_j, m], outputs y_j [N_j, c]) and the last ``L``
+samples of the running system (``u_win`` [L, m], ``y_win`` [L, c]), eq. (15) with its output
+slack ``sigma`` is solved as::
+
+    min_{K, sigma} ||K||^2 + lam ||sigma||^2   s.t.  [H_L(u_j); H_L(y_j)] K = [u_win; y_win + sigma]
+
+whose solution is ``K_j = H_j^T (H_j H_j^T + D)^{-1} b`` with ``b = [u_win; y_win]`` and
+``D = diag(0 on the L*m input rows, 1/lam on the L*c output rows)``. The score is ``||K_j||``
+and the dataset with the smallest score is selected.
+
+With ``H_j^T = Q_j R_j`` (:func:`controllers.hankel.hankel_r_factor`), ``H_j H_j^T = R_j^T R_j``
+and ``||K_j|| = ||R_j (R_j^T R_j + D)^{-1} b||``. The ``[L(m+c), L(m+c)]`` matrix
+``T_j = R_j (R_j^T R_j + D)^{-1}`` is precomputed, so a call is one batched mat-vec over the
+M datasets and costs the same for N = 1e3 and N = 1.2e5.
+
+Slack weight ``lam`` [1/unit(y)^2]. ``1/lam`` is added to the output part of the Gram matrix
+``H H^T``. Sensor noise of standard deviation ``s`` [unit(y)] on a dataset of N samples adds
+about ``(N - L + 1) s^2`` to the same diagonal, so ``lam = 1 / ((N - L + 1) s^2)``
+(:func:`slack_weight_for_noise`) lets the slack absorb mismatches at the noise level of the
+data and no more; a larger ``lam`` demands an exact fit (pure eq. 15 without slack), a smaller
+one lets the slack explain away real differences between datasets and the scores flatten.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import scipy.linalg
+
+from controllers.ddmpc import DDMPC, MPCResult
+from controllers.hankel import hankel_r_factor
+
+__all__ = ["DataSelector", "SelectingController", "slack_weight_for_noise"]
+
+InverseModel = Callable[[np.ndarray], np.ndarray]
+"""Joint angles [B, c] (rad) -> motor angles [B, m] (rad)."""
+
+
+def slack_weight_for_noise(noise_std: float, n_samples: int, window: int = 8) -> float:
+    """Slack weight ``1 / ((N - L + 1) s^2)`` for output noise std ``s`` on N-sample datasets."""
+    if not noise_std > 0:
+        raise ValueError(f"noise_std must be > 0, got {noise_std!r}")
+    return 1.0 / ((n_samples - window + 1) * noise_std**2)
+
+
+class DataSelector:
+    """Scores stored datasets against the recent behaviour with eq. (15).
+
+    Args:
+        datasets: M pairs ``(u [N_j, m], y [N_j, c])``, same m and c; each must be
+            persistently exciting of order ``window``.
+        window: L, the number of recent samples compared.
+        slack_weight: ``lam`` of the output slack [1/unit(y)^2]; see the module docstring.
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[tuple[np.ndarray, np.ndarray]],
+        window: int = 8,
+        slack_weight: float = 1e4,
+    ) -> None:
+        if len(datasets) == 0:
+            raise ValueError("DataSelector needs at least one dataset")
+        factors = []
+        for j, (u, y) in enumerate(datasets):
+            try:
+                factors.append(hankel_r_factor([(u, y)], window))
+            except ValueError as err:
+                raise ValueError(f"dataset {j}: {err}") from None
+        m, c = np.shape(datasets[0][0])[-1], np.shape(datasets[0][1])[-1]
+        self._init_from_factors(factors, m, c, window, slack_weight)
+
+    @classmethod
+    def from_factors(
+        cls,
+        factors: Sequence[np.ndarray],
+        m: int,
+        c: int,
+        window: int = 8,
+        slack_weight: float = 1e4,
+    ) -> DataSelector:
+        """A selector from per-dataset Gram factors of depth ``window`` (``hankel_r_factor``)."""
+        obj = cls.__new__(cls)
+        obj._init_from_factors(list(factors), m, c, window, slack_weight)
+        return obj
+
+    def _init_from_factors(self, factors, m: int, c: int, window: int, slack_weight) -> None:
+        if not slack_weight > 0:
+            raise ValueError(f"slack_weight must be > 0, got {slack_weight!r}")
+        k = window * (m + c)
+        sqrt_d = np.r_[np.zeros(window * m), np.full(window * c, slack_weight**-0.5)]
+        T = np.zeros((len(factors), k, k))
+        for j, R in enumerate(factors):
+            if R.shape[1] != k:
+                raise ValueError(
+                    f"dataset {j}: factor has {R.shape[1]} columns, expected L(m+c) = {k}"
+                )
+            T[j, : R.shape[0]] = _score_matrix(R, sqrt_d, j)
+        self.m, self.c, self.window = m, c, window
+        self.slack_weight = float(slack_weight)
+        self._T = T
+        self._b = np.empty(k)
+
+    @property
+    def n_datasets(self) -> int:
+        return self._T.shape[0]
+
+    def scores(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
+        """``||K_j||`` for every dataset, [M], for the last ``window`` inputs [L, m] and
+        outputs [L, c] (oldest first, paired as in the datasets)."""
+        u = np.asarray(u_window, dtype=float)
+        y = np.asarray(y_window, dtype=float)
+        L, m, c = self.window, self.m, self.c
+        if u.shape != (L, m) or y.shape != (L, c):
+            raise ValueError(
+                f"windows must be shaped u [{L}, {m}] and y [{L}, {c}], got {u.shape}, {y.shape}"
+            )
+        b = self._b
+        b[: L * m] = u.ravel()
+        b[L * m :] = y.ravel()
+        if not np.all(np.isfinite(b)):
+            raise ValueError("u_window or y_window contains NaN or inf")
+        return np.linalg.norm(self._T @ b, axis=1)
+
+    def select(self, u_window: np.ndarray, y_window: np.ndarray) -> int:
+        """Index of the dataset with the smallest ``||K_j||``."""
+        return int(np.argmin(self.scores(u_window, y_window)))
+
+
+def _score_matrix(R: np.ndarray, sqrt_d: np.ndarray, j: int) -> np.ndarray:
+    """``T = R (R^T R + D)^{-1}`` [r, k] with ``D = diag(sqrt_d^2)``, without forming R^T R.
+
+    ``[R; D^(1/2)] = [Q_1; Q_2] R_W`` gives ``R^T R + D = R_W^T R_W`` and ``R = Q_1 R_W``, so
+    ``T = Q_1 R_W^{-T}``: the conditioning is that of R_W, the square root of the Gram's.
+    """
+    Q, R_w = scipy.linalg.qr(np.vstack([R, np.diag(sqrt_d)]), mode="economic")
+    diag = np.abs(np.diag(R_w))
+    if diag.min() <= diag.max() * R_w.shape[0] * np.finfo(float).eps:
+        raise ValueError(
+            f"dataset {j}: inputs are not persistently exciting of order L (the input part of "
+            "its Hankel Gram matrix is singular)"
+        )
+    return scipy.linalg.solve_triangular(R_w, Q[: R.shape[0]].T).T
+
+
+class SelectingController:
+    """One DDMPC (and optionally one inverse model) per dataset, switched by a DataSelector.
+
+    Every ``reselect_every`` calls of :meth:`solve` the selector scores the last ``window``
+    samples; when the best dataset changes, the DDMPC (its G) and inverse model of the new
+    one are used from that call on. Each DDMPC keeps its own OSQP workspace, so a switch
+    costs nothing.
+
+    Args:
+        datasets: M pairs ``(u [N_j, m], y [N_j, c])`` (paired as the DDMPC expects).
+        n_ini, horizon: DDMPC horizons.
+        window: DSA window L (when equal to ``n_ini + horizon`` one Gram factor per dataset
+            serves both the predictor and the selector).
+        reselect_every: calls between selections (1 = every step).
+        slack_weight: DSA slack weight (see :class:`DataSelector`).
+        inverse_models: optional M callables joint angles [B, c] -> motor angles [B, m]; with
+            them and ``dt``, ``u_ref`` defaults to the finite difference of the motor angles
+            along the reference (a feed-forward velocity).
+        dt: control period [s], needed with ``inverse_models``.
+        regularization: DDMPC predictor regularization (see :mod:`controllers.ddmpc`).
+        initial_index: dataset used before the first selection.
+        **mpc_options: DDMPC keywords (Q, R, S, F, P, bounds, slack and OSQP settings).
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[tuple[np.ndarray, np.ndarray]],
+        *,
+        n_ini: int = 2,
+        horizon: int = 6,
+        window: int = 8,
+        reselect_every: int = 1,
+        slack_weight: float = 1e4,
+        inverse_models: Sequence[InverseModel] | None = None,
+        dt: float | None = None,
+        regularization=None,
+        initial_index: int = 0,
+        **mpc_options,
+    ) -> None:
+        if not (isinstance(reselect_every, int) and reselect_every >= 1):
+            raise ValueError(f"reselect_every must be a positive integer, got {reselect_every!r}")
+        if inverse_models is not None:
+            if len(inverse_models) != len(datasets):
+                raise ValueError(
+                    f"{len(inverse_models)} inverse models for {len(datasets)} datasets"
+                )
+            if dt is None or not dt > 0:
+                raise ValueError("inverse_models need the control period dt > 0")
+        if not 0 <= initial_index < len(datasets):
+            raise ValueError(f"initial_index {initial_index} outside 0..{len(datasets) - 1}")
+        L = n_ini + horizon
+        m, c = np.shape(datasets[0][0])[-1], np.shape(datasets[0][1])[-1]
+        self.mpcs: list[DDMPC] = []
+        sel_factors = []
+        for j, (u, y) in enumerate(datasets):
+            try:
+                factor = hankel_r_factor([(u, y)], L)
+                n_columns = np.shape(u)[0] - L + 1
+                self.mpcs.append(
+                    DDMPC.from_factor(
+                        factor,
+                        m,
+                        c,
+                        n_ini,
+                        horizon,
+                        n_columns=n_columns,
+                        regularization=regularization,
+                        **mpc_options,
+                    )
+                )
+                sel_factors.append(factor if window == L else hankel_r_factor([(u, y)], window))
+            except ValueError as err:
+                raise ValueError(f"dataset {j}: {err}") from None
+        self.selector = DataSelector.from_factors(sel_factors, m, c, window, slack_weight)
+        self.inverse_models = None if inverse_models is None else list(inverse_models)
+        self.dt = dt
+        self.reselect_every = reselect_every
+        self.index = initial_index
+        self.scores: np.ndarray | None = None
+        self.switches = 0
+        self._calls = 0
+        self.n_past = max(window, n_ini)
+
+    @property
+    def mpc(self) -> DDMPC:
+        """The DDMPC of the currently selected dataset."""
+        return self.mpcs[self.index]
+
+    def solve(
+        self,
+        u_past: np.ndarray,
+        y_past: np.ndarray,
+        y_ref: np.ndarray,
+        u_ref: np.ndarray | None = None,
+        y_terminal: np.ndarray | None = None,
+        y_ref_now: np.ndarray | None = None,
+    ) -> MPCResult:
+        """Re-select if due, then solve the selected DDMPC.
+
+        Args:
+            u_past, y_past: the last ``n_past = max(window, n_ini)`` (or more) input and
+                output samples [T, m], [T, c], oldest first.
+            y_ref, u_ref, y_terminal: as :meth:`DDMPC.solve`.
+            y_ref_now: reference at the current step [c], the start of the finite difference
+                that gives ``u_ref`` from the inverse model (default: ``y_ref``'s first row,
+                i.e. no feed-forward on the first step).
+        """
+        u_past = np.asarray(u_past, dtype=float)
+        y_past = np.asarray(y_past, dtype=float)
+        if u_past.ndim != 2 or y_past.ndim != 2 or min(len(u_past), len(y_past)) < self.n_past:
+            raise ValueError(
+                f"u_past, y_past need at least {self.n_past} samples shaped [T, m], [T, c]; "
+                f"got {u_past.shape}, {y_past.shape}"
+            )
+        if self._calls % self.reselect_every == 0:
+            L = self.selector.window
+            self.scores = self.selector.scores(u_past[-L:], y_past[-L:])
+            best = int(np.argmin(self.scores))
+            if best != self.index:
+                self.index = best
+                self.switches += 1
+        self._calls += 1
+        mpc = self.mpc
+        if u_ref is None and self.inverse_models is not None:
+            u_ref = self._feedforward(np.asarray(y_ref, dtype=float), y_ref_now)
+        return mpc.solve(u_past[-mpc.n_ini :], y_past[-mpc.n_ini :], y_ref, u_ref, y_terminal)
+
+    def _feedforward(self, y_ref: np.ndarray, y_ref_now: np.ndarray | None) -> np.ndarray:
+        """Motor velocities [horizon, m] along the reference from the selected inverse model."""
+        mpc = self.mpc
+        refs = np.broadcast_to(y_ref, (mpc.horizon, mpc.c)) if y_ref.ndim == 1 else y_ref
+        start = refs[:1] if y_ref_now is None else np.reshape(y_ref_now, (1, mpc.c))
+        motor = np.asarray(self.inverse_models[self.index](np.vstack([start, refs])))
+        if motor.shape != (mpc.horizon + 1, mpc.m):
+            raise ValueError(
+                f"inverse model {self.index} returned {motor.shape}, "
+                f"expected [{mpc.horizon + 1}, {mpc.m}]"
+            )
+        return np.diff(motor, axis=0) / self.dt
