@@ -13,7 +13,8 @@ Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
 - equality: max |numpy - torch| in the model's output units and relative to the output std;
 - with ``--train``: seconds for one epoch of the paper's training (3 x 256, batch 128) on
   N = 120000 samples (96000 in the training split) and the extrapolation to the paper's
-  100 epochs x 2 models x 6 datasets.
+  100 epochs x 2 models x 6 datasets (``--threads``: torch threads, default 1; on a busy
+  2-core machine two threads were ten times slower than one).
 
 Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
 weights and motor-radian-scale outputs; the speed does not depend on the weights.
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -50,20 +52,28 @@ def paper_size_model(seed: int = 0) -> MLPModel:
     )  # fmt: skip
 
 
-def per_call_us(f: Callable[[], object], calls: int, repeats: int) -> float:
-    """Median over repeats of the mean time of one call, microseconds."""
+def call_times_us(f: Callable[[], object], calls: int, repeats: int) -> np.ndarray:
+    """[repeats] mean time of one call in each repeat of `calls` calls, microseconds."""
     f()
-    times = []
-    for _ in range(repeats):
+    times = np.empty(repeats)
+    for r in range(repeats):
         t0 = time.perf_counter()
         for _ in range(calls):
             f()
-        times.append((time.perf_counter() - t0) / calls)
-    return float(np.median(times) * 1e6)
+        times[r] = (time.perf_counter() - t0) / calls * 1e6
+    return times
+
+
+def latency(f: Callable[[], object], repeats: int) -> dict[str, float]:
+    """Median and best repeat (the best is what a quiet machine gives), us per call."""
+    t = call_times_us(f, 2000, repeats)
+    return {"median_us": float(np.median(t)), "min_us": float(t.min())}
 
 
 def samples_per_s(f: Callable[[np.ndarray], object], x: np.ndarray, repeats: int) -> float:
-    return len(x) / per_call_us(lambda: f(x), max(3, 20000 // len(x)), repeats) * 1e6
+    """Median throughput of f on the batch x."""
+    t = call_times_us(lambda: f(x), max(3, 20000 // len(x)), repeats)
+    return float(len(x) / np.median(t) * 1e6)
 
 
 def bench_inference(model: MLPModel, repeats: int) -> dict:
@@ -75,10 +85,10 @@ def bench_inference(model: MLPModel, repeats: int) -> dict:
     out = np.empty(model.n_outputs)
     with torch.no_grad():
         single = {
-            "numpy_float32": per_call_us(lambda: model(x), 2000, repeats),
-            "numpy_float32_out": per_call_us(lambda: model(x, out=out), 2000, repeats),
-            "numpy_float64": per_call_us(lambda: exact(x), 2000, repeats),
-            "torch_float32": per_call_us(lambda: t32(xt), 2000, repeats),
+            "numpy_float32": latency(lambda: model(x), repeats),
+            "numpy_float32_out": latency(lambda: model(x, out=out), repeats),
+            "numpy_float64": latency(lambda: exact(x), repeats),
+            "torch_float32": latency(lambda: t32(xt), repeats),
         }
         batch = {}
         for b in (6, 10000):
@@ -103,10 +113,10 @@ def bench_inference(model: MLPModel, repeats: int) -> dict:
     if model.kind == "inverse":
         y_ref = rng.normal(size=(6, model.n_inputs)) * 0.3
         theta = np.zeros(model.n_outputs)
-        reference["motor_velocity_reference_l6_us"] = per_call_us(
-            lambda: motor_velocity_reference(model, y_ref, theta, 0.02, 200.0), 2000, repeats
+        reference["motor_velocity_reference_l6"] = latency(
+            lambda: motor_velocity_reference(model, y_ref, theta, 0.02, 200.0), repeats
         )
-    return {"single_call_us": single, "batch": batch, "equality": equality, **reference}
+    return {"single_call": single, "batch": batch, "equality": equality, **reference}
 
 
 def bench_training_epoch(n: int = 120_000) -> dict:
@@ -133,6 +143,7 @@ def main() -> None:
     parser.add_argument("--model", type=Path, help="a model .npz (default: random, paper size)")
     parser.add_argument("--repeats", type=int, default=21)
     parser.add_argument("--train", action="store_true", help="also time one training epoch")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for --train")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = MLPModel.load(args.model) if args.model else paper_size_model()
@@ -142,26 +153,31 @@ def main() -> None:
         "machine": platform.processor() or platform.machine(),
         "numpy": np.__version__,
         "torch": torch.__version__,
+        "load_average_1min": os.getloadavg()[0],
+        "cpus": os.cpu_count(),
         **bench_inference(model, args.repeats),
     }
-    single = results["single_call_us"]
+    single = results["single_call"]
     print(f"model {results['shape']}  ({results['model']})")
-    print("single call, median us:")
+    print(f"single call, us per call: {'median':>8} {'best':>8}")
     for k, v in single.items():
-        print(f"  {k:<20} {v:8.2f}")
-    print(f"  torch / numpy_float32  {single['torch_float32'] / single['numpy_float32']:.2f}x")
+        print(f"  {k:<24} {v['median_us']:8.2f} {v['min_us']:8.2f}")
+    ratio = single["torch_float32"]["median_us"] / single["numpy_float32"]["median_us"]
+    print(f"  torch / numpy_float32 (median) {ratio:.2f}x")
     for b, r in results["batch"].items():
         ratio = r["numpy_float32_samples_per_s"] / r["torch_float32_samples_per_s"]
         print(
             f"batch {b:>5}: numpy {r['numpy_float32_samples_per_s']:12.0f}/s  torch "
             f"{r['torch_float32_samples_per_s']:12.0f}/s  numpy/torch {ratio:.2f}x"
         )
-    if "motor_velocity_reference_l6_us" in results:
-        print(f"motor_velocity_reference (l=6): {results['motor_velocity_reference_l6_us']:.2f} us")
+    if "motor_velocity_reference_l6" in results:
+        r = results["motor_velocity_reference_l6"]
+        print(f"motor_velocity_reference (l=6): median {r['median_us']:.2f} us, best "
+              f"{r['min_us']:.2f} us")  # fmt: skip
     for k, v in results["equality"].items():
         print(f"{k:<36} {v:.3e}")
     if args.train:
-        torch.set_num_threads(2)
+        torch.set_num_threads(args.threads)
         results["training"] = bench_training_epoch()
         t = results["training"]
         print(

@@ -19,9 +19,6 @@ from typing import Any
 from tqdm import tqdm
 
 from fcra_sim import datasets
-from fcra_sim.training import TrainConfig, train_models
-
-DEFAULTS = TrainConfig()
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,13 +29,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="dataset folder")
     p.add_argument("--out", type=Path, default=Path("models/mlp"), help="model folder")
-    p.add_argument("--epochs", type=int, default=DEFAULTS.epochs, help="epochs per model")
-    p.add_argument("--seed", type=int, default=DEFAULTS.seed, help="split/init/batch seed")
+    p.add_argument("--epochs", type=int, default=100, help="epochs per model (paper: 100)")
+    p.add_argument("--seed", type=int, default=42, help="split/init/batch seed (paper: 42)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: small batches gain little from more, and on a "
+        "busy machine extra threads slow training down)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    config = DEFAULTS.replace(epochs=args.epochs, seed=args.seed)
+    import torch  # here, not at import: every `fcra` command imports this module
+
+    from fcra_sim.training import TrainConfig, train_models
+
+    config = TrainConfig(epochs=args.epochs, seed=args.seed)
+    torch.set_num_threads(args.threads)
     paths = sorted(Path(args.data).glob("*.npz"))
     if not paths:
         print(f"fcra train: no .npz dataset files in {args.data}")
