@@ -185,15 +185,16 @@ def _differences(path: Path, expected: dict[str, Any], payload: float) -> list[s
     return diffs
 
 
-def _file_summary(ds: Dataset, path: Path, status: str, seconds: float) -> dict[str, Any]:
+def _file_summary(ds: Dataset, path: Path, status: str, seconds: float | None) -> dict[str, Any]:
     cfg = ds.arm_config or ArmConfig()
     return {
         "file": path.name,
         "payload": ds.payload,
         "payload_seed": ds.meta.get("payload_seed"),
         "status": status,
+        "created": ds.meta.get("created"),
         "n_samples": ds.n_samples,
-        "seconds": round(seconds, 3),
+        "seconds": None if seconds is None else round(seconds, 3),
         "max_joint_range_fraction": float(np.max(np.abs(ds.y)) / cfg.joint_range),
         "joint_std_deg": np.rad2deg(ds.y.std(axis=0)).round(3).tolist(),
     }
@@ -264,7 +265,7 @@ def _plan(
             if diffs:
                 conflicts.append(f"{path} was made with other settings: " + "; ".join(diffs))
                 continue
-            done.append(_file_summary(load(path), path, "skipped", 0.0))
+            done.append(_file_summary(load(path), path, "skipped", None))
             continue
         todo.append(
             _Task(
@@ -342,6 +343,7 @@ def collect_payloads(
         log(f"removed {len(stale)} unfinished temporary file(s) of an earlier run: {stale}")
     for entry in done:
         log(f"skip {out / entry['file']}: already collected with these settings")
+    _carry_over_seconds(out / SUMMARY_NAME, done)
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     start = time.perf_counter()
     results: list[dict[str, Any]] = []
@@ -384,6 +386,19 @@ def collect_payloads(
             "rerun the same command to finish):\n" + "\n".join(errors)
         )
     return summary
+
+
+def _carry_over_seconds(summary_path: Path, done: list[dict[str, Any]]) -> None:
+    """Give skipped files the collection time an earlier summary recorded for them."""
+    try:
+        earlier = json.loads(summary_path.read_text())
+        by_name = {e["file"]: e for e in earlier["files"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    for entry in done:
+        old = by_name.get(entry["file"], {})
+        if old.get("created") == entry["created"]:
+            entry["seconds"] = old.get("seconds")
 
 
 def _run_pool(todo: list[_Task], jobs: int, bar: Any) -> tuple[list[dict[str, Any]], list[str]]:

@@ -135,6 +135,8 @@ def test_collect_payloads_parallel_then_resume(tmp_path):
         [1.5, 0.0], N_SMALL, out, seed=7, jobs=2, show_progress=False, log=logs.append
     )
     assert [f["status"] for f in again["files"]] == ["skipped"] * 2
+    # the summary keeps what the first run measured
+    assert [f["seconds"] for f in again["files"]] == [f["seconds"] for f in summary["files"]]
     assert sum("skip" in line and "already collected" in line for line in logs) == 2
     np.testing.assert_array_equal(datasets.load(out / "load_0.00kg.npz").u, dss[0].u)
 
