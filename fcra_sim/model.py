@@ -28,7 +28,9 @@ Structure (base frame: x along the straight arm, z up):
   ``2 pi / lead`` so actuator length is the motor angle: ``m{i}`` an integrated-velocity
   position loop (stiffness ``motor_kp``) and ``v{i}`` a velocity loop (gain ``motor_kv``,
   chosen for a well-damped drive). Together they are a PI velocity drive that holds position
-  at zero command. Torque is limited to ``motor_max_torque``.
+  at zero command. Each loop may use half of ``motor_max_torque``, so together they never
+  exceed it: a cable pulling harder than ``2 pi motor_max_torque / lead`` stalls the motor.
+  Joint limits are stiff (time constant two timesteps), like hard stops.
 
 Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm axis, so the
 3n holes of a disc are evenly spaced and each joint's three cables are 120 degrees apart.
@@ -117,7 +119,8 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         '  <visual><global offwidth="1280" offheight="960"/></visual>',
         "  <default>",
         f'    <joint damping="{_f(cfg.joint_damping)}" range="{_f(-rng)} {_f(rng)}" '
-        f'solreffriction="{_f(2 * cfg.timestep)} 1" solimpfriction="0.99 0.999 0.001"/>',
+        f'solreffriction="{_f(2 * cfg.timestep)} 1" solimpfriction="0.99 0.999 0.001" '
+        f'solreflimit="{_f(2 * cfg.timestep)} 1"/>',
         '    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>',
         '    <site size="0.002" rgba="0.9 0.3 0.1 1"/>',
         "  </default>",
@@ -214,7 +217,7 @@ def _tendon_xml(cfg: ArmConfig) -> list[str]:
 def _actuator_xml(cfg: ArmConfig) -> list[str]:
     gear = cfg.screw_gear
     act_range = cfg.slider_range * gear
-    torque = _f(cfg.motor_max_torque)
+    torque = _f(cfg.motor_max_torque / 2)
     lines = ["  <actuator>"]
     for i in range(3 * cfg.n_segments):
         lines += [

@@ -97,6 +97,7 @@ class SimArm(Arm):
 
     def _write(self, u: np.ndarray) -> None:
         m, d = self.model, self.data
+        start = d.time
         if self._lead_steps:
             mujoco.mj_step(m, d, nstep=self._lead_steps)
         self._ctrl[:] = u[:, None]
@@ -104,8 +105,8 @@ class SimArm(Arm):
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             self._ctrl[:] = 0.0
             raise ArmError(
-                f"simulation diverged at t = {d.time:.3f} s (MuJoCo: bad acceleration); "
-                "reset() the arm"
+                f"simulation diverged in the period starting at t = {start:.3f} s (MuJoCo: "
+                "bad acceleration, state reset by MuJoCo); reset() the arm"
             )
 
     def _write_stop(self) -> None:

@@ -5,7 +5,7 @@
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>
   <default>
-    <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001"/>
+    <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.008 1"/>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
     <site size="0.002" rgba="0.9 0.3 0.1 1"/>
   </default>
@@ -190,23 +190,23 @@
     </spatial>
   </tendon>
   <actuator>
-    <intvelocity name="m0" joint="s0" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v0" joint="s0" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m1" joint="s1" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v1" joint="s1" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m2" joint="s2" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v2" joint="s2" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m3" joint="s3" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v3" joint="s3" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m4" joint="s4" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v4" joint="s4" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m5" joint="s5" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v5" joint="s5" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m6" joint="s6" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v6" joint="s6" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m7" joint="s7" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v7" joint="s7" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
-    <intvelocity name="m8" joint="s8" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.35 0.35"/>
-    <velocity name="v8" joint="s8" gear="3141.59" kv="0.00056" forcerange="-0.35 0.35"/>
+    <intvelocity name="m0" joint="s0" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v0" joint="s0" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m1" joint="s1" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v1" joint="s1" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m2" joint="s2" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v2" joint="s2" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m3" joint="s3" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v3" joint="s3" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m4" joint="s4" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v4" joint="s4" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m5" joint="s5" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v5" joint="s5" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m6" joint="s6" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v6" joint="s6" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m7" joint="s7" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v7" joint="s7" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
+    <intvelocity name="m8" joint="s8" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <velocity name="v8" joint="s8" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
   </actuator>
 </mujoco>
