@@ -312,7 +312,10 @@ def motor_velocity_reference(
     Args:
         inverse: an inverse model (joint angles [2n] -> motor angles [3n]).
         y_ref: [l, 2n] joint-angle reference over the horizon, rad.
-        motor_angles_now: [3n] current motor angles, rad.
+        motor_angles_now: [3n] motor angles the first step starts from, rad: the measured
+            ones (u_tar then also pulls the motors toward the inverse model's angles), or
+            ``inverse(y_ref_now)`` for a pure feed-forward along the reference that ignores
+            the inverse model's offset from the arm (hysteresis, payload sag).
         dt: control period, s.
         u_max: motor velocity limit, rad/s, scalar or [3n].
 

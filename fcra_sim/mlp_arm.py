@@ -31,8 +31,9 @@ class MLPArm(Arm):
         joint_noise: standard deviation of the noise added to each joint reading, rad.
         seed: seeds the noise; the same seed gives the same readings after each connect.
         initial_motor_angles: [3n] motor angles at connect, rad (default: zeros, home).
-        clip_to_data: hold each motor angle inside the range of the model's training data,
-            as the slider end stops would, instead of letting the model extrapolate.
+        clip_to_data: hold each motor angle (the initial ones too) inside the range of the
+            model's training data, as the slider end stops would, instead of letting the
+            model extrapolate.
 
     Attributes:
         model: the forward model.
