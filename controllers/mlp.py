@@ -64,7 +64,9 @@ class MLPParams(NamedTuple):
 class MLPModel:
     """A trained MLP as a numpy callable: ``f(x)`` with x [n_in] or [B, n_in].
 
-    Build one with :meth:`load` (or from arrays, as ``fcra_sim.training`` does).
+    Build one with :meth:`load` (or from arrays, as ``fcra_sim.training`` does). A single
+    sample runs through buffers preallocated per model, so one model must not be called
+    from two threads at once (give each thread its own, e.g. ``model.astype(model.dtype)``).
 
     Attributes:
         kind: ``"forward"`` (motor angles -> joint angles) or ``"inverse"`` (the reverse).
