@@ -12,11 +12,16 @@ from typing import Any
 _LAZY = {
     "hankel": ("controllers.hankel", None),
     "block_hankel": ("controllers.hankel", "block_hankel"),
+    "check_persistently_exciting": ("controllers.hankel", "check_persistently_exciting"),
     "DDMPC": ("controllers.ddmpc", "DDMPC"),
     "MPCResult": ("controllers.ddmpc", "MPCResult"),
     "DataSelector": ("controllers.selection", "DataSelector"),
+    "SelectingController": ("controllers.selection", "SelectingController"),
     "PID": ("controllers.pid", "PID"),
+    "PIDGains": ("controllers.pid", "PIDGains"),
+    "identify_joint_to_motor_map": ("controllers.pid", "identify_joint_to_motor_map"),
     "quintic": ("controllers.trajectory", "quintic"),
+    "quintic_via": ("controllers.trajectory", "quintic_via"),
     "MLPModel": ("controllers.mlp", "MLPModel"),
 }
 

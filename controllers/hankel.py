@@ -162,9 +162,7 @@ def check_data_length(n_samples: int, m: int, L: int, h: int, c: int | None = No
         )
 
 
-def hankel_r_factor(
-    segments: Sequence[tuple[np.ndarray, np.ndarray]], L: int
-) -> np.ndarray:
+def hankel_r_factor(segments: Sequence[tuple[np.ndarray, np.ndarray]], L: int) -> np.ndarray:
     """Triangular factor of the Gram matrix of the stacked Hankel matrix of several experiments.
 
     For experiments ``(u_s [N_s, m], y_s [N_s, c])``, let ``H = [H_1, H_2, ...]`` be the
@@ -184,9 +182,7 @@ def hankel_r_factor(
         u = _as_signal(u_raw, f"u (segment {s})")
         y = _as_signal(y_raw, f"y (segment {s})")
         if u.shape[0] != y.shape[0]:
-            raise ValueError(
-                f"segment {s}: u has {u.shape[0]} samples but y has {y.shape[0]}"
-            )
+            raise ValueError(f"segment {s}: u has {u.shape[0]} samples but y has {y.shape[0]}")
         if widths is None:
             widths = (u.shape[1], y.shape[1])
         elif widths != (u.shape[1], y.shape[1]):
