@@ -49,6 +49,7 @@ from canopen.profiles.p402 import BaseNode402, OperationMode, State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from fcra_sim.arm import Arm, ArmError, Observation
+from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.hw_config import HwConfig, as_hw_config
 
 logger = logging.getLogger(__name__)
@@ -117,6 +118,7 @@ class CanArm(Arm):
         self._last_sync = 0.0
         self._missed = 0
         self._armed = False
+        self._answering = False
         self._heartbeat_seen: dict[int, float] = {}
         self._operational: set[int] = set()
         self._heartbeat_task = None
@@ -141,7 +143,8 @@ class CanArm(Arm):
         for node in (*self.drives, self.board):
             self.network.add_node(node)
         try:
-            self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+            self.network.bus = open_bus(bus)
+            self.network.connect()
         except Exception as e:
             raise ArmError(
                 f"CanArm: cannot open CAN interface {bus.interface!r} channel {bus.channel!r} "
@@ -384,9 +387,11 @@ class CanArm(Arm):
         timeout = self.hw.bus.sync_timeout
         with self._sample:
             self._pending = set(self._expected)
+            self._answering = True  # the SYNC timeout, not the watchdog, watches this wait
             with self._tx_lock:
                 self.network.sync.transmit()
             complete = self._sample.wait_for(lambda: not self._pending, timeout)
+            self._answering = False
             missing = sorted(self._pending)
             if complete:
                 self._syncs += 1
@@ -478,7 +483,7 @@ class CanArm(Arm):
             now = time.monotonic()
             quiet = now - self._last_sync
             missed = self._missed + int(quiet // period)
-            if self._armed and self.fault is None and missed >= limit:
+            if self._armed and not self._answering and self.fault is None and missed >= limit:
                 self._trip(
                     f"control loop missed its deadline {missed} times in a row (limit "
                     f"{limit}): no command for {quiet * 1000:.0f} ms since the last SYNC "

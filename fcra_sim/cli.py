@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.commands.view",
     "fcra_sim.commands.train",
     "fcra_sim.commands.collect",
+    "fcra_sim.commands.sim_can",
 )
 
 

@@ -7,12 +7,67 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
 from fcra_sim.hardware.hw_config import DEFAULT_CONFIG, HwConfig, HwConfigError, load_hw_config
 
-__all__ = ["DEFAULT_CONFIG", "HwConfig", "HwConfigError", "TwinOnBus", "load_hw_config"]
+if TYPE_CHECKING:
+    from fcra_sim.arm import Arm
+
+__all__ = [
+    "ARM_KINDS", "DEFAULT_CONFIG", "HwConfig", "HwConfigError", "TwinOnBus", "load_hw_config",
+    "make_arm",
+]  # fmt: skip
+
+ARM_KINDS = ("sim", "can")
+"""What ``--arm`` of ``fcra run`` / ``fcra collect`` accepts."""
 
 
-def __getattr__(name: str):
+def make_arm(
+    kind: str,
+    config_path: str | Path | None = None,
+    payload: float | None = None,
+    seed: int | None = None,
+    dry_run: bool = False,
+) -> Arm:
+    """The arm a command asked for, unconnected.
+
+    Args:
+        kind: ``"sim"``: the MuJoCo twin (:class:`~fcra_sim.SimArm`). ``"can"``: the arm on
+            the CAN bus of the hardware config (:class:`~fcra_sim.CanArm`); when that bus is
+            python-can's in-process ``virtual`` interface nobody else can be on it, so the
+            twin answers there in this process (:class:`TwinCanArm`).
+        config_path: the hardware config TOML for ``"can"`` (the shipped twin config when
+            None); not allowed for ``"sim"``.
+        payload: the twin's payload, kg (``"sim"``, or ``"can"`` on ``virtual``); on the real
+            arm the payload is whatever hangs on it.
+        seed: the twin's sensor-noise seed (as payload).
+        dry_run: ``"can"`` only: read the sensors, always send zero.
+
+    Raises:
+        ValueError: an unknown kind or an option that does not apply to it.
+        HwConfigError: a bad hardware config (the message names the file and the field).
+    """
+    if kind == "sim":
+        if config_path is not None or dry_run:
+            raise ValueError("make_arm: --config and --dry-run are for --arm can, not sim")
+        from fcra_sim.sim_arm import SimArm
+
+        return SimArm(payload=payload, seed=seed)
+    if kind == "can":
+        hw = load_hw_config(config_path)
+        if hw.bus.interface == "virtual":
+            from fcra_sim.hardware.twin_on_bus import TwinCanArm
+
+            return TwinCanArm(hw, payload=payload, seed=seed, dry_run=dry_run)
+        from fcra_sim.can_arm import CanArm
+
+        return CanArm(hw, dry_run=dry_run)
+    raise ValueError(f"make_arm: unknown arm kind {kind!r}; expected one of {ARM_KINDS}")
+
+
+def __getattr__(name: str) -> Any:
     if name == "TwinOnBus":
         from fcra_sim.hardware.twin_on_bus import TwinOnBus
 

@@ -15,7 +15,7 @@ Scaling (motor ``i``, DESIGN.md units):
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,8 @@ class BusConfig:
         bitrate: bit/s.
         period: SYNC period = control period, s (0.02 s: 50 Hz).
         sync_timeout: every TPDO answering a SYNC must arrive within this, s.
+        options: more python-can keyword arguments of the interface (e.g. ``port`` of
+            udp_multicast).
     """
 
     interface: str = "virtual"
@@ -47,6 +49,7 @@ class BusConfig:
     bitrate: int = 1_000_000
     period: float = 0.02
     sync_timeout: float = 0.015
+    options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -271,16 +274,20 @@ def _section(cls: type, name: str, table: dict[str, Any], path: Path, err: _Erro
     for key, value in table.items():
         if key not in known:
             continue
-        field = f"{name}.{key}"
+        where = f"{name}.{key}"
         default = known[key].default
-        if key == "eds":
-            kwargs[key] = _eds_path(value, path, field, err)
+        if key == "options":
+            if not isinstance(value, dict):
+                err.add(f"{where}: must be a table of python-can arguments, got {value!r}")
+            kwargs[key] = dict(value) if isinstance(value, dict) else {}
+        elif key == "eds":
+            kwargs[key] = _eds_path(value, path, where, err)
         elif name == "drives" and key in _PER_MOTOR:
-            kwargs[key] = _per_item(value, n_motors, key in _INTS, field, err)
+            kwargs[key] = _per_item(value, n_motors, key in _INTS, where, err)
         elif isinstance(default, tuple):
-            kwargs[key] = _per_item(value, None, True, field, err)
+            kwargs[key] = _per_item(value, None, True, where, err)
         else:
-            kwargs[key] = _scalar(value, type(default), key in _INTS, field, err)
+            kwargs[key] = _scalar(value, type(default), key in _INTS, where, err)
     if name == "drives" and "node_ids" in kwargs:
         # scalars left at their 9-motor defaults must follow the number of drives
         for key in _PER_MOTOR:
@@ -334,7 +341,7 @@ def _per_item(
 def _check(cfg: HwConfig, err: _Errors) -> None:
     """Range and consistency checks on a well-typed config."""
     b, h, d, j = cfg.bus, cfg.heartbeat, cfg.drives, cfg.joint_encoders
-    for field, value in (
+    for where, value in (
         ("bus.bitrate", b.bitrate), ("bus.period", b.period),
         ("bus.sync_timeout", b.sync_timeout), ("heartbeat.pc_producer_time", h.pc_producer_time),
         ("heartbeat.drive_consumer_time", h.drive_consumer_time),
@@ -345,18 +352,18 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
         ("safety.max_missed_deadlines", cfg.safety.max_missed_deadlines),
     ):  # fmt: skip
         if not value > 0:
-            err.add(f"{field}: must be positive, got {value}")
+            err.add(f"{where}: must be positive, got {value}")
     for producer, consumer in (
         ("pc_producer_time", "drive_consumer_time"), ("node_producer_time", "pc_consumer_time"),
     ):  # fmt: skip
         if getattr(h, consumer) <= getattr(h, producer):
             err.add(f"heartbeat.{consumer} ({getattr(h, consumer)} s) must be longer than "
                     f"heartbeat.{producer} ({getattr(h, producer)} s)")  # fmt: skip
-    for field, ms in (("heartbeat.pc_producer_time", h.pc_producer_time),
+    for where, ms in (("heartbeat.pc_producer_time", h.pc_producer_time),
                       ("heartbeat.node_producer_time", h.node_producer_time),
                       ("heartbeat.drive_consumer_time", h.drive_consumer_time)):  # fmt: skip
         if round(ms * 1000) > 0xFFFF:
-            err.add(f"{field}: at most 65.535 s (a 16-bit count of ms), got {ms}")
+            err.add(f"{where}: at most 65.535 s (a 16-bit count of ms), got {ms}")
     if d.count % 3 or d.count == 0:
         err.add(f"drives.node_ids: needs 3 drives per segment, got {d.count}")
     if j.count != 2 * d.count // 3:

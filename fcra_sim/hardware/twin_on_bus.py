@@ -37,6 +37,7 @@ from canopen.pdo import PdoMap
 
 from fcra_sim.can_arm import NOTIFIER_CYCLE, CanArm
 from fcra_sim.config import ArmConfig
+from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.hw_config import HwConfig, as_hw_config
 from fcra_sim.sim_arm import SimArm
 
@@ -183,7 +184,8 @@ class TwinOnBus:
         self._operational.clear()
         self._heartbeat_seen.clear()
         self._last_motor_angles = np.zeros(self.hw.n_motors)
-        self.network.connect(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+        self.network.bus = open_bus(bus)
+        self.network.connect()
         for node in self.nodes:
             node.nmt.send_command(0x81)  # reset: boot-up message
             node.nmt.send_command(0x80)  # pre-operational

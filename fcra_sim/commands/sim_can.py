@@ -1,0 +1,83 @@
+"""`fcra sim-can`: serve the twin as the arm's CANopen nodes to other processes.
+
+The twin (:class:`~fcra_sim.hardware.TwinOnBus`) answers on the bus of a hardware config,
+as the real drives and joint-encoder board would, until Ctrl-C (or ``--duration``). Another
+process then runs the real-arm path against it, e.g. ``fcra run --arm can --config FILE``
+with the same file. python-can's ``virtual`` interface does not leave its process, so use
+``udp_multicast`` (any machine) or ``socketcan`` on a ``vcan`` device (Linux).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+from fcra_sim.hardware.hw_config import HwConfigError, load_hw_config
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "sim-can",
+        help="serve the twin as the arm's CANopen nodes (drives, joint-encoder board)",
+        description="Serve the MuJoCo twin on a CAN bus as the arm's CiA 402 drives and "
+        "joint-encoder board, with the node ids, scaling and object dictionaries of a "
+        "hardware config. Each SYNC advances the twin one control period. Ctrl-C stops.",
+    )
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="hardware config TOML (default: the shipped twin config)")  # fmt: skip
+    p.add_argument("--interface", default=None,
+                   help="python-can interface instead of the config's (udp_multicast, "
+                   "socketcan)")  # fmt: skip
+    p.add_argument("--channel", default=None,
+                   help="python-can channel instead of the config's (a multicast group, "
+                   "vcan0)")  # fmt: skip
+    p.add_argument("--payload", type=float, default=0.0, metavar="KG", help="payload, kg")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after this many seconds (default: until Ctrl-C)")  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fcra_sim.hardware.twin_on_bus import TwinOnBus
+
+    try:
+        hw = load_hw_config(args.config)
+        changes = {k: v for k in ("interface", "channel") if (v := getattr(args, k)) is not None}
+        hw = dataclasses.replace(hw, bus=dataclasses.replace(hw.bus, **changes))
+        if hw.bus.interface == "virtual":
+            raise ValueError(
+                "the 'virtual' interface does not leave this process; serve the twin on "
+                "--interface udp_multicast (or socketcan on a vcan device)"
+            )
+        twin = TwinOnBus(hw, payload=args.payload, seed=args.seed)
+    except (HwConfigError, ValueError) as exc:
+        print(f"fcra sim-can: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        twin.start()
+    except Exception as exc:  # python-can / OS errors opening the interface
+        print(f"fcra sim-can: error: cannot open {hw.bus.interface} {hw.bus.channel}: {exc}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    ids = ", ".join(str(i) for i in hw.node_ids())
+    print(f"serving the twin (payload {args.payload} kg) as nodes {ids} on "
+          f"{hw.bus.interface} {hw.bus.channel}; Ctrl-C stops", flush=True)  # fmt: skip
+    start = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - start < args.duration:
+            time.sleep(1.0 if args.duration is None else min(1.0, args.duration))
+            if not args.quiet:
+                states = twin.drive_states()
+                enabled = states.count("OPERATION ENABLED")
+                print(f"\r{time.monotonic() - start:7.0f} s  SYNC {twin.sync_count:7d}  "
+                      f"drives enabled {enabled}/{len(states)}", end="", flush=True)  # fmt: skip
+    except KeyboardInterrupt:
+        pass
+    finally:
+        twin.close()
+    print(f"\nanswered {twin.sync_count} SYNCs in {time.monotonic() - start:.1f} s", flush=True)
+    return 0
