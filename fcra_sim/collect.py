@@ -402,26 +402,33 @@ def _carry_over_seconds(summary_path: Path, done: list[dict[str, Any]]) -> None:
 
 
 def _run_pool(todo: list[_Task], jobs: int, bar: Any) -> tuple[list[dict[str, Any]], list[str]]:
-    """Run the tasks in spawned worker processes, feeding the progress bar from a queue."""
+    """Run the tasks in spawned worker processes, feeding the progress bar from a queue.
+
+    At most ``jobs`` tasks are handed to the pool at a time, so after Ctrl-C (which the
+    workers get too) no queued payload starts.
+    """
     ctx = mp.get_context("spawn")
     progress_queue = ctx.Queue()
     results, errors = [], []
+    waiting = list(reversed(todo))
     with ProcessPoolExecutor(
         max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(progress_queue,)
     ) as pool:
-        futures: dict[Future[dict[str, Any]], _Task] = {pool.submit(_worker, t): t for t in todo}
-        pending = set(futures)
-        while pending:
+        running: dict[Future[dict[str, Any]], _Task] = {}
+        while waiting or running:
+            while waiting and len(running) < jobs:
+                task = waiting.pop()
+                running[pool.submit(_worker, task)] = task
             try:
                 bar.update(progress_queue.get(timeout=0.2))
             except queue.Empty:
                 pass
-            for f in [f for f in pending if f.done()]:
-                pending.discard(f)
+            for f in [f for f in running if f.done()]:
+                task = running.pop(f)
                 try:
                     results.append(f.result())
                 except Exception as exc:
-                    errors.append(f"{futures[f].path}: {type(exc).__name__}: {exc}")
+                    errors.append(f"{task.path}: {type(exc).__name__}: {exc}")
         while not progress_queue.empty():
             bar.update(progress_queue.get())
     return results, errors

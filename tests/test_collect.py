@@ -227,6 +227,39 @@ def test_sigkill_mid_collection_then_resume(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+POOL_SCRIPT = """
+import sys
+from fcra_sim.collect import collect_payloads
+if __name__ == "__main__":  # spawned workers re-import this file
+    collect_payloads([0.0, 1.0, 2.0], 200000, sys.argv[1], jobs=2, show_progress=False)
+"""
+
+
+def test_ctrl_c_stops_the_pool_promptly(tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) while two workers run:
+    the run stops within seconds, starts no queued payload, and leaves no file at all."""
+    script = tmp_path / "run.py"
+    script.write_text(POOL_SCRIPT)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(out)],
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / "collect.json").exists() and time.monotonic() < deadline:
+        if out.is_dir() and proc.poll() is None:
+            time.sleep(3.0)  # the workers have started and are collecting
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert b"KeyboardInterrupt" in err
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
 @pytest.mark.parametrize(
     ("payloads", "message"),
     [([3.0], r"payload 3\.0 kg is outside \[0, 2\.5\]"), ([0.501, 0.502], "same file name")],
