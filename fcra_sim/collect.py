@@ -124,10 +124,8 @@ class _Task:
 
     path: str
     payload: float
-    n_samples: int
-    cfg: dict[str, Any]
-    excitation: dict[str, Any]
     settings: dict[str, Any]
+    """The metadata the file will hold (see :func:`_expected_settings`)."""
 
 
 def file_name(payload: float) -> str:
@@ -163,13 +161,8 @@ def _without_map(guard: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in guard.items() if k != "J"}
 
 
-def _differences(path: Path, expected: dict[str, Any], payload: float) -> list[str]:
-    """What differs between an existing file and the settings (empty when it is done).
-
-    Raises:
-        DatasetError: the file cannot be read.
-    """
-    ds = load(path)
+def _differences(ds: Dataset, expected: dict[str, Any], payload: float) -> list[str]:
+    """What differs between an existing dataset and the settings (empty when it is done)."""
     found = {k: ds.meta.get(k) for k in _SETTINGS}
     if isinstance(found["guard"], dict):
         found["guard"] = _without_map(found["guard"])
@@ -205,16 +198,16 @@ def _run_task(task: _Task, progress: Callable[[int], None] | None) -> dict[str, 
     from fcra_sim.sim_arm import SimArm
 
     start = time.perf_counter()
-    cfg = ArmConfig.from_dict(task.cfg)
-    seed = task.settings["payload_seed"]
-    with SimArm(cfg, payload=task.payload, seed=seed) as arm:
+    settings = task.settings
+    seed = settings["payload_seed"]
+    with SimArm(ArmConfig.from_dict(settings["arm_config"]), task.payload, seed) as arm:
         ds = collect_dataset(
             arm,
-            excitation_from_dict(task.excitation),
-            task.n_samples,
+            excitation_from_dict(settings["excitation"]),
+            settings["n_samples"],
             payload=task.payload,
             rng=np.random.default_rng([seed, 1]),
-            meta={k: v for k, v in task.settings.items() if k not in ("guard", "n_samples")},
+            meta={k: v for k, v in settings.items() if k not in ("guard", "n_samples")},
             progress=progress,
         )
     path = save(ds, task.path)
@@ -258,25 +251,17 @@ def _plan(
         expected = _expected_settings(seed, p, n_samples, excitation, cfg)
         if path.exists() and not overwrite:
             try:
-                diffs = _differences(path, expected, p)
+                ds = load(path)
             except DatasetError as exc:
                 conflicts.append(f"{path}: unreadable ({exc})")
                 continue
+            diffs = _differences(ds, expected, p)
             if diffs:
                 conflicts.append(f"{path} was made with other settings: " + "; ".join(diffs))
-                continue
-            done.append(_file_summary(load(path), path, "skipped", None))
+            else:
+                done.append(_file_summary(ds, path, "skipped", None))
             continue
-        todo.append(
-            _Task(
-                str(path),
-                p,
-                n_samples,
-                cfg.replace(payload=p).to_dict(),
-                excitation.to_dict(),
-                expected,
-            )
-        )
+        todo.append(_Task(str(path), p, expected))
     if conflicts:
         raise CollectError(
             "\n".join(conflicts) + "\nUse other --out, the same settings, or --overwrite."
