@@ -264,8 +264,8 @@ class RangeGuard:
     J: np.ndarray | None = None
     _M: np.ndarray = field(init=False, repr=False)
     _N: np.ndarray = field(init=False, repr=False)
-    _thetas: list[np.ndarray] = field(init=False, repr=False, default_factory=list)
-    _betas: list[np.ndarray] = field(init=False, repr=False, default_factory=list)
+    _record: np.ndarray | None = field(init=False, repr=False, default=None)
+    _recorded: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
         _require(
@@ -325,12 +325,7 @@ class RangeGuard:
             [m] motor velocities, rad/s (not yet clipped to the motor limits).
         """
         if self.J is None:
-            self._thetas.append(motor_angles.copy())
-            self._betas.append(joint_angles.copy())
-            if len(self._thetas) >= self.calibration_samples:
-                self.fit(np.array(self._thetas), np.array(self._betas))
-                self._thetas.clear()
-                self._betas.clear()
+            self._calibrate(joint_angles, motor_angles)
             return u_exc - self.tension * motor_angles
         side = np.sign(joint_angles)
         over = np.abs(joint_angles) - self.limit
@@ -339,6 +334,18 @@ class RangeGuard:
         v *= (over > 0) & (side * v > 0)  # keep only the outward part past the band
         v += self.centering * joint_angles + self.wall * side * over
         return u_exc - self._M @ v - self.tension * (self._N @ motor_angles)
+
+    def _calibrate(self, joint_angles: np.ndarray, motor_angles: np.ndarray) -> None:
+        """Record one (theta, beta) pair; fit J once ``calibration_samples`` are in."""
+        m = motor_angles.shape[0]
+        if self._record is None:
+            self._record = np.empty((self.calibration_samples, m + joint_angles.shape[0]))
+        self._record[self._recorded, :m] = motor_angles
+        self._record[self._recorded, m:] = joint_angles
+        self._recorded += 1
+        if self._recorded == self.calibration_samples:
+            self.fit(self._record[:, :m], self._record[:, m:])
+            self._record, self._recorded = None, 0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON parameters, J included once known (for dataset metadata)."""
