@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import dataclasses
 import uuid
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 from arm_contract import ArmContract
 
+from controllers import DDMPC
 from fcra_sim import ArmConfig, ArmError, SimArm
 from fcra_sim.can_arm import CanArm
+from fcra_sim.collect import collect_dataset
+from fcra_sim.excitation import make_excitation
 from fcra_sim.hardware import HwConfig, TwinOnBus, load_hw_config
 from fcra_sim.hardware.twin_on_bus import TwinCanArm
 from fcra_sim.model import motor_joint_map
@@ -160,26 +164,49 @@ def test_board_resolution_must_match_the_config():
         CanArm(wrong).connect()
 
 
-def _joint_p_loop(arm, target: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+TARGET = np.deg2rad([6.0, -4.0, 3.0, 5.0, -3.0, 2.0])
+"""A joint-space set point for the closed loops, rad."""
+
+
+def proportional() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """A proportional joint controller through the tension-neutral motor map."""
     to_motors = motor_joint_map(ArmConfig())
-    ys, us = [arm.get_observation().joint_angles], []
+    return lambda u_past, y_past: to_motors @ (3.0 * (TARGET - y_past[-1]))
+
+
+def ddmpc() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """DDMPC (l = 6, n_ini = 2) on 1500 samples of PRBS data from the twin, paired as the
+    controller expects (the output measured after each input). No inverse-model reference
+    here, so a small input weight R."""
+    with SimArm(payload=1.0, seed=11) as sim:
+        ds = collect_dataset(
+            sim, make_excitation("prbs"), 1500, payload=1.0, rng=np.random.default_rng(0)
+        )
+    mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, R=0.01, u_min=-200, u_max=200)
+    return lambda u_past, y_past: mpc.solve(u_past[-2:], y_past[-2:], TARGET).command
+
+
+def closed_loop(arm, controller, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``controller(past inputs, past outputs) -> u``; the joint angles [steps + 1, 6] and
+    the commands sent [steps, 9]."""
+    ys, us = [arm.get_observation().joint_angles] * 2, [np.zeros(9)] * 2
     for _ in range(steps):
-        rate = 3.0 * (target - ys[-1])
-        us.append(arm.send_action(to_motors @ rate))
+        us.append(arm.send_action(controller(np.array(us), np.array(ys))))
         ys.append(arm.get_observation().joint_angles)
-    return np.array(ys), np.array(us)
+    return np.array(ys[1:]), np.array(us[2:])
 
 
-def test_closed_loop_over_can_tracks_as_on_simarm():
-    target = np.deg2rad([6.0, -4.0, 3.0, 5.0, -3.0, 2.0])
+@pytest.mark.parametrize("make_controller", [proportional, ddmpc], ids=["P", "DDMPC"])
+def test_closed_loop_over_can_tracks_as_on_simarm(make_controller):
+    controller = make_controller()
     steps = 60
     with SimArm(payload=1.0, seed=7) as sim:
-        y_sim, u_sim = _joint_p_loop(sim, target, steps)
+        y_sim, u_sim = closed_loop(sim, controller, steps)
+    controller = make_controller()  # a fresh one: DDMPC warm-starts from its last solution
     with TwinCanArm(bench_config(), payload=1.0, seed=7) as arm:
-        y_can, u_can = _joint_p_loop(arm, target, steps)
+        y_can, u_can = closed_loop(arm, controller, steps)
     # it tracks: the error shrinks to a fraction of the step
-    assert np.max(np.abs(y_can[-1] - target)) < 0.3 * np.max(np.abs(target))
+    assert np.max(np.abs(y_can[-1] - TARGET)) < 0.3 * np.max(np.abs(TARGET))
     # the same trajectory up to the encoders' and the velocity unit's quantization
     assert np.max(np.abs(y_can - y_sim)) <= 4 * JOINT_LSB
     np.testing.assert_allclose(u_can, u_sim, atol=0.5)
