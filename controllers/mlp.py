@@ -298,6 +298,27 @@ class MLPModel:
             )
 
 
+def load_models(folder: str | Path, kind: str, *, n_segments: int | None = None) -> list[MLPModel]:
+    """Every ``*_<kind>.npz`` model in a folder (as ``fcra train`` writes them), sorted by
+    payload, then file name: the order of ``fcra_sim.datasets.load_all`` on the datasets
+    they were trained on, so model j belongs to dataset j (the DSA's index).
+
+    Raises:
+        FileNotFoundError: no such folder, or no model of that kind in it.
+        ValueError: a bad model file (see :meth:`MLPModel.load`).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"load_models: kind must be one of {KINDS}, got {kind!r}")
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"MLP model folder not found: {folder}")
+    paths = sorted(folder.glob(f"*_{kind}.npz"))
+    if not paths:
+        raise FileNotFoundError(f"{folder}: no *_{kind}.npz model files")
+    models = [MLPModel.load(p, n_segments=n_segments, kind=kind) for p in paths]
+    return sorted(models, key=lambda m: (m.payload, m.path.name))
+
+
 def motor_velocity_reference(
     inverse: MLPModel,
     y_ref: np.ndarray,

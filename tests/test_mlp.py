@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from controllers.mlp import MLPModel, motor_velocity_reference
+from controllers.mlp import MLPModel, load_models, motor_velocity_reference
 
 
 def linear_model(a: np.ndarray, c: np.ndarray, kind: str, **kw) -> MLPModel:
@@ -115,6 +115,28 @@ def test_save_load_round_trip(tmp_path: Path):
         assert int(z["format_version"]) == 1 and str(z["activation"]) == "relu"
         assert z["W0"].shape == (256, 9) and z["W3"].shape == (6, 256)
         assert json.loads(str(z["meta"]))["note"] == "random"
+
+
+def test_load_models_sorts_by_payload(tmp_path: Path):
+    for name, payload in (("b", 2.0), ("a", 0.5), ("c", 0.5)):
+        for kind in ("forward", "inverse"):
+            m = random_model(kind, n=2)
+            m.payload = payload
+            m.save(tmp_path / f"{name}_{kind}.npz")
+    inverse = load_models(tmp_path, "inverse", n_segments=2)
+    assert [(m.payload, m.path.name) for m in inverse] == [
+        (0.5, "a_inverse.npz"), (0.5, "c_inverse.npz"), (2.0, "b_inverse.npz"),
+    ]  # fmt: skip
+    assert {m.kind for m in load_models(tmp_path, "forward")} == {"forward"}
+    with pytest.raises(ValueError, match="arm of 2 segments"):
+        load_models(tmp_path, "forward", n_segments=3)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"no \*_inverse\.npz model files"):
+        load_models(tmp_path / "empty", "inverse")
+    with pytest.raises(FileNotFoundError, match="folder not found"):
+        load_models(tmp_path / "nowhere", "inverse")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        load_models(tmp_path, "both")
 
 
 def test_controllers_mlp_needs_no_torch():
