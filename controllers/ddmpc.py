@@ -56,6 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
+import scipy.linalg
 import scipy.sparse as sp
 
 from controllers.hankel import check_persistently_exciting, hankel_r_factor
@@ -452,25 +453,25 @@ class DDMPC:
         self._soft_hi = np.r_[np.tile(self.y_max, l)[y_idx], np.tile(self.dy_max, l)[dy_idx]]
         self._soft_lo = np.r_[np.tile(self.y_min, l)[y_idx], np.tile(self.dy_min, l)[dy_idx]]
         self._n_u, self._n_e = n_u, n_e
-        self._soft_rows = slice(n_u, n_u + 2 * n_e)
 
-        P_qp = sp.block_diag([2.0 * sp.eye(n_u), 2.0 * slack_weight * sp.eye(n_e)], format="csc")
+        # x = [v (n_u); e_lo (n_e); e_hi (n_e)]: one row per soft bound,
+        # lo - free <= soft_A T v + e_lo - e_hi <= hi - free, e >= 0 (a violation on either
+        # side is paid by one of the slacks; both are penalized, so the other stays zero).
+        P_qp = sp.block_diag(
+            [2.0 * sp.eye(n_u), 2.0 * slack_weight * sp.eye(2 * n_e)], format="csc"
+        )
         I_e = sp.eye(n_e)
-        soft_v = sp.csc_matrix(soft_A @ self._T)
         A_qp = sp.vstack(
             [
-                sp.hstack([sp.csc_matrix(self._T), sp.csc_matrix((n_u, n_e))]),
-                sp.hstack([soft_v, -I_e]),
-                sp.hstack([soft_v, I_e]),
-                sp.hstack([sp.csc_matrix((n_e, n_u)), I_e]),
+                sp.hstack([sp.csc_matrix(self._T), sp.csc_matrix((n_u, 2 * n_e))]),
+                sp.hstack([sp.csc_matrix(soft_A @ self._T), I_e, -I_e]),
+                sp.hstack([sp.csc_matrix((2 * n_e, n_u)), sp.eye(2 * n_e)]),
             ],
             format="csc",
         )
-        self._q = np.r_[np.zeros(n_u), np.full(n_e, float(slack_l1_weight))]
-        self._l = np.r_[np.tile(self.u_min, l), np.full(n_e, -np.inf), np.zeros(n_e), np.zeros(n_e)]
-        self._u = np.r_[
-            np.tile(self.u_max, l), np.zeros(n_e), np.full(n_e, np.inf), np.full(n_e, np.inf)
-        ]
+        self._q = np.r_[np.zeros(n_u), np.full(2 * n_e, float(slack_l1_weight))]
+        self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e), np.zeros(2 * n_e)]
+        self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e), np.full(2 * n_e, np.inf)]
         self._p = np.empty(n_w + l * c + c + n_u)
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -527,7 +528,7 @@ class DDMPC:
         free = self._soft_free @ w
         n_e = self._n_e
         self._u[self._n_u : self._n_u + n_e] = self._soft_hi - free
-        self._l[self._n_u + n_e : self._n_u + 2 * n_e] = self._soft_lo - free
+        self._l[self._n_u : self._n_u + n_e] = self._soft_lo - free
         self._solver.update(q=self._q, l=self._l, u=self._u)
         out = self._solver.solve(raise_error=False)
         status = out.info.status
@@ -538,7 +539,7 @@ class DDMPC:
         else:
             u = self._safe_u.copy()
             slack_max = 0.0
-            self._solver.warm_start(x=np.zeros(self._n_u + n_e))
+            self._solver.warm_start(x=np.zeros(self._n_u + 2 * n_e))
         y = (self._G1 @ w + self._G2 @ u.ravel()).reshape(l, c)
         cost = self._cost(w, u.ravel(), y.ravel(), y_tar.ravel(), y_ter, u_tar.ravel())
         return MPCResult(
@@ -566,11 +567,12 @@ def _check_horizons(n_ini: int, horizon: int) -> None:
 
 
 def _whitening(H: np.ndarray) -> np.ndarray:
-    """T with T^T H T = I for a symmetric PSD H (eigenvalues floored at 1e-10 of the largest,
-    so a singular H, e.g. R = F = 0 with inputs that move no output, is regularized)."""
-    lam, V = np.linalg.eigh(H)
-    lam = np.maximum(lam, 1e-10 * max(lam[-1], np.finfo(float).tiny))
-    return V / np.sqrt(lam)
+    """Upper-triangular T with T^T (H + d I) T = I, d = 1e-10 * mean(diag H) (so a singular
+    H, e.g. R = F = 0 with inputs that move no output, is regularized): T = chol(H + d I)^-T.
+    Triangular keeps OSQP's constraint matrix and its factorization half as dense."""
+    d = 1e-10 * max(float(np.trace(H)) / len(H), np.finfo(float).tiny)
+    chol = np.linalg.cholesky(H + d * np.eye(len(H)))
+    return scipy.linalg.solve_triangular(chol, np.eye(len(H)), lower=True).T
 
 
 def _bounded_rows(lo: np.ndarray, hi: np.ndarray, l: int) -> np.ndarray:
