@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.hankel import persistency_rank
 from fcra_sim.arm import Arm, ArmError
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets import Dataset, DatasetError, load, save
@@ -33,6 +34,8 @@ PAPER_PAYLOADS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
 """The paper's M = 6 loads, kg (Sec. V-A)."""
 PAPER_SAMPLES = 120_000
 """The paper's N, samples per load at dt = 0.02 s."""
+PAPER_PE_ORDER = 2 + 6 + 15
+"""n_ini + l + h of the paper (Sec. IV-B, V): the order of persistency each dataset needs."""
 SUMMARY_NAME = "collect.json"
 _PROGRESS_EVERY = 2000
 _SETTINGS = ("source", "seed", "payload_seed", "n_samples", "excitation", "guard", "arm_config")
@@ -49,6 +52,7 @@ def collect_dataset(
     guard: RangeGuard | None = None,
     meta: dict[str, Any] | None = None,
     progress: Callable[[int], None] | None = None,
+    pe_order: int = PAPER_PE_ORDER,
 ) -> Dataset:
     """Excite a connected arm for ``n_samples`` control periods and record the trajectory.
 
@@ -67,6 +71,9 @@ def collect_dataset(
         meta: extra metadata (``seed``, ``arm_config``, ``source``...), stored as given;
             ``excitation``, ``guard``, ``n_samples``, ``created`` and ``version`` are added.
         progress: called with the number of new samples every few thousand samples.
+        pe_order: L of the persistency check (paper Definition 1) recorded in
+            ``meta["persistency"]``: rank of H_L(u), the rank needed (L m), and whether u is
+            persistently exciting of order L.
 
     Returns:
         The dataset, N samples.
@@ -108,10 +115,18 @@ def collect_dataset(
         n_samples=n_samples,
         excitation=excitation.to_dict(),
         guard=guard.to_dict(),
+        persistency=_persistency(u, pe_order),
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         version=__version__,
     )
     return Dataset(u, y, theta, t_obs, payload, arm.dt, meta)
+
+
+def _persistency(u: np.ndarray, order: int) -> dict[str, Any]:
+    """Rank of the depth-``order`` Hankel matrix of ``u`` [N, m] against the full rank."""
+    needed = order * u.shape[1]
+    rank = persistency_rank(u, order) if u.shape[0] >= order else 0
+    return {"order": order, "rank": rank, "needed": needed, "persistently_exciting": rank == needed}
 
 
 class CollectError(RuntimeError):
@@ -188,6 +203,7 @@ def _file_summary(ds: Dataset, path: Path, status: str, seconds: float | None) -
         "created": ds.meta.get("created"),
         "n_samples": ds.n_samples,
         "seconds": None if seconds is None else round(seconds, 3),
+        "persistently_exciting": ds.meta.get("persistency", {}).get("persistently_exciting"),
         "max_joint_range_fraction": float(np.max(np.abs(ds.y)) / cfg.joint_range),
         "joint_std_deg": np.rad2deg(ds.y.std(axis=0)).round(3).tolist(),
     }

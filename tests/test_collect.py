@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controllers.hankel import is_persistently_exciting
 from fcra_sim import ArmConfig, SimArm, datasets
 from fcra_sim.collect import (
     CollectError,
@@ -55,19 +56,16 @@ def test_dataset_from_the_twin(heavy_run):
     assert meta["excitation"] == PRBS().to_dict() and meta["n_samples"] == 3000
     assert meta["arm_config"]["payload"] == 0.0 and meta["source"] == "sim"
     assert np.array(meta["guard"]["J"]).shape == (6, 9)
+    assert meta["persistency"] == {
+        "order": 23, "rank": 207, "needed": 207, "persistently_exciting": True,
+    }  # fmt: skip
 
 
 def test_twin_run_stays_in_range_and_moves_every_joint(heavy_run):
     y, R = heavy_run.y, ArmConfig().joint_range
     assert np.max(np.abs(y)) < R
     assert np.all(np.std(y, axis=0) > np.deg2rad(2.0))  # every hinge is excited
-    assert is_pe(heavy_run.u)
-
-
-def is_pe(u: np.ndarray) -> bool:
-    from controllers.hankel import is_persistently_exciting
-
-    return is_persistently_exciting(u, 2 + 6 + 15)
+    assert is_persistently_exciting(heavy_run.u, 2 + 6 + 15)
 
 
 def test_identified_map_matches_the_cable_geometry():
@@ -129,6 +127,8 @@ def test_collect_payloads_parallel_then_resume(tmp_path):
     assert not np.array_equal(dss[0].u, dss[1].u)  # per-payload seeds differ
     on_disk = json.loads((out / "collect.json").read_text())
     assert on_disk == summary and [f["status"] for f in on_disk["files"]] == ["collected"] * 2
+    # 300 samples are more than the (m + 1) L - 1 = 229 that order L = 23 needs at least
+    assert [f["persistently_exciting"] for f in on_disk["files"]] == [True, True]
     # the same command again: nothing to do, and it says so
     logs.clear()
     again = collect_payloads(
