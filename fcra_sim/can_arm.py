@@ -56,8 +56,8 @@ logger = logging.getLogger(__name__)
 
 PROFILE_VELOCITY = "PROFILED VELOCITY"
 OPERATION_ENABLED = "OPERATION ENABLED"
-ENABLE_TIMEOUT = 1.0
-"""Seconds for every drive to reach OPERATION ENABLED at connect."""
+CONNECT_TIMEOUT = 1.0
+"""Seconds at connect for the first sample and for every drive to reach OPERATION ENABLED."""
 NMT_STATE_OPERATIONAL = 5
 NOTIFIER_CYCLE = 0.05
 """Seconds the bus receive thread blocks per read; closing a network waits up to this."""
@@ -173,7 +173,7 @@ class CanArm(Arm):
             node.emcy.add_callback(self._emcy_callback(node.id))
         network.nmt.state = "OPERATIONAL"
         self._last_sync = time.monotonic()
-        self._sync_and_wait()
+        self._sync_and_wait(CONNECT_TIMEOUT)  # nodes just started may take longer
         if self.hw.drives.zero_at_connect:
             self._motor_zero = self._raw_position.copy()
             self._latest = self._observation(self._syncs - 1)
@@ -308,7 +308,7 @@ class CanArm(Arm):
 
     def _enable_drives(self) -> None:
         """Every drive to OPERATION ENABLED (profile velocity), in lockstep, by BaseNode402."""
-        deadline = time.monotonic() + ENABLE_TIMEOUT
+        deadline = time.monotonic() + CONNECT_TIMEOUT
         commanded: dict[int, str] = {}
         while True:
             states = {node.id: node.state for node in self.drives}
@@ -329,7 +329,7 @@ class CanArm(Arm):
                 ]
                 raise ArmError(
                     f"CanArm: drives did not reach {OPERATION_ENABLED} in {PROFILE_VELOCITY} "
-                    f"within {ENABLE_TIMEOUT} s: " + "; ".join(late)
+                    f"within {CONNECT_TIMEOUT} s: " + "; ".join(late)
                 )
             for node in self.drives:
                 state = states[node.id]
@@ -382,9 +382,10 @@ class CanArm(Arm):
             )
             raise ArmError(f"CanArm stopped: {self.fault}")
 
-    def _sync_and_wait(self) -> None:
-        """Send SYNC, wait for every synchronous TPDO of it, store the sample."""
-        timeout = self.hw.bus.sync_timeout
+    def _sync_and_wait(self, timeout: float | None = None) -> None:
+        """Send SYNC, wait for every synchronous TPDO of it (``bus.sync_timeout`` when
+        None), store the sample."""
+        timeout = timeout or self.hw.bus.sync_timeout
         with self._sample:
             self._pending = set(self._expected)
             self._answering = True  # the SYNC timeout, not the watchdog, watches this wait
