@@ -413,7 +413,10 @@ class CanArm(Arm):
         )
 
     def _check_sample(self) -> None:
-        """Stop on an encoder-board status bit, a drive not enabled, an angle out of range."""
+        """Stop on an encoder-board status bit, a drive not enabled, an angle out of range;
+        raise if the arm was stopped meanwhile (by the watchdog or an EMCY)."""
+        if self.fault is not None:
+            raise ArmError(f"CanArm stopped: {self.fault}")
         problems = []
         status = int(self._raw_status[0])
         if status:

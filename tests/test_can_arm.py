@@ -210,3 +210,20 @@ def test_closed_loop_over_can_tracks_as_on_simarm(make_controller):
     # the same trajectory up to the encoders' and the velocity unit's quantization
     assert np.max(np.abs(y_can - y_sim)) <= 4 * JOINT_LSB
     np.testing.assert_allclose(u_can, u_sim, atol=0.5)
+
+
+def test_reconnect_after_a_fault_clears_it():
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin:
+        arm = CanArm(hw)
+        with arm:
+            arm.send_action(np.full(9, 5.0))
+            twin.fault(2)
+            with pytest.raises(ArmError, match="EMCY from drive node 2"):
+                for _ in range(50):
+                    arm.send_action(np.full(9, 5.0))
+        with arm:  # the faulted drive is reset on the way to OPERATION ENABLED
+            assert arm.fault is None
+            assert twin.drive_states() == ["OPERATION ENABLED"] * 9
+            arm.send_action(np.full(9, 5.0))
+            np.testing.assert_allclose(twin.target_velocities(), 5.0, atol=2e-3)
