@@ -167,6 +167,9 @@ class SelectingController:
         dt: control period [s], needed with ``inverse_models``.
         regularization: DDMPC predictor regularization (see :mod:`controllers.ddmpc`).
         initial_index: dataset used before the first selection.
+        switch_margin: switch only when the best score is below ``(1 - switch_margin)`` times
+            the current dataset's (hysteresis against flicker; with 0 a tie, e.g. a window at
+            rest where every score is 0, keeps the current dataset).
         **mpc_options: DDMPC keywords (Q, R, S, F, P, bounds, slack and OSQP settings).
     """
 
@@ -183,6 +186,7 @@ class SelectingController:
         dt: float | None = None,
         regularization=None,
         initial_index: int = 0,
+        switch_margin: float = 0.0,
         **mpc_options,
     ) -> None:
         if not (isinstance(reselect_every, int) and reselect_every >= 1):
@@ -194,6 +198,8 @@ class SelectingController:
                 )
             if dt is None or not dt > 0:
                 raise ValueError("inverse_models need the control period dt > 0")
+        if not 0.0 <= switch_margin < 1.0:
+            raise ValueError(f"switch_margin must be in [0, 1), got {switch_margin!r}")
         if not 0 <= initial_index < len(datasets):
             raise ValueError(f"initial_index {initial_index} outside 0..{len(datasets) - 1}")
         L = n_ini + horizon
@@ -223,6 +229,7 @@ class SelectingController:
         self.inverse_models = None if inverse_models is None else list(inverse_models)
         self.dt = dt
         self.reselect_every = reselect_every
+        self.switch_margin = float(switch_margin)
         self.index = initial_index
         self.scores: np.ndarray | None = None
         self.switches = 0
@@ -264,7 +271,7 @@ class SelectingController:
             L = self.selector.window
             self.scores = self.selector.scores(u_past[-L:], y_past[-L:])
             best = int(np.argmin(self.scores))
-            if best != self.index:
+            if self.scores[best] < (1.0 - self.switch_margin) * self.scores[self.index]:
                 self.index = best
                 self.switches += 1
         self._calls += 1

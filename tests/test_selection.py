@@ -188,3 +188,25 @@ def test_selecting_controller_checks_history_length() -> None:
     ctl = _controller(1)
     with pytest.raises(ValueError, match="need at least 12 samples"):
         ctl.solve(np.zeros((6, 3)), np.zeros((6, 2)), np.zeros(2))
+
+
+def test_window_at_rest_keeps_the_current_dataset() -> None:
+    ctl = _controller(1, initial_index=2)
+    for _ in range(3):
+        ctl.solve(np.zeros((12, 3)), np.zeros((12, 2)), np.zeros(2))
+    np.testing.assert_array_equal(ctl.scores, 0.0)  # no information at rest: a tie
+    assert ctl.index == 2 and ctl.switches == 0
+
+
+def test_switch_margin_adds_hysteresis() -> None:
+    rng = np.random.default_rng(9)
+    u_hist, y_hist = _record(_family(3), 12, rng)
+    free = _controller(1)
+    free.solve(u_hist, y_hist, np.zeros(2))
+    ratio = free.scores[free.index] / free.scores[0]
+    assert free.index == 3 and ratio < 0.9
+    sticky = _controller(1, switch_margin=1.0 - ratio / 2)  # asks for more than it gains
+    sticky.solve(u_hist, y_hist, np.zeros(2))
+    assert sticky.index == 0
+    with pytest.raises(ValueError, match="switch_margin must be in"):
+        _controller(1, switch_margin=1.0)
