@@ -175,9 +175,12 @@ class TwinOnBus:
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self) -> TwinOnBus:
-        """Connect to the bus, settle the twin at home, boot every node (PRE-OPERATIONAL)."""
+        """Connect to the bus, settle the twin at home, boot every node (PRE-OPERATIONAL)
+        with its EDS defaults, as at power-on."""
         bus = self.hw.bus
         self.sim.connect()
+        for node in self.nodes:
+            node.data_store.clear()
         for d in self.drives:
             d.power_on()
         self._muted.clear()
