@@ -259,9 +259,11 @@ class DDMPC:
         regularization: None, ("rank", k) or ("ridge", lam); see the module docstring.
         n_states: if given (h), the data must be PE of order ``n_ini + horizon + h``
             (Willems' lemma); otherwise of order ``n_ini + horizon``.
-        slack_weight: quadratic slack penalty [1/unit(y)^2] (default 1e6).
-        slack_l1_weight: linear slack penalty [1/unit(y)] (default 1e5); large enough, it
-            makes the soft bounds exact whenever they can be met.
+        slack_weight: quadratic slack penalty [1/unit(y)^2]; default ``1e3 * lambda_max(Q)``.
+        slack_l1_weight: linear slack penalty [1/unit(y)]; default ``1e3 * lambda_max(Q)``.
+            A soft bound that can be met is met exactly when this exceeds the bound's
+            Lagrange multiplier, roughly ``2 lambda_max(Q) d`` for a reference d beyond the
+            bound: the default covers d up to ~ 500 units of y.
         slack_tol: a slack above this [unit(y)] counts as active.
         osqp_settings: overrides of the OSQP settings (defaults: eps_abs = eps_rel = 1e-4 on
             the whitened inputs, termination checked every 5 iterations, warm start, adaptive
@@ -288,8 +290,8 @@ class DDMPC:
         dy_max=None,
         regularization: Regularization = None,
         n_states: int | None = None,
-        slack_weight: float = 1e6,
-        slack_l1_weight: float = 1e5,
+        slack_weight: float | None = None,
+        slack_l1_weight: float | None = None,
         slack_tol: float = 1e-4,
         osqp_settings: dict | None = None,
     ) -> None:
@@ -363,8 +365,8 @@ class DDMPC:
             "S": 0.01,
             "F": 0.01,
             "P": 0.1,
-            "slack_weight": 1e6,
-            "slack_l1_weight": 1e5,
+            "slack_weight": None,
+            "slack_l1_weight": None,
             "slack_tol": 1e-4,
         }
         obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, **(defaults | options))
@@ -412,6 +414,14 @@ class DDMPC:
         self.y_min, self.y_max = _bound_pair(y_min, y_max, c, "y")
         self.dy_min, self.dy_max = _bound_pair(dy_min, dy_max, c, "dy")
         self.slack_tol = float(slack_tol)
+        q_scale = 1e3 * max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
+        slack_weight = q_scale if slack_weight is None else float(slack_weight)
+        slack_l1_weight = q_scale if slack_l1_weight is None else float(slack_l1_weight)
+        if not (slack_weight > 0 and slack_l1_weight >= 0):
+            raise ValueError(
+                f"need slack_weight > 0 and slack_l1_weight >= 0, got {slack_weight}, "
+                f"{slack_l1_weight}"
+            )
         self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
 
         eye_l = np.eye(l)

@@ -194,15 +194,17 @@ def test_constraints_hold(u_lim, y_half, dy_half, target, seed) -> None:
     assert violation <= 1e-3 or res.slack_active
 
 
-def test_reachable_soft_bounds_are_met_exactly() -> None:
+@pytest.mark.parametrize(("Q", "R"), [(10.0, 0.01), (1e4 * (180 / np.pi) ** 2, 70.0)])
+def test_reachable_soft_bounds_are_met_exactly(Q: float, R: float) -> None:
     # Start at rest at y = 0, ask for y = 3 beyond y_max = 1: the output stops at the bound.
+    # The second case is the paper's weights in SI units (outputs in rad).
     system = integrating_lti(5, 3, 2, seed=4)
     mpc = DDMPC(
         *_data(system, 400, 0),
         n_ini=5,
         horizon=6,
-        Q=10.0,
-        R=0.01,
+        Q=Q,
+        R=R,
         F=0.0,
         P=0.0,
         u_min=-5,
