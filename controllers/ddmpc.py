@@ -172,12 +172,20 @@ def _inverse_gains(s: np.ndarray, regularization: Regularization, size: int) -> 
 
 
 def _segments(u_data, y_data) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Normalize (u, y) arrays or a list of (u, y) segments into a list of segments."""
+    """Normalize (u, y) arrays, a list of (u, y) segments, or lists of u's and of y's."""
     if y_data is None:
         if not isinstance(u_data, Sequence) or len(u_data) == 0:
             raise ValueError("pass u_data [N, m] and y_data [N, c], or a list of (u, y) segments")
-        return [(np.asarray(u, float), np.asarray(y, float)) for u, y in u_data]
-    return [(np.asarray(u_data, float), np.asarray(y_data, float))]
+        pairs = list(u_data)
+        if not all(isinstance(p, Sequence) and len(p) == 2 for p in pairs):
+            raise ValueError("u_data without y_data must be a list of (u, y) pairs")
+    elif isinstance(u_data, list | tuple) and isinstance(y_data, list | tuple):
+        if len(u_data) != len(y_data):
+            raise ValueError(f"{len(u_data)} input segments but {len(y_data)} output segments")
+        pairs = list(zip(u_data, y_data, strict=True))
+    else:
+        pairs = [(u_data, y_data)]
+    return [(np.asarray(u, float), np.asarray(y, float)) for u, y in pairs]
 
 
 def _weight(W, n: int, name: str) -> np.ndarray:

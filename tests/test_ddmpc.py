@@ -53,6 +53,12 @@ def test_pooled_segments_never_mix_experiments() -> None:
     mpc = DDMPC(segments, n_ini=n_ini, horizon=horizon)
     u_ini, y_ini, u_f, y_f = _window(system, n_ini, horizon, 9)
     assert np.linalg.norm(mpc.predict(u_ini, y_ini, u_f) - y_f) <= 1e-8 * np.linalg.norm(y_f)
+    as_lists = DDMPC(
+        [s[0] for s in segments], [s[1] for s in segments], n_ini=n_ini, horizon=horizon
+    )
+    np.testing.assert_allclose(as_lists.G, mpc.G)
+    with pytest.raises(ValueError, match="3 input segments but 2 output segments"):
+        DDMPC([s[0] for s in segments], [s[1] for s in segments[:2]], n_ini=4, horizon=4)
     # The same samples glued into one record give windows across the seams: worse predictor.
     glued = DDMPC(
         np.vstack([s[0] for s in segments]),
