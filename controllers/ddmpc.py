@@ -27,17 +27,20 @@ Controller (eq. 14). Decision variables are the inputs ``u_1..u_l`` and output s
     min  ||y_l - y_ter||_S^2 + sum_k ||u_k - u_tar_k||_R^2 + ||y_k - y_tar_k||_Q^2
                              + ||u_k - u_{k-1}||_F^2 + ||y_k - y_{k-1}||_P^2
          + slack_weight ||e||^2 + slack_l1_weight sum(e)
-    s.t. u_min <= u_k <= u_max                                   (hard)
-         y_min - e_y <= y_k <= y_max + e_y,   e_y >= 0            (soft)
-         dy_min - e_dy <= y_k - y_{k-1} <= dy_max + e_dy, e_dy >= 0  (soft)
+    s.t. u_min <= u_k <= u_max                                          (hard)
+         y_min <= y_k + e_lo - e_hi <= y_max                            (soft)
+         dy_min <= y_k - y_{k-1} + e'_lo - e'_hi <= dy_max              (soft), all e >= 0
+
+(``e`` stacks every slack; soft rows exist only for channels with a finite bound).
 
 The rate terms run over ``k = 1..l`` and connect to the past: ``u_0 = u_ini[-1]`` is the last
 applied input and ``y_0 = y_ini[-1]`` the last measured output, so the first move is
 penalized against what the arm is doing now (eq. 14's ``u_{k+1} - u_k`` shifted by one step;
 ``u_{l+1}`` does not exist). Output and output-rate bounds are soft with an exact L1 penalty
-plus a small quadratic one, so the QP is always feasible; ``MPCResult.slack_active`` says when
-a bound had to be relaxed. OSQP is set up once in the constructor (``P`` and ``A`` are fixed);
-``solve`` only updates ``q``, ``l``, ``u`` and warm-starts from the last solution.
+plus a quadratic one (both ``1e3 * lambda_max(Q)`` by default), so the QP is always
+feasible; ``MPCResult.slack_active`` says when a bound had to be relaxed. OSQP is set up once
+in the constructor (``P`` and ``A`` are fixed); ``solve`` only updates ``q``, ``l``, ``u`` and
+warm-starts from the last solution.
 
 OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` the condensed
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
