@@ -286,7 +286,6 @@ class CanArm(Arm):
                 f"{len(layout)} are needed for {self.n_joints} joint angles and the status"
             )
         _map(node.tpdo, layout, [1] * len(layout))
-        node.pdo.subscribe()
         for n, pair in enumerate(pairs, start=1):
             self._expect(node.tpdo[n], [(self._raw_joints, j) for j in pair])
         self._expect(node.tpdo[len(layout)], [(self._raw_status, 0)])
