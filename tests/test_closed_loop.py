@@ -1,0 +1,100 @@
+"""The closed loop on the twin: references, DDMPC tracking, metrics, the DSA on the twin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fcra_sim import ArmConfig, SimArm
+from fcra_sim import closed_loop as cl
+from fcra_sim.collect import collect_dataset
+from fcra_sim.excitation import make_excitation
+from fcra_sim.kinematics import E_S, Kinematics
+
+CFG = ArmConfig()
+U_MAX = np.full(CFG.n_motors, CFG.motor_max_velocity)
+
+
+def collect(payload: float, n: int, seed: int):
+    with SimArm(CFG, payload=payload, seed=seed) as arm:
+        return collect_dataset(
+            arm,
+            make_excitation("prbs"),
+            n,
+            payload=payload,
+            rng=np.random.default_rng(seed),
+            meta={"arm_config": CFG.to_dict()},
+        )
+
+
+@pytest.fixture(scope="module")
+def data_0kg():
+    return collect(0.0, 4000, seed=11)
+
+
+def test_reference_point_to_point_is_quintic_then_held():
+    start, goal = np.zeros(6), np.deg2rad(np.arange(1.0, 7.0))
+    ref = cl.Reference.point_to_point(start, goal, move_time=2.0, total_time=3.0, dt=0.02)
+    assert ref.y.shape == (151, 6)
+    np.testing.assert_array_equal(ref.y[0], start)
+    np.testing.assert_allclose(ref.y[100:], np.tile(goal, (51, 1)))
+    np.testing.assert_allclose(ref.terminal, np.tile(goal, (151, 1)))
+    np.testing.assert_allclose(np.diff(ref.y[:3], axis=0)[0], 0.0, atol=1e-4)  # starts at rest
+    window = ref.window(148, 6)
+    assert window.shape == (6, 6)
+    np.testing.assert_allclose(window, np.tile(goal, (6, 1)))  # held past the end
+
+
+def test_reference_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="points"):
+        cl.Reference.via_points(np.zeros(6), 1.0, 0.02)
+    with pytest.raises(ValueError, match="non-finite"):
+        cl.Reference(np.full((3, 2), np.nan), np.zeros((3, 2)), 0.02)
+
+
+def test_paper_weights_are_the_papers_in_degrees():
+    w = cl.paper_weights()
+    deg = np.pi / 180
+    assert w["Q"] * deg**2 == pytest.approx(1e4)
+    assert w["S"] * deg**2 == pytest.approx(0.01)
+    assert w["P"] * deg**2 == pytest.approx(0.1)
+    assert (w["R"], w["F"]) == (70.0, 0.01)
+
+
+def test_linear_inverse_recovers_an_affine_map():
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(6, 9)), rng.normal(size=9)
+    beta = rng.normal(size=(200, 6))
+    inv = cl.LinearInverse.fit(beta, beta @ A + b)
+    np.testing.assert_allclose(inv(beta[:3]), beta[:3] @ A + b, atol=1e-10)
+
+
+def test_ddmpc_tracks_a_quintic_move_to_the_papers_start_point(data_0kg):
+    mpc = cl.make_mpc(*cl.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX)
+    inverse = cl.LinearInverse.fit(data_0kg.y, data_0kg.motor_angles)
+    goal = Kinematics(CFG).inverse(E_S).joint_angles
+    with SimArm(CFG, payload=0.0, seed=3) as arm:
+        start = arm.get_observation().joint_angles
+        ref = cl.Reference.point_to_point(start, goal, 3.0, 5.0, arm.dt)
+        result = cl.run(arm, cl.MPCPolicy(mpc, arm.dt, arm.u_max, inverse=inverse), ref)
+        assert np.all(arm.last_command == 0.0)  # stopped at the end
+    metrics = result.metrics()
+    assert result.y.shape == (251, 6) and result.u.shape == (250, 9)
+    assert metrics["failed_solves"] == 0
+    assert metrics["final_error_deg"] < 0.3
+    assert metrics["mae_deg"] < 0.5
+    assert np.all(np.abs(result.u) <= U_MAX)
+    assert np.all(np.isfinite(result.u_ref))
+    # eq. (16) by hand
+    err = np.rad2deg(result.y - goal)
+    assert metrics["error_eq16"] == pytest.approx(np.sum(err**2) / 6)
+
+
+def test_without_feedforward_the_papers_r_weight_holds_the_arm_back(data_0kg):
+    """R = 70 on u - u_tar with u_tar = 0 penalizes motion itself: tracking is far worse."""
+    mpc = cl.make_mpc(*cl.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX)
+    goal = Kinematics(CFG).inverse(E_S).joint_angles
+    with SimArm(CFG, payload=0.0, seed=3) as arm:
+        ref = cl.Reference.point_to_point(arm.get_observation().joint_angles, goal, 3.0, 4.0, 0.02)
+        plain = cl.run(arm, cl.MPCPolicy(mpc, arm.dt, arm.u_max), ref).metrics()
+    assert plain["mae_deg"] > 1.0
