@@ -163,7 +163,7 @@ class SelectingController:
         slack_weight: DSA slack weight (see :class:`DataSelector`).
         inverse_models: optional M callables joint angles [B, c] -> motor angles [B, m]; with
             them and ``dt``, ``u_ref`` defaults to the finite difference of the motor angles
-            along the reference (a feed-forward velocity).
+            along the reference (a feed-forward velocity), clipped to the input box.
         dt: control period [s], needed with ``inverse_models``.
         regularization: DDMPC predictor regularization (see :mod:`controllers.ddmpc`).
         initial_index: dataset used before the first selection.
@@ -291,4 +291,4 @@ class SelectingController:
                 f"inverse model {self.index} returned {motor.shape}, "
                 f"expected [{mpc.horizon + 1}, {mpc.m}]"
             )
-        return np.diff(motor, axis=0) / self.dt
+        return np.clip(np.diff(motor, axis=0) / self.dt, mpc.u_min, mpc.u_max)
