@@ -66,10 +66,12 @@ def collect_dataset(
         n_samples: N, control periods.
         payload: the payload on the arm, kg (recorded; the arm is not changed).
         rng: draws the excitation.
-        guard: keeps the joints in range; a fresh ``RangeGuard`` from ``arm``'s joint range
-            (``meta["arm_config"]`` or the default config) when None.
+        guard: keeps the joints in range; when None, a fresh ``RangeGuard`` for the joint
+            range of ``meta["arm_config"]``, else of ``arm.cfg`` (an ArmConfig), else of
+            ``ArmConfig()``.
         meta: extra metadata (``seed``, ``arm_config``, ``source``...), stored as given;
-            ``excitation``, ``guard``, ``n_samples``, ``created`` and ``version`` are added.
+            ``excitation``, ``guard``, ``persistency``, ``n_samples``, ``created`` and
+            ``version`` are added.
         progress: called with the number of new samples every few thousand samples.
         pe_order: L of the persistency check (paper Definition 1) recorded in
             ``meta["persistency"]``: rank of H_L(u), the rank needed (L m), and whether u is
@@ -82,8 +84,10 @@ def collect_dataset(
 
     meta = dict(meta or {})
     if guard is None:
-        cfg = ArmConfig.from_dict(meta["arm_config"]) if "arm_config" in meta else ArmConfig()
-        guard = RangeGuard(cfg.joint_range)
+        cfg = getattr(arm, "cfg", None)
+        if "arm_config" in meta:
+            cfg = ArmConfig.from_dict(meta["arm_config"])
+        guard = RangeGuard((cfg if isinstance(cfg, ArmConfig) else ArmConfig()).joint_range)
     m, c = arm.n_motors, arm.n_joints
     u_exc = excitation.generate(n_samples, m, arm.dt, rng)
     u = np.empty((n_samples, m))

@@ -53,7 +53,8 @@ class Dataset:
         dt: control period, s.
         meta: plain-JSON metadata: ``seed``, ``excitation`` (its parameters), ``arm_config``
             (``ArmConfig.to_dict()``), ``source`` ("sim" or "can"), ``created`` (ISO 8601),
-            ``version`` (fcra_sim), and whatever else the collector adds.
+            ``version`` (fcra_sim), and whatever else the collector adds (``fcra collect``:
+            ``payload_seed``, ``n_samples``, ``guard``, ``persistency``; see data/README.md).
 
     Arrays are converted to float64; bad shapes or values raise :class:`DatasetError`.
     """
