@@ -43,10 +43,12 @@ def run_until(arm: CanArm, inject: Callable[[], None], at: int = 5, steps: int =
     return records, info.value
 
 
-def assert_every_drive_zeroed(twin: TwinOnBus, since: float, within: float = 2 * PERIOD):
+def assert_every_drive_zeroed(
+    twin: TwinOnBus, since: float, within: float = 2 * PERIOD, motors=range(9)
+):
     """Each drive got target 0 within ``within`` s after ``since`` and nothing else after."""
     time.sleep(max(0.0, since + within - time.time()) + 0.1)  # let the twin log what came
-    for motor in range(9):
+    for motor in motors:
         after = [(t, v) for t, m, v in twin.command_log if m == motor and t >= since]
         assert after, f"motor {motor}: no command after the fault"
         first_zero = next(t for t, v in after if v == 0.0)
@@ -212,3 +214,28 @@ def test_encoder_fault_and_joint_limit_stop_the_arm():
         _, error = run_until(arm, lambda: None, steps=200)
         assert "beyond its limit 0.01 rad" in str(error)
         assert_every_drive_zeroed(twin, arm.fault_time)
+
+
+def test_a_drive_that_reboots(tmp_path):
+    hw = bench_config()
+    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
+        records, error = run_until(arm, lambda: twin.reboot(7))
+        assert "drive node 7 (motor 6) left OPERATIONAL: its heartbeat says INITIALISING" in str(
+            error
+        )
+        others = [m for m in range(9) if m != 6]
+        assert_every_drive_zeroed(twin, arm.fault_time, motors=others)
+        assert twin.target_velocities()[6] == 0.0  # it came back stopped
+        assert_recording_kept(arm, records, tmp_path)
+
+
+def test_a_pause_at_rest_is_not_a_missed_deadline():
+    hw = bench_config(max_missed_deadlines=2)
+    with TwinOnBus(hw, seed=0), CanArm(hw) as arm:
+        arm.send_action(U)
+        arm.stop()  # the motors stand still: the loop may think for a while
+        time.sleep(10 * PERIOD)
+        arm.send_action(np.zeros(9))
+        time.sleep(10 * PERIOD)
+        arm.send_action(U)
+        assert arm.fault is None and arm.late_calls == 0

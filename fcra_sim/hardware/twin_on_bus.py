@@ -18,8 +18,9 @@ board on a python-can bus, with the object dictionaries shipped in this package,
 
 Fault injection for tests: :meth:`TwinOnBus.silence` (a node stops its heartbeat),
 :meth:`TwinOnBus.mute` (a node stops answering SYNC), :meth:`TwinOnBus.fault` (an EMCY;
-a drive also enters FAULT), :meth:`TwinOnBus.break_encoder`. :attr:`TwinOnBus.command_log`
-records every target velocity a drive received, with the time it went on the bus.
+a drive also enters FAULT), :meth:`TwinOnBus.reboot`, :meth:`TwinOnBus.break_encoder`.
+:attr:`TwinOnBus.command_log` records every target velocity a drive received, with the time
+it went on the bus.
 """
 
 from __future__ import annotations
@@ -252,6 +253,19 @@ class TwinOnBus:
         with self._lock:
             status = self.board.sdo[0x2001].raw | (1 << joint)
             self.board.sdo[0x2001].raw = status
+
+    def reboot(self, node_id: int) -> None:
+        """Node ``node_id`` restarts (a brown-out): boot-up message, PRE-OPERATIONAL, EDS
+        defaults (so no heartbeat and no PDOs until configured again), motor stopped."""
+        with self._lock:
+            node = self.network[node_id]
+            node.nmt.stop_heartbeat()
+            node.data_store.clear()
+            if node_id in self._by_id:
+                self._by_id[node_id].power_on()
+            self._operational.discard(node_id)
+            node.nmt.send_command(0x81)
+            node.nmt.send_command(0x80)
 
     def fault(self, node_id: int, code: int = 0x2310) -> None:
         """Node ``node_id`` sends an EMCY with ``code`` (default 0x2310: over-current); a
