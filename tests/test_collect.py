@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from controllers.hankel import is_persistently_exciting
-from fcra_sim import ArmConfig, SimArm, datasets
+from fcra_sim import Arm, ArmConfig, ArmError, Observation, SimArm, datasets
 from fcra_sim.collect import (
     CollectError,
     collect_dataset,
@@ -86,6 +86,30 @@ def test_sample_alignment_by_replay():
             np.testing.assert_array_equal(obs.motor_angles, ds.motor_angles[t])
             assert obs.time == ds.time[t]
             arm.send_action(ds.u[t])
+
+
+class ResettingClockArm(Arm):
+    """An arm whose clock restarts after 50 periods, as a MuJoCo model that went unstable
+    resets itself (the twin does so only under extreme commands)."""
+
+    def __init__(self) -> None:
+        super().__init__(dt=0.02, n_motors=9, n_joints=6, u_max=200.0)
+        self.steps = 0
+
+    def _connect(self) -> None: ...
+
+    def _disconnect(self) -> None: ...
+
+    def _read(self) -> Observation:
+        return Observation((self.steps % 50) * self.dt, np.zeros(9), np.zeros(6))
+
+    def _write(self, u: np.ndarray) -> None:
+        self.steps += 1
+
+
+def test_a_simulation_that_reset_itself_is_an_error():
+    with ResettingClockArm() as arm, pytest.raises(ArmError, match="clock went back at sample 50"):
+        collect_dataset(arm, PRBS(), 100, payload=0.0, rng=np.random.default_rng(0))
 
 
 def test_range_guard_bends_the_command_on_the_twin():
