@@ -6,7 +6,6 @@ import argparse
 import sys
 
 from fcra_sim.collect import PAPER_PAYLOADS, PAPER_SAMPLES, CollectError, collect_payloads
-from fcra_sim.datasets import DatasetError
 from fcra_sim.excitation import EXCITATIONS, make_excitation
 
 
@@ -27,7 +26,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--samples", type=int, default=PAPER_SAMPLES, metavar="N",
         help=f"samples per payload at dt = 0.02 s (default {PAPER_SAMPLES})",
     )  # fmt: skip
-    p.add_argument("--out", default="data/loads", metavar="DIR", help="output folder")
+    p.add_argument(
+        "--out", default="data/loads", metavar="DIR", help="output folder (default data/loads)"
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument(
         "--jobs", type=int, default=None, metavar="J",
@@ -58,9 +59,16 @@ def run(args: argparse.Namespace) -> int:
             args.payloads, args.samples, args.out, seed=args.seed, jobs=args.jobs,
             excitation=excitation, overwrite=args.overwrite, show_progress=not args.quiet,
         )  # fmt: skip
-    except (CollectError, DatasetError, ValueError) as exc:
+    except (CollectError, ValueError) as exc:
         print(f"fcra collect: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(
+            f"fcra collect: interrupted; the finished files in {args.out} are complete, "
+            "the same command resumes",
+            file=sys.stderr,
+        )
+        return 130
     print(
         f"{len(summary['files'])} dataset(s) in {args.out} "
         f"({summary['wall_seconds']:.1f} s); summary in {args.out}/collect.json"
