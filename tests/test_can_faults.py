@@ -26,6 +26,8 @@ from fcra_sim.hardware import TwinOnBus
 PERIOD = 0.02
 SCHEDULING = 0.5
 """s: the most a thread of this (loaded, 2-core, not real-time) machine may wait to run."""
+CLOCKS = 0.002
+"""s: timeouts run on time.monotonic(), frame stamps on time.time()."""
 U = np.array([20.0, -10.0, -10.0, 10.0, -5.0, -5.0, 4.0, -2.0, -2.0])
 """A gentle motion: cable 0 of each joint pulled, the other two released, rad/s."""
 
@@ -79,7 +81,7 @@ def assert_recording_kept(arm: CanArm, records, tmp_path):
 
 
 def test_a_drive_that_stops_its_heartbeat(tmp_path):
-    hw = bench_config(pc_consumer_time=0.25)
+    hw = bench_config(pc_consumer_time=0.4)
     with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
         silenced = {}
 
@@ -91,7 +93,7 @@ def test_a_drive_that_stops_its_heartbeat(tmp_path):
         assert isinstance(error, ArmError)
         assert "heartbeat of drive node 4 (motor 3) lost" in str(error)
         detection = arm.fault_time - silenced["t"]
-        assert 0.25 - 0.05 <= detection <= 0.25 + 0.05 + SCHEDULING  # consumer +- producer time
+        assert 0.4 - 0.05 <= detection <= 0.4 + 0.05 + SCHEDULING  # consumer +- producer time
         assert_every_drive_zeroed(twin, arm.fault_time)
         assert_recording_kept(arm, records, tmp_path)
 
@@ -121,7 +123,7 @@ def test_a_frame_that_never_arrives(tmp_path):
         assert isinstance(error, ArmError)
         assert "not answered within 15 ms by" in str(error)
         assert "joint-encoder board (node 10) TPDO1" in str(error)
-        assert 0.015 <= arm.fault_time - twin.sync_log[-1] <= 0.015 + SCHEDULING
+        assert 0.015 - CLOCKS <= arm.fault_time - twin.sync_log[-1] <= 0.015 + SCHEDULING
         assert_every_drive_zeroed(twin, arm.fault_time)
         assert_recording_kept(arm, records, tmp_path)
 
@@ -143,7 +145,7 @@ def test_a_slow_control_loop(tmp_path, pause: float):
         assert arm.late_calls <= 2
         # the second deadline is missed 1 (slow: the last SYNC was late) or 2 periods after
         # the last SYNC
-        assert PERIOD <= arm.fault_time - twin.sync_log[-1] <= 2 * PERIOD + SCHEDULING
+        assert PERIOD - CLOCKS <= arm.fault_time - twin.sync_log[-1] <= 2 * PERIOD + SCHEDULING
         assert_every_drive_zeroed(twin, arm.fault_time)
         assert_recording_kept(arm, records, tmp_path)
 
