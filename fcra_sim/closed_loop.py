@@ -33,6 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.pid import PID
 from controllers.selection import SelectingController
 from controllers.trajectory import quintic
 from fcra_sim.arm import Arm, Observation
@@ -273,6 +274,31 @@ class MPCPolicy:
             solve_time=res.solve_time,
             status=res.status,
         )
+
+
+@dataclass
+class PIDPolicy:
+    """The joint-space PID baseline on the arm, with the reference velocity as feed-forward.
+
+    It sees the same reference as the MPC: the target of the next observation, and the
+    reference's rate towards it.
+    """
+
+    pid: PID
+    dt: float
+    horizon: int = 1
+    _y_ref_now: np.ndarray = field(init=False, repr=False)
+
+    def reset(self, obs: Observation) -> None:
+        self.pid.reset()
+        self._y_ref_now = obs.joint_angles.copy()
+
+    def act(
+        self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
+    ) -> StepInfo:
+        rate = (y_ref[0] - self._y_ref_now) / self.dt
+        self._y_ref_now = y_ref[0]
+        return StepInfo(u=self.pid.step(obs.joint_angles, y_ref[0], rate))
 
 
 # -- the loop ------------------------------------------------------------------------------

@@ -1,0 +1,175 @@
+"""The data selection algorithm on the twin (paper Sec. IV-D, V-A, Table II).
+
+As in the paper, the arm at an unknown payload is excited for a while and its samples are
+scored against every stored dataset with eq. (15); the dataset with the smallest ``||K_j||``
+is the one that best explains the behaviour. Scores are averaged over sliding windows of the
+probe (each window is one eq. (15) problem).
+
+Smooth closed-loop motion (a quintic move tracked by the MPC) carries little information on
+the payload: on the twin its windows are explained about equally well by every dataset, and
+the selection does not follow the payload. So the controllers here select from a short
+excitation probe before a task (:func:`identify`), and :func:`payload_switch` measures how fast
+the selection follows a payload that changes during excitation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.selection import DataSelector
+from fcra_sim.arm import Arm
+from fcra_sim.closed_loop import io_pairs
+from fcra_sim.collect import collect_dataset
+from fcra_sim.config import ArmConfig
+from fcra_sim.datasets import Dataset
+from fcra_sim.excitation import RangeGuard, make_excitation
+from fcra_sim.sim_arm import SimArm
+
+PAPER_PAYLOADS = (0.032, 1.092, 2.088)
+"""The payloads of the paper's Table II runs, kg."""
+
+
+def selector_for(datasets: list[Dataset], window: int = 16, slack_weight: float = 1e4):
+    """A DataSelector over the datasets' DDMPC pairs (see :func:`fcra_sim.closed_loop.io_pairs`)."""
+    return DataSelector([io_pairs(d.u, d.y) for d in datasets], window, slack_weight)
+
+
+def guard_for(dataset: Dataset) -> RangeGuard:
+    """A range guard whose joint map is fitted on a stored dataset of the same arm, so a probe
+    excites from its first sample instead of calibrating."""
+    guard = RangeGuard(dataset.arm_config.joint_range)
+    guard.fit(dataset.motor_angles, dataset.y)
+    return guard
+
+
+def probe(
+    arm: Arm, samples: int, seed: int, guard: RangeGuard, amplitude: float = 40.0
+) -> tuple[np.ndarray, ...]:
+    """Excite a connected arm (PRBS with the range guard) for ``samples`` periods.
+
+    Returns:
+        (u [samples - 1, m], y [samples - 1, c]): DDMPC-aligned pairs.
+    """
+    ds = collect_dataset(
+        arm,
+        make_excitation("prbs", amplitude=amplitude),
+        samples,
+        payload=float(getattr(arm, "payload", 0.0)),
+        rng=np.random.default_rng(seed),
+        guard=guard,
+    )
+    return io_pairs(ds.u, ds.y)
+
+
+def window_scores(selector: DataSelector, u: np.ndarray, y: np.ndarray, stride: int = 4):
+    """[W, M] scores of sliding windows (stride samples apart) of pairs u [T, m], y [T, c]."""
+    L = selector.window
+    starts = range(0, len(u) - L + 1, stride)
+    return np.array([selector.scores(u[s : s + L], y[s : s + L]) for s in starts])
+
+
+def identify(
+    arm: Arm, selector: DataSelector, guard: RangeGuard, seconds: float = 4.0, seed: int = 0
+):
+    """Probe the arm and pick the dataset: (index, mean scores [M])."""
+    u, y = probe(arm, round(seconds / arm.dt), seed, guard)
+    scores = window_scores(selector, u, y).mean(axis=0)
+    return int(np.argmin(scores)), scores
+
+
+def dsa_table(
+    datasets: list[Dataset],
+    payloads=PAPER_PAYLOADS,
+    seconds: float = 20.0,
+    seed: int = 100,
+    cfg: ArmConfig | None = None,
+) -> dict:
+    """Paper Table II on the twin: mean ``||K_j||`` of a probe at each payload, and the pick.
+
+    Returns:
+        ``{"loads_kg": [...], "runs": [{"payload_kg", "scores", "selected",
+        "selected_load_kg", "window_accuracy"}]}``; ``window_accuracy`` is the share of single
+        windows whose own argmin is the dataset nearest the true payload.
+    """
+    cfg = cfg or ArmConfig()
+    loads = [d.payload for d in datasets]
+    selector = selector_for(datasets)
+    runs = []
+    for i, payload in enumerate(payloads):
+        with SimArm(cfg, payload=payload, seed=seed + i) as arm:
+            u, y = probe(arm, round(seconds / arm.dt), seed + i, guard_for(datasets[0]))
+        scores = window_scores(selector, u, y)
+        mean = scores.mean(axis=0)
+        nearest = int(np.argmin(np.abs(np.array(loads) - payload)))
+        runs.append(
+            {
+                "payload_kg": payload,
+                "scores": mean.tolist(),
+                "selected": int(np.argmin(mean)),
+                "selected_load_kg": loads[int(np.argmin(mean))],
+                "nearest_load_kg": loads[nearest],
+                "window_accuracy": float(np.mean(scores.argmin(axis=1) == nearest)),
+            }
+        )
+    return {"loads_kg": loads, "window": selector.window, "runs": runs}
+
+
+def payload_switch(
+    datasets: list[Dataset],
+    before: float = 0.0,
+    after: float = 2.0,
+    switch_time: float = 10.0,
+    total_time: float = 20.0,
+    vote_time: float = 0.5,
+    seed: int = 7,
+    cfg: ArmConfig | None = None,
+) -> dict:
+    """Excite the twin, change the payload at ``switch_time``: how fast the selection follows.
+
+    The running choice is the majority of single-window picks over the last ``vote_time`` s
+    (windows one sample apart). Returns the choice per step, ``delay_s``, the time from the
+    switch until the choice first is the dataset nearest ``after`` (None if never), and
+    ``accuracy_after_2s``, the share of choices on target from 2 s after the switch on. The
+    sudden load makes the arm ring for about a second (see ``fcra twin-report``), and no
+    stored dataset explains those windows, so the delay includes that transient.
+    """
+    cfg = cfg or ArmConfig()
+    selector = selector_for(datasets)
+    loads = np.array([d.payload for d in datasets])
+    with SimArm(cfg, payload=before, seed=seed) as arm:
+        n1 = round(switch_time / arm.dt)
+        guard = guard_for(datasets[0])
+        u1, y1 = probe(arm, n1 + 1, seed, guard)
+        arm.set_payload(after)
+        u2, y2 = probe(arm, round((total_time - switch_time) / arm.dt) + 1, seed + 1, guard)
+    u, y = np.vstack([u1, u2]), np.vstack([y1, y2])
+    picks = window_scores(selector, u, y, stride=1).argmin(axis=1)
+    L, votes = selector.window, max(round(vote_time / cfg.control_dt), 1)
+    choice = np.array(
+        [
+            np.bincount(picks[max(0, k - votes + 1) : k + 1], minlength=len(loads)).argmax()
+            for k in range(len(picks))
+        ]
+    )
+    target = int(np.argmin(np.abs(loads - after)))
+    end_of_window = np.arange(len(picks)) + L  # sample index of each window's last pair
+    after_switch = end_of_window > n1
+    wrong = np.flatnonzero(after_switch & (choice != target))
+    first_ok = (wrong[-1] + 1) if wrong.size else int(np.flatnonzero(after_switch)[0])
+    delay = (
+        None if first_ok >= len(choice) else float((end_of_window[first_ok] - n1) * cfg.control_dt)
+    )
+    settled = end_of_window > n1 + round(2.0 / cfg.control_dt)
+    return {
+        "accuracy_after_2s": float(np.mean(choice[settled] == target)),
+        "within_half_kg_after_2s": float(np.mean(np.abs(loads[choice[settled]] - after) <= 0.5)),
+        "accuracy_before": float(
+            np.mean(choice[end_of_window <= n1] == int(np.argmin(np.abs(loads - before))))
+        ),
+        "before_kg": before,
+        "after_kg": after,
+        "target_index": target,
+        "delay_s": delay,
+        "choice": choice.tolist(),
+        "time_s": (end_of_window * cfg.control_dt).tolist(),
+    }
