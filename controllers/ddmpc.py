@@ -26,21 +26,24 @@ Controller (eq. 14). Decision variables are the inputs ``u_1..u_l`` and output s
 
     min  ||y_l - y_ter||_S^2 + sum_k ||u_k - u_tar_k||_R^2 + ||y_k - y_tar_k||_Q^2
                              + ||u_k - u_{k-1}||_F^2 + ||y_k - y_{k-1}||_P^2
-         + slack_weight ||e||^2 + slack_l1_weight sum(e)
-    s.t. u_min <= u_k <= u_max                                          (hard)
-         y_min <= y_k + e_lo - e_hi <= y_max                            (soft)
-         dy_min <= y_k - y_{k-1} + e'_lo - e'_hi <= dy_max              (soft), all e >= 0
+         + slack_weight ||e||^2
+    s.t. u_min <= u_k <= u_max                                   (hard)
+         y_min <= y_k + e_y <= y_max                              (soft)
+         dy_min <= y_k - y_{k-1} + e_dy <= dy_max                 (soft)
 
 (``e`` stacks every slack; soft rows exist only for channels with a finite bound).
 
 The rate terms run over ``k = 1..l`` and connect to the past: ``u_0 = u_ini[-1]`` is the last
 applied input and ``y_0 = y_ini[-1]`` the last measured output, so the first move is
 penalized against what the arm is doing now (eq. 14's ``u_{k+1} - u_k`` shifted by one step;
-``u_{l+1}`` does not exist). Output and output-rate bounds are soft with an exact L1 penalty
-plus a quadratic one (both ``1e3 * lambda_max(Q)`` by default), so the QP is always
-feasible; ``MPCResult.slack_active`` says when a bound had to be relaxed. OSQP is set up once
-in the constructor (``P`` and ``A`` are fixed); ``solve`` only updates ``q``, ``l``, ``u`` and
-warm-starts from the last solution.
+``u_{l+1}`` does not exist). Output and output-rate bounds are soft: each bounded entry has
+a free slack with the quadratic penalty ``slack_weight`` (default ``1e3 * lambda_max(Q)``),
+so the QP is always feasible. A bound that the tracking terms push against gives a bit:
+about ``lambda_max(Q) / slack_weight`` (1e-3 by default) of the distance the reference lies
+beyond it. ``MPCResult.slack_active`` says when a slack exceeds ``slack_tol``. (An exact L1
+penalty needs weights so large that ADMM's duals take thousands of iterations to build.)
+OSQP is set up once in the constructor (``P`` and ``A`` are fixed); ``solve`` only updates
+``q``, ``l``, ``u`` and warm-starts from the last solution.
 
 OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` the condensed
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
@@ -270,11 +273,8 @@ class DDMPC:
         regularization: None, ("rank", k) or ("ridge", lam); see the module docstring.
         n_states: if given (h), the data must be PE of order ``n_ini + horizon + h``
             (Willems' lemma); otherwise of order ``n_ini + horizon``.
-        slack_weight: quadratic slack penalty [1/unit(y)^2]; default ``1e3 * lambda_max(Q)``.
-        slack_l1_weight: linear slack penalty [1/unit(y)]; default ``1e3 * lambda_max(Q)``.
-            A soft bound that can be met is met exactly when this exceeds the bound's
-            Lagrange multiplier, roughly ``2 lambda_max(Q) d`` for a reference d beyond the
-            bound: the default covers d up to ~ 500 units of y.
+        slack_weight: quadratic slack penalty [1/unit(y)^2]; default ``1e3 * lambda_max(Q)``
+            (see the module docstring; larger weights cost OSQP iterations).
         slack_tol: a slack above this [unit(y)] counts as active.
         osqp_settings: overrides of the OSQP settings (defaults: eps_abs = eps_rel = 1e-4 on
             the whitened inputs, termination checked every 5 iterations, warm start, adaptive
@@ -302,7 +302,6 @@ class DDMPC:
         regularization: Regularization = None,
         n_states: int | None = None,
         slack_weight: float | None = None,
-        slack_l1_weight: float | None = None,
         slack_tol: float = 1e-4,
         osqp_settings: dict | None = None,
     ) -> None:
@@ -332,7 +331,6 @@ class DDMPC:
             dy_min=dy_min,
             dy_max=dy_max,
             slack_weight=slack_weight,
-            slack_l1_weight=slack_l1_weight,
             slack_tol=slack_tol,
             osqp_settings=osqp_settings,
         )
@@ -377,7 +375,6 @@ class DDMPC:
             "F": 0.01,
             "P": 0.1,
             "slack_weight": None,
-            "slack_l1_weight": None,
             "slack_tol": 1e-4,
         }
         obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, **(defaults | options))
@@ -404,7 +401,6 @@ class DDMPC:
         dy_min=None,
         dy_max=None,
         slack_weight,
-        slack_l1_weight,
         slack_tol,
         osqp_settings=None,
     ) -> None:
@@ -425,14 +421,10 @@ class DDMPC:
         self.y_min, self.y_max = _bound_pair(y_min, y_max, c, "y")
         self.dy_min, self.dy_max = _bound_pair(dy_min, dy_max, c, "dy")
         self.slack_tol = float(slack_tol)
-        q_scale = 1e3 * max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
-        slack_weight = q_scale if slack_weight is None else float(slack_weight)
-        slack_l1_weight = q_scale if slack_l1_weight is None else float(slack_l1_weight)
-        if not (slack_weight > 0 and slack_l1_weight >= 0):
-            raise ValueError(
-                f"need slack_weight > 0 and slack_l1_weight >= 0, got {slack_weight}, "
-                f"{slack_l1_weight}"
-            )
+        q_max = max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
+        slack_weight = 1e3 * q_max if slack_weight is None else float(slack_weight)
+        if not slack_weight > 0:
+            raise ValueError(f"slack_weight must be > 0, got {slack_weight}")
         self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
 
         eye_l = np.eye(l)
@@ -475,24 +467,19 @@ class DDMPC:
         self._soft_lo = np.r_[np.tile(self.y_min, l)[y_idx], np.tile(self.dy_min, l)[dy_idx]]
         self._n_u, self._n_e = n_u, n_e
 
-        # x = [v (n_u); e_lo (n_e); e_hi (n_e)]: one row per soft bound,
-        # lo - free <= soft_A T v + e_lo - e_hi <= hi - free, e >= 0 (a violation on either
-        # side is paid by one of the slacks; both are penalized, so the other stays zero).
-        P_qp = sp.block_diag(
-            [2.0 * sp.eye(n_u), 2.0 * slack_weight * sp.eye(2 * n_e)], format="csc"
-        )
-        I_e = sp.eye(n_e)
+        # x = [v (n_u); e (n_e)]: one row per soft bound, lo - free <= soft_A T v + e <= hi - free,
+        # e free and penalized quadratically (no sign constraints, so no large duals for ADMM).
+        P_qp = sp.block_diag([2.0 * sp.eye(n_u), 2.0 * slack_weight * sp.eye(n_e)], format="csc")
         A_qp = sp.vstack(
             [
-                sp.hstack([sp.csc_matrix(self._T), sp.csc_matrix((n_u, 2 * n_e))]),
-                sp.hstack([sp.csc_matrix(soft_A @ self._T), I_e, -I_e]),
-                sp.hstack([sp.csc_matrix((2 * n_e, n_u)), sp.eye(2 * n_e)]),
+                sp.hstack([sp.csc_matrix(self._T), sp.csc_matrix((n_u, n_e))]),
+                sp.hstack([sp.csc_matrix(soft_A @ self._T), sp.eye(n_e)]),
             ],
             format="csc",
         )
-        self._q = np.r_[np.zeros(n_u), np.full(2 * n_e, float(slack_l1_weight))]
-        self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e), np.zeros(2 * n_e)]
-        self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e), np.full(2 * n_e, np.inf)]
+        self._q = np.zeros(n_u + n_e)
+        self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e)]
+        self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e)]
         self._p = np.empty(n_w + l * c + c + n_u)
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -556,11 +543,11 @@ class DDMPC:
         x = out.x
         if status in _USABLE_STATUSES and np.all(np.isfinite(x)):
             u = np.clip((self._T @ x[: self._n_u]).reshape(l, m), self.u_min, self.u_max)
-            slack_max = float(x[self._n_u :].max()) if n_e else 0.0
+            slack_max = float(np.abs(x[self._n_u :]).max()) if n_e else 0.0
         else:
             u = self._safe_u.copy()
             slack_max = 0.0
-            self._solver.warm_start(x=np.zeros(self._n_u + 2 * n_e))
+            self._solver.warm_start(x=np.zeros(self._n_u + n_e))
         y = (self._G1 @ w + self._G2 @ u.ravel()).reshape(l, c)
         cost = self._cost(w, u.ravel(), y.ravel(), y_tar.ravel(), y_ter, u_tar.ravel())
         return MPCResult(

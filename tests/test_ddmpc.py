@@ -201,26 +201,34 @@ def test_constraints_hold(u_lim, y_half, dy_half, target, seed) -> None:
 
 
 @pytest.mark.parametrize(("Q", "R"), [(10.0, 0.01), (1e4 * (180 / np.pi) ** 2, 70.0)])
-def test_reachable_soft_bounds_are_met_exactly(Q: float, R: float) -> None:
-    # Start at rest at y = 0, ask for y = 3 beyond y_max = 1: the output stops at the bound.
-    # The second case is the paper's weights in SI units (outputs in rad).
+def test_soft_bound_gives_by_the_documented_fraction(Q: float, R: float) -> None:
+    # Start at rest at y = 0, ask for y = 3 beyond y_max = 1: the output stops at the bound
+    # up to about Q / slack_weight (1e-3 by default) of the distance d = 2 beyond it. The
+    # second case is the paper's weights in SI units (outputs in rad).
     system = integrating_lti(5, 3, 2, seed=4)
-    mpc = DDMPC(
-        *_data(system, 400, 0),
-        n_ini=5,
-        horizon=6,
-        Q=Q,
-        R=R,
-        F=0.0,
-        P=0.0,
-        u_min=-5,
-        u_max=5,
-        y_max=1.0,
-    )
-    res = mpc.solve(np.zeros((5, 3)), np.zeros((5, 2)), np.array([3.0, 3.0]))
-    assert res.ok and not res.slack_active
-    assert res.y.max() <= 1.0 + 1e-4
-    assert res.y.max() >= 0.99  # it does go to the bound
+    data = _data(system, 400, 0)
+    opts = {
+        "n_ini": 5,
+        "horizon": 6,
+        "Q": Q,
+        "R": R,
+        "F": 0.0,
+        "P": 0.0,
+        "u_min": -5,
+        "u_max": 5,
+        "y_max": 1.0,
+        "osqp_settings": FINE,
+    }
+    excess = []
+    for factor in (1e3, 1e4):
+        mpc = DDMPC(*data, slack_weight=factor * Q, **opts)
+        res = mpc.solve(np.zeros((5, 3)), np.zeros((5, 2)), np.array([3.0, 3.0]))
+        assert res.ok
+        excess.append(res.y.max() - 1.0)
+        assert 0.0 < excess[-1] <= 2.0 * 2.0 / factor  # d = 2, within a factor 2
+        assert res.slack_max == pytest.approx(excess[-1], rel=1e-3, abs=1e-6)
+        assert res.slack_active == (res.slack_max > mpc.slack_tol)
+    assert excess[1] < 0.2 * excess[0]  # ten times the weight, about a tenth the give
 
 
 def test_unmeetable_output_bound_reports_active_slack() -> None:
