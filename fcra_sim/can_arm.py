@@ -362,20 +362,24 @@ class CanArm(Arm):
     def _wait_for_slot(self) -> None:
         """Sleep to the next SYNC slot; count a missed slot, stop after too many in a row."""
         period = self.dt
-        slot = self._last_sync + period
-        late = time.monotonic() - slot
+        with self._tx_lock:  # the schedule changes as one piece for the watchdog
+            slot = self._last_sync + period
+            late = time.monotonic() - slot
+            if late <= 0:
+                self._missed = 0
+                self._last_sync = slot
+            else:
+                self.late_calls += 1
+                self._missed += 1 + int(late // period)
+                self._last_sync = time.monotonic()
+            missed = self._missed
         if late <= 0:
-            self._missed = 0
             time.sleep(-late)
-            self._last_sync = slot
             return
-        self.late_calls += 1
-        self._missed += 1 + int(late // period)
-        self._last_sync = time.monotonic()
         limit = self.hw.safety.max_missed_deadlines
-        if self._missed >= limit:
+        if missed >= limit:
             self._trip(
-                f"control loop missed its deadline {self._missed} times in a row "
+                f"control loop missed its deadline {missed} times in a row "
                 f"(limit {limit}): the last command came {late * 1000:.1f} ms after its SYNC "
                 f"slot (period {period * 1000:.0f} ms)"
             )
@@ -389,6 +393,9 @@ class CanArm(Arm):
             self._pending = set(self._expected)
             self._answering = True  # the SYNC timeout, not the watchdog, watches this wait
             with self._tx_lock:
+                if self.fault is not None:  # stopped meanwhile: no more periods
+                    self._answering = False
+                    raise ArmError(f"CanArm stopped: {self.fault}")
                 self.network.sync.transmit()
             complete = self._sample.wait_for(lambda: not self._pending, timeout)
             self._answering = False
@@ -446,13 +453,15 @@ class CanArm(Arm):
     def _trip(self, reason: str) -> None:
         """Latch the first fault and command zero to every drive now (any thread)."""
         with self._tx_lock:
-            if self.fault is None:
+            first = self.fault is None
+            if first:
                 self.fault = reason
                 self.fault_time = time.time()
-                logger.error("CanArm stopping the motors: %s", reason)
             self._armed = False
             if self.network is not None and self.network.bus is not None:
                 self._send_targets(np.zeros(self.n_motors))
+        if first:
+            logger.error("CanArm stopped the motors: %s", reason)
 
     def _emcy_callback(self, node_id: int) -> Callable[[EmcyError], None]:
         def on_emcy(error: EmcyError) -> None:
@@ -483,10 +492,12 @@ class CanArm(Arm):
         limit = self.hw.safety.max_missed_deadlines
         silent = self.hw.heartbeat.pc_consumer_time
         while not self._stop_watchdog.wait(period / 4):
-            now = time.monotonic()
-            quiet = now - self._last_sync
-            missed = self._missed + int(quiet // period)
-            if self._armed and not self._answering and self.fault is None and missed >= limit:
+            with self._tx_lock:
+                now = time.monotonic()
+                quiet = now - self._last_sync
+                missed = self._missed + max(0, int(quiet // period))
+                moving = self._armed and not self._answering
+            if moving and self.fault is None and missed >= limit:
                 self._trip(
                     f"control loop missed its deadline {missed} times in a row (limit "
                     f"{limit}): no command for {quiet * 1000:.0f} ms since the last SYNC "
