@@ -10,7 +10,6 @@ with the same file. python-can's ``virtual`` interface does not leave its proces
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 
@@ -47,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         hw = load_hw_config(args.config)
         changes = {k: v for k in ("interface", "channel") if (v := getattr(args, k)) is not None}
-        hw = dataclasses.replace(hw, bus=dataclasses.replace(hw.bus, **changes))
+        hw = hw.with_bus(**changes)
         if hw.bus.interface == "virtual":
             raise ValueError(
                 "the 'virtual' interface does not leave this process; serve the twin on "
