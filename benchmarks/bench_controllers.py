@@ -16,7 +16,8 @@ Prints medians and ratios and writes ``benchmarks/results/controllers.json``. It
 4. side by side on the same QP: ours (OSQP set up once, vectors updated), the same condensed
    QP written plainly in CVXPY, and the DeePC form with the Hankel coefficients K as
    decision variables (CVXPY + OSQP) at N = 1000, 4000, 16000;
-5. tracking error on one plant with one G from all datasets pooled against the DSA's G.
+5. tracking error on one plant with one G from all datasets pooled against the DSA's G;
+6. how often the DSA picks the right dataset on closed-loop windows, for windows 8, 16, 32.
 
 Data. ``--data DIR`` loads the twin's datasets (``fcra_sim.datasets.load_all``, pairs
 ``(u[t], y[t+1])``); without it a synthetic arm-like plant is used: each of the 9 motor
@@ -47,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.ddmpc import DDMPC
-from controllers.selection import SelectingController, slack_weight_for_noise
+from controllers.selection import DataSelector, SelectingController, slack_weight_for_noise
 from controllers.trajectory import quintic_via
 
 M_IN, C_OUT, N_INI, HORIZON, WINDOW = 9, 6, 2, 6, 8
@@ -133,8 +134,10 @@ def closed_loop(
     steps: int,
     n_past: int,
     seed: int = 0,
+    trace: list | None = None,
 ) -> dict:
-    """Run ``step(u_past, y_past, y_ref_window, y_ref_now) -> (u, qp_time)``; per-step times."""
+    """Run ``step(u_past, y_past, y_ref_window, y_ref_now) -> (u, qp_time)``; per-step times.
+    With ``trace``, the (u, measured y) pairs are appended to it."""
     rng = np.random.default_rng(seed)
     ref = reference(steps, seed)
     x = np.zeros(plant.A.shape[0])
@@ -151,6 +154,8 @@ def closed_loop(
         y_past[:-1] = y_past[1:]
         y_past[-1] = y
         err[t] = plant.C @ x - ref[t + 1]
+        if trace is not None:
+            trace.append((u.copy(), y))
     return {
         "step_ms_median": float(np.median(whole) * 1e3),
         "step_ms_p99": float(np.percentile(whole, 99) * 1e3),
@@ -316,6 +321,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "dt": DT,
             "data": args.data or "synthetic arm-like plant",
             "machine": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "load_average_1min": os.getloadavg()[0],
+            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
             "python": platform.python_version(),
         }
     }
@@ -401,6 +409,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{r_pool['error_eq16']:.4g}; DSA G MAE {r_dsa['mae_deg']:.3f} deg, eq.16 "
         f"{r_dsa['error_eq16']:.4g}"
     )
+
+    # DSA on closed-loop windows of plant 2 against the window length (20000-sample prefixes
+    # of the datasets keep the depth-32 factors quick).
+    trace: list = []
+    closed_loop(plant, single_step(ctl.mpcs[2], plant), steps, N_INI, trace=trace)
+    u_cl = np.array([t[0] for t in trace])
+    y_cl = np.array([t[1] for t in trace])
+    prefix = [(u[:20000], y[:20000]) for u, y in datasets]
+    out["dsa_window_study"] = {}
+    for L in (8, 16, 32):
+        lam = slack_weight_for_noise(NOISE, len(prefix[0][0]), L)
+        sel = DataSelector(prefix, window=L, slack_weight=lam)
+        picks = [sel.select(u_cl[t - L : t], y_cl[t - L : t]) for t in range(L, len(u_cl))]
+        frac = float(np.mean(np.array(picks) == 2))
+        out["dsa_window_study"][str(L)] = {
+            "fraction_correct": frac,
+            "counts": np.bincount(picks, minlength=6).tolist(),
+        }
+        print(f"DSA on closed-loop windows of plant 2, window {L}: {frac:.0%} pick dataset 2")
 
     # 4. the same QP in CVXPY, and DeePC with K as variables, against ours.
     mpc = ctl.mpcs[2]
