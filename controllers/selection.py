@@ -53,7 +53,9 @@ class DataSelector:
         datasets: M pairs ``(u [N_j, m], y [N_j, c])``, same m and c; each must be
             persistently exciting of order ``window``.
         window: L, the number of recent samples compared.
-        slack_weight: ``lam`` of the output slack [1/unit(y)^2]; see the module docstring.
+        slack_weight: ``lam`` of the output slack [1/unit(y)^2]; see the module docstring. The
+            default 1e4 matches, by :func:`slack_weight_for_noise`, a noise of 2.9e-5 rad on
+            N = 120000 samples (1e-3 rad on N ~ 100); pass the value for your sensors.
     """
 
     def __init__(
