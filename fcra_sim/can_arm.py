@@ -5,14 +5,15 @@ The bus (paper Sec. IV-A, V): 3n CiA 402 motor drives in profile velocity mode a
 joint-encoder board, all CANopen nodes; this PC is the NMT master and the SYNC producer.
 What :meth:`CanArm.connect` does, in order:
 
-1. NMT pre-operational to all; per node by SDO: heartbeat producer time (0x1017), the drives'
-   heartbeat consumer of the PC (0x1016:01, so a drive stops when the PC goes silent), the
-   PDO mapping (drive RPDO1: controlword 0x6040, mode 0x6060, target velocity 0x60FF,
-   asynchronous; drive TPDO1 on SYNC: position actual 0x6064, velocity actual 0x606C;
-   drive TPDO2 on change: statusword 0x6041, mode display 0x6061; board TPDO1..: the joint
-   angles 0x2000 two per PDO, then the encoder status 0x2001, all on SYNC); unused PDOs off.
-2. The PC's heartbeat starts; NMT operational; one SYNC gives the first sample (and the
-   motor-angle zeros when ``drives.zero_at_connect``).
+1. NMT pre-operational to all; the watchdog thread starts (it sends the PC's heartbeat).
+   Per node by SDO: heartbeat producer time (0x1017); the drives' heartbeat consumer of the
+   PC (0x1016:01, so a drive stops when the PC goes silent); the PDO mapping (drive RPDO1:
+   controlword 0x6040, mode 0x6060, target velocity 0x60FF, asynchronous; drive TPDO1 on
+   SYNC: position actual 0x6064, velocity actual 0x606C; drive TPDO2 on change: statusword
+   0x6041, mode display 0x6061; board TPDO1..: the joint angles 0x2000 two per PDO, then
+   the encoder status 0x2001, all on SYNC); unused PDOs off.
+2. NMT operational; one SYNC gives the first sample (and the motor-angle zeros when
+   ``drives.zero_at_connect``).
 3. Every drive to OPERATION ENABLED in profile velocity mode, all in lockstep through
    canopen's :class:`~canopen.BaseNode402` (statusword, controlword, the CiA 402 table).
 
@@ -22,6 +23,7 @@ SYNC has arrived: the returned state is the arm one period after the previous sa
 ``SimArm`` step. Observation times are SYNC slots (k * period) since connect.
 
 Safety: commands are clipped to ``drives.max_velocity`` (the Arm base); a watchdog thread
+sends the PC's heartbeat (a hung process goes silent, and the drives stop themselves) and
 stops the motors when the loop misses ``safety.max_missed_deadlines`` SYNC slots in a row,
 when a node's heartbeat is lost or changes NMT state, and on any EMCY; a SYNC not answered in
 ``bus.sync_timeout``, a drive leaving OPERATION ENABLED, a joint-encoder status bit, a
@@ -121,7 +123,7 @@ class CanArm(Arm):
         self._answering = False
         self._heartbeat_seen: dict[int, float] = {}
         self._operational: set[int] = set()
-        self._heartbeat_task = None
+        self._closing = False
         self._stop_watchdog = threading.Event()
         self._watchdog: threading.Thread | None = None
 
@@ -157,20 +159,19 @@ class CanArm(Arm):
             raise
 
     def _start_session(self) -> None:
-        hb = self.hw.heartbeat
         network = self.network
         network.nmt.state = "PRE-OPERATIONAL"
-        self._heartbeat_task = network.send_periodic(
-            0x700 + hb.pc_node_id, [NMT_STATE_OPERATIONAL], hb.pc_producer_time
-        )
-        for node in self.drives:
-            self._sdo(node, self._configure_drive)
-        self._sdo(self.board, self._configure_board)
         now = time.monotonic()
         for node in (*self.drives, self.board):
             self._heartbeat_seen[node.id] = now
             node.nmt.add_heartbeat_callback(self._heartbeat_callback(node.id))
             node.emcy.add_callback(self._emcy_callback(node.id))
+        self._stop_watchdog.clear()  # from here on the PC's heartbeat is on the bus
+        self._watchdog = threading.Thread(target=self._watch, name="CanArm watchdog", daemon=True)
+        self._watchdog.start()
+        for node in self.drives:
+            self._sdo(node, self._configure_drive)
+        self._sdo(self.board, self._configure_board)
         network.nmt.state = "OPERATIONAL"
         self._last_sync = time.monotonic()
         self._sync_and_wait(CONNECT_TIMEOUT)  # nodes just started may take longer
@@ -178,18 +179,14 @@ class CanArm(Arm):
             self._motor_zero = self._raw_position.copy()
             self._latest = self._observation(self._syncs - 1)
         self._enable_drives()
-        self._stop_watchdog.clear()
-        self._watchdog = threading.Thread(target=self._watch, name="CanArm watchdog", daemon=True)
-        self._watchdog.start()
 
     def _disconnect(self) -> None:
         self._close_session()
 
     def _close_session(self) -> None:
-        """Watchdog off, drives to SWITCHED ON (no motion), NMT pre-operational, bus closed."""
-        self._stop_watchdog.set()
-        if self._watchdog is not None:
-            self._watchdog.join()
+        """Drives to SWITCHED ON (no motion), NMT pre-operational, heartbeat consumers off,
+        watchdog (and the PC's heartbeat) off, bus closed."""
+        self._closing = True
         network = self.network
         try:
             if network is not None and network.bus is not None:
@@ -204,8 +201,9 @@ class CanArm(Arm):
         except (SdoCommunicationError, SdoAbortedError) as e:
             logger.warning("CanArm: could not switch off a drive's heartbeat consumer: %s", e)
         finally:
-            if self._heartbeat_task is not None:
-                self._heartbeat_task.stop()
+            self._stop_watchdog.set()
+            if self._watchdog is not None:
+                self._watchdog.join()
             if network is not None:
                 network.disconnect()
             self.network = None
@@ -478,7 +476,7 @@ class CanArm(Arm):
             self._heartbeat_seen[node_id] = time.monotonic()
             if state == NMT_STATE_OPERATIONAL:
                 self._operational.add(node_id)
-            elif node_id in self._operational and not self._stop_watchdog.is_set():
+            elif node_id in self._operational and not self._closing:
                 self._trip(
                     f"{self._name(node_id)} left OPERATIONAL: its heartbeat says "
                     f"{NMT_STATES.get(state, state)}"
@@ -487,28 +485,44 @@ class CanArm(Arm):
         return on_heartbeat
 
     def _watch(self) -> None:
-        """The watchdog: a silent control loop or a silent node stops the arm."""
+        """The watchdog thread: sends the PC's heartbeat (so it stops when this thread or
+        the whole process does), and stops the arm for a silent control loop or node."""
+        period = self.dt
+        hb = self.hw.heartbeat
+        beat = time.monotonic()
+        while not self._stop_watchdog.wait(period / 4):
+            try:
+                now = time.monotonic()
+                if now >= beat:
+                    self.network.send_message(0x700 + hb.pc_node_id, [NMT_STATE_OPERATIONAL])
+                    beat = max(beat + hb.pc_producer_time, now)
+                self._check_loop()
+                self._check_heartbeats(now)
+            except Exception:  # keep watching; a bus that fails here fails everywhere
+                logger.exception("CanArm watchdog")
+
+    def _check_loop(self) -> None:
         period = self.dt
         limit = self.hw.safety.max_missed_deadlines
+        with self._tx_lock:
+            quiet = time.monotonic() - self._last_sync
+            missed = self._missed + max(0, int(quiet // period))
+            moving = self._armed and not self._answering
+        if moving and self.fault is None and missed >= limit:
+            self._trip(
+                f"control loop missed its deadline {missed} times in a row (limit "
+                f"{limit}): no command for {quiet * 1000:.0f} ms since the last SYNC "
+                f"(period {period * 1000:.0f} ms)"
+            )
+
+    def _check_heartbeats(self, now: float) -> None:
         silent = self.hw.heartbeat.pc_consumer_time
-        while not self._stop_watchdog.wait(period / 4):
-            with self._tx_lock:
-                now = time.monotonic()
-                quiet = now - self._last_sync
-                missed = self._missed + max(0, int(quiet // period))
-                moving = self._armed and not self._answering
-            if moving and self.fault is None and missed >= limit:
+        for node_id, seen in self._heartbeat_seen.items():
+            if self.fault is None and now - seen > silent:
                 self._trip(
-                    f"control loop missed its deadline {missed} times in a row (limit "
-                    f"{limit}): no command for {quiet * 1000:.0f} ms since the last SYNC "
-                    f"(period {period * 1000:.0f} ms)"
+                    f"heartbeat of {self._name(node_id)} lost: none for "
+                    f"{(now - seen) * 1000:.0f} ms (limit {silent * 1000:.0f} ms)"
                 )
-            for node_id, seen in self._heartbeat_seen.items():
-                if self.fault is None and now - seen > silent:
-                    self._trip(
-                        f"heartbeat of {self._name(node_id)} lost: none for "
-                        f"{(now - seen) * 1000:.0f} ms (limit {silent * 1000:.0f} ms)"
-                    )
 
 
 def _map(pdos, layout: list[list[tuple[int, int]]], trans_types: list[int]) -> None:

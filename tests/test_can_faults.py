@@ -190,7 +190,7 @@ def test_drives_stop_when_the_pc_goes_silent():
         for _ in range(3):
             arm.send_action(U)
         t0 = time.time()
-        arm._heartbeat_task.stop()  # the PC's heartbeat dies (as with a crashed process)
+        arm._stop_watchdog.set()  # the PC's watchdog and heartbeat die (a hung process)
         while arm.fault is None and time.time() - t0 < 3.0:
             time.sleep(0.01)
         assert "code 0x8130 (Monitoring)" in arm.fault
