@@ -82,6 +82,7 @@ def test_eds_relative_to_the_config_first(tmp_path):
         ("[heartbeat]\npc_consumer_time = 0.01\n",
          "heartbeat.pc_consumer_time (0.01 s) must be longer than heartbeat.node_producer_time"),
         ("[bus]\noptions = 3\n", "bus.options: must be a table"),
+        ("[drives]\ngear_ratio = 1e6\n", "drives.max_velocity[0]: 200.0 rad/s is 1.3e+11"),
         ("[bus\n", "cannot read hardware config"),
     ],
 )

@@ -389,6 +389,11 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
         for i, v in enumerate(getattr(d, key)):
             if not v > 0:
                 err.add(f"drives.{key}[{i}]: must be positive, got {v}")
+    if not err.problems:
+        top = np.abs(d.velocity_units_per_rad_s()) * np.asarray(d.max_velocity)
+        for i in np.flatnonzero(top >= 2**31):
+            err.add(f"drives.max_velocity[{i}]: {d.max_velocity[i]} rad/s is {top[i]:.3g} "
+                    "0x60FF units, beyond INTEGER32")  # fmt: skip
 
 
 def as_hw_config(config: HwConfig | str | Path | None) -> HwConfig:
