@@ -151,9 +151,10 @@ def _score_matrix(R: np.ndarray, sqrt_d: np.ndarray, j: int) -> np.ndarray:
 class SelectingController:
     """One DDMPC (and optionally one inverse model) per dataset, switched by a DataSelector.
 
-    Every ``reselect_every`` calls of :meth:`solve` the selector scores the last ``window``
-    samples; when the best dataset changes, the DDMPC (its G) and inverse model of the new
-    one are used from that call on. Each DDMPC keeps its own OSQP workspace, so a switch
+    Every ``reselect_every`` calls of :meth:`solve` (from the first call on; None: never,
+    ``initial_index`` stays, e.g. chosen beforehand from an excitation probe) the selector
+    scores the last ``window`` samples; when the best dataset changes, the DDMPC (its G) and
+    inverse model of the new one are used from that call on. Each DDMPC keeps its own OSQP workspace, so a switch
     costs nothing.
 
     Args:
@@ -161,7 +162,7 @@ class SelectingController:
         n_ini, horizon: DDMPC horizons.
         window: DSA window L (when equal to ``n_ini + horizon`` one Gram factor per dataset
             serves both the predictor and the selector).
-        reselect_every: calls between selections (1 = every step).
+        reselect_every: calls between selections (1 = every step; None = never).
         slack_weight: DSA slack weight (see :class:`DataSelector`).
         inverse_models: optional M callables joint angles [B, c] -> motor angles [B, m]; with
             them and ``dt``, ``u_ref`` defaults to the finite difference of the motor angles
@@ -182,7 +183,7 @@ class SelectingController:
         n_ini: int = 2,
         horizon: int = 6,
         window: int = 8,
-        reselect_every: int = 1,
+        reselect_every: int | None = 1,
         slack_weight: float = 1e4,
         inverse_models: Sequence[InverseModel] | None = None,
         dt: float | None = None,
@@ -191,8 +192,12 @@ class SelectingController:
         switch_margin: float = 0.0,
         **mpc_options,
     ) -> None:
-        if not (isinstance(reselect_every, int) and reselect_every >= 1):
-            raise ValueError(f"reselect_every must be a positive integer, got {reselect_every!r}")
+        if reselect_every is not None and not (
+            isinstance(reselect_every, int) and reselect_every >= 1
+        ):
+            raise ValueError(
+                f"reselect_every must be a positive integer or None, got {reselect_every!r}"
+            )
         if inverse_models is not None:
             if len(inverse_models) != len(datasets):
                 raise ValueError(
@@ -269,7 +274,7 @@ class SelectingController:
                 f"u_past, y_past need at least {self.n_past} samples shaped [T, m], [T, c]; "
                 f"got {u_past.shape}, {y_past.shape}"
             )
-        if self._calls % self.reselect_every == 0:
+        if self.reselect_every is not None and self._calls % self.reselect_every == 0:
             L = self.selector.window
             self.scores = self.selector.scores(u_past[-L:], y_past[-L:])
             best = int(np.argmin(self.scores))

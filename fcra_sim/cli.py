@@ -12,8 +12,11 @@ import importlib
 import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
+    "fcra_sim.commands.demo",
     "fcra_sim.commands.twin_report",
     "fcra_sim.commands.view",
+    "fcra_sim.commands.run",
+    "fcra_sim.commands.tune_pid",
     "fcra_sim.commands.train",
     "fcra_sim.commands.collect",
     "fcra_sim.commands.sim_can",

@@ -260,7 +260,7 @@ class MPCPolicy:
                 solve_time=res.solve_time,
                 status=res.status,
                 choice=ctrl.index,
-                scores=ctrl.scores.copy(),
+                scores=None if ctrl.scores is None else ctrl.scores.copy(),
             )
         u_ref = None
         if self.inverse is not None:

@@ -31,7 +31,9 @@ def test_shipped_config_is_the_twin_on_virtual():
 
 
 def test_scalars_broadcast_lists_stay_and_signs_apply(tmp_path):
-    path = write(tmp_path, """
+    path = write(
+        tmp_path,
+        """
 [drives]
 node_ids = [11, 12, 13, 14, 15, 16]
 direction = [1, -1, 1, -1, 1, 1]
@@ -42,7 +44,8 @@ velocity_units_per_rev_s = 60   # rpm
 node_id = 20
 direction = [1, 1, -1, 1]
 offset = [0, 10, 20, 30]
-""")
+""",
+    )
     hw = load_hw_config(path)
     assert hw.n_motors == 6 and hw.n_joints == 4
     assert hw.drives.gear_ratio == (5.0,) * 6
@@ -68,19 +71,27 @@ def test_eds_relative_to_the_config_first(tmp_path):
         ('[bus]\nperiod = "fast"\n', "bus.period: must be a number, got 'fast'"),
         ("[bus]\nspeed = 1\n", "bus.speed: unknown field"),
         ("[motors]\n", "unknown sections ['motors']"),
-        ("[drives]\ndirection = [1, 1, 0, 1, 1, 1, 1, 1, 1]\n",
-         "drives.direction[2]: must be +1 or -1, got 0"),
-        ("[drives]\nmax_velocity = [1, 2]\n",
-         "drives.max_velocity: needs one value per drive (9), got 2"),
-        ("[drives]\nnode_ids = [1, 2, 3, 4]\n",
-         "drives.node_ids: needs 3 drives per segment, got 4"),
+        (
+            "[drives]\ndirection = [1, 1, 0, 1, 1, 1, 1, 1, 1]\n",
+            "drives.direction[2]: must be +1 or -1, got 0",
+        ),
+        (
+            "[drives]\nmax_velocity = [1, 2]\n",
+            "drives.max_velocity: needs one value per drive (9), got 2",
+        ),
+        (
+            "[drives]\nnode_ids = [1, 2, 3, 4]\n",
+            "drives.node_ids: needs 3 drives per segment, got 4",
+        ),
         ("[drives]\nnode_ids = [1, 2, 3, 4, 5, 6, 7, 8, 10]\n", "node ids [10] used twice"),
         ("[drives]\nnode_ids = [0, 2, 3, 4, 5, 6, 7, 8, 9]\n", "must be in 1..127"),
         ('[drives]\neds = "nowhere.eds"\n', "drives.eds: EDS file 'nowhere.eds' not found"),
         ("[drives]\nzero_at_connect = 1\n", "drives.zero_at_connect: must be true or false"),
         ("[joint_encoders]\ndirection = [1, 1]\n", "needs 2 joint angles per 3 drives (6), got 2"),
-        ("[heartbeat]\npc_consumer_time = 0.01\n",
-         "heartbeat.pc_consumer_time (0.01 s) must be longer than heartbeat.node_producer_time"),
+        (
+            "[heartbeat]\npc_consumer_time = 0.01\n",
+            "heartbeat.pc_consumer_time (0.01 s) must be longer than heartbeat.node_producer_time",
+        ),
         ("[bus]\noptions = 3\n", "bus.options: must be a table"),
         ("[drives]\ngear_ratio = 1e6\n", "drives.max_velocity[0]: 200.0 rad/s is 1.3e+11"),
         ("[bus\n", "cannot read hardware config"),

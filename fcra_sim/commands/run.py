@@ -1,0 +1,117 @@
+"""`fcra run`: one controller, one task, on the twin or the CAN arm; metrics as text and JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from fcra_sim.policies import TASKS
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("run", help="run DDMPC (with the DSA) or the tuned PID on a task")
+    p.add_argument(
+        "--controller",
+        choices=("ddmpc", "ddmpc-all", "pid"),
+        default="ddmpc",
+        help="ddmpc: DSA-selected dataset; ddmpc-all: one G from all data; pid",
+    )
+    p.add_argument("--task", choices=TASKS, default="es-ee", help="reference (default es-ee)")
+    p.add_argument("--payload", type=float, default=1.0, help="twin payload, kg (default 1.0)")
+    p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
+    p.add_argument(
+        "--models",
+        type=Path,
+        default=None,
+        help="inverse MLPs from `fcra train` (default: affine fits on the data)",
+    )
+    p.add_argument(
+        "--pid-gains",
+        type=Path,
+        default=Path("models/pid_gains.json"),
+        help="tuned PID gains from `fcra tune-pid`",
+    )
+    p.add_argument("--samples", type=int, default=None, help="use the first N samples per set")
+    p.add_argument("--arm", choices=("sim", "can"), default="sim", help="twin or CAN arm")
+    p.add_argument("--config", type=Path, default=None, help="hardware config TOML (--arm can)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
+    p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
+    p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fcra_sim import closed_loop, datasets
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.experiments import dsa
+    from fcra_sim.hardware import make_arm
+    from fcra_sim.policies import pid_policy, pooled_mpc, selecting_mpc, task_reference
+    from fcra_sim.sim_arm import SimArm
+
+    data = datasets.load_all(args.data) if args.controller != "pid" else []
+    if args.controller != "pid" and not data:
+        print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
+        return 2
+    if args.controller == "pid" and not args.pid_gains.exists():
+        print(f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
+        return 2
+    payload = args.payload if args.arm == "sim" or args.config is None else None
+    arm = make_arm(args.arm, args.config, payload=payload, seed=args.seed)
+    recorder = None
+    with arm:
+        info: dict = {}
+        if args.controller == "ddmpc":
+            selector = dsa.selector_for(data)
+            index, scores = dsa.identify(arm, selector, dsa.guard_for(data[0]), seed=args.seed)
+            info = {
+                "selected": index,
+                "selected_load_kg": data[index].payload,
+                "dsa_scores": scores.tolist(),
+            }
+            print(
+                f"DSA probe: selected dataset {index} ({data[index].payload:g} kg); "
+                f"||K_j|| = {[round(s, 3) for s in scores]}"
+            )
+            policy = selecting_mpc(
+                data, arm.u_max, arm.dt, args.models, args.samples, initial_index=index
+            )
+        elif args.controller == "ddmpc-all":
+            policy = pooled_mpc(data, arm.u_max, arm.dt, args.samples)
+        else:
+            policy = pid_policy(args.pid_gains, arm.dt, arm.u_max)
+        # task geometry: the twin's own config, else the arm the datasets were recorded on
+        cfg = arm.cfg if isinstance(arm, SimArm) else (data[0].arm_config if data else ArmConfig())
+        ref = task_reference(args.task, cfg, arm.get_observation().joint_angles)
+        if args.rerun is not None:
+            from fcra_sim.recording import Recorder
+
+            recorder = Recorder(
+                args.rerun,
+                arm.n_joints,
+                arm.n_motors,
+                arm_model=getattr(arm, "model", None),
+                recording_name=f"{args.controller} {args.task}",
+            )
+        try:
+            result = closed_loop.run(arm, policy, ref, recorder=recorder, progress=True)
+        finally:
+            if recorder is not None:
+                recorder.close()
+    metrics = result.metrics()
+    report = {
+        "controller": args.controller,
+        "task": args.task,
+        "payload_kg": args.payload,
+        "arm": args.arm,
+        "steps": len(result.u),
+        **info,
+        "metrics": metrics,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "run.json").write_text(json.dumps(report, indent=2))
+    print(f"{args.controller} on {args.task} at {args.payload:g} kg, {len(result.u)} steps:")
+    for key, value in metrics.items():
+        print(f"  {key:16s} {value:.4g}")
+    print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
+    return 0
