@@ -154,8 +154,8 @@ class SelectingController:
     Every ``reselect_every`` calls of :meth:`solve` (from the first call on; None: never,
     ``initial_index`` stays, e.g. chosen beforehand from an excitation probe) the selector
     scores the last ``window`` samples; when the best dataset changes, the DDMPC (its G) and
-    inverse model of the new one are used from that call on. Each DDMPC keeps its own OSQP workspace, so a switch
-    costs nothing.
+    inverse model of the new one are used from that call on. Each DDMPC keeps its own OSQP
+    workspace, so a switch costs nothing.
 
     Args:
         datasets: M pairs ``(u [N_j, m], y [N_j, c])`` (paired as the DDMPC expects).
