@@ -1,0 +1,227 @@
+"""DeePC: the same MPC as :class:`~controllers.ddmpc.DDMPC` with the Hankel coefficients K as
+decision variables (paper eq. 9-10 before ``K`` is eliminated).
+
+With ``L = n_ini + l`` and ``[U_p; U_f] = H_L(u^d)``, ``[Y_p; Y_f] = H_L(y^d)`` (eq. 3), the
+QP over ``x = [K (n_K); u (l m); y (l c); sigma (n_ini c)]`` is::
+
+    min  eq. (14) in u, y  +  lam_k ||K||^2  +  lam_sigma ||sigma||^2
+    s.t. U_p K = u_ini,  Y_p K = y_ini + sigma,  U_f K = u,  Y_f K = y,
+         u_min <= u <= u_max
+
+``n_K = N - L + 1`` grows with the data, so each solve costs O(N) (the condensed DDMPC's QP
+does not depend on N). ``u`` and ``y`` are kept as variables so that the Hessian stays
+diagonal in ``K`` and the constraint matrix holds the Hankel matrix once. With noise-free
+data from an LTI system, ``lam_k -> 0`` and ``lam_sigma -> inf`` give DDMPC's
+minimum-norm-``K`` optimum.
+
+OSQP is set up once (``P`` and ``A`` are fixed); :meth:`DeePC.solve` updates ``q``, ``l``,
+``u`` and warm-starts. Its answer is clipped to the input box; any status other than
+"solved" / "solved inaccurate" (or a non-finite solution) gives the safe command, zero
+velocity clipped to the box.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from controllers.ddmpc import (
+    _DEFAULT_OSQP,
+    _USABLE_STATUSES,
+    MPCResult,
+    _bound_pair,
+    _check_horizons,
+    _difference,
+    _rows,
+    _weight,
+)
+from controllers.hankel import block_hankel, check_persistently_exciting
+
+__all__ = ["DeePC"]
+
+#: OSQP's proximal term sigma raised from 1e-6: with the tiny ridge on K, the KKT matrix is
+#: so badly conditioned that a refactorization after a rho update reports "non convex".
+_DEEPC_OSQP = _DEFAULT_OSQP | {"sigma": 1e-3}
+
+
+class DeePC:
+    """DeePC with K as decision variables on one dataset.
+
+    Args:
+        u_data: inputs [N, m] (motor velocities, rad/s).
+        y_data: outputs [N, c] (joint angles, rad), paired with ``u_data`` as in DDMPC.
+        n_ini, horizon: past and future lengths.
+        Q, R, S, F, P: the weights of eq. (14), as in :class:`~controllers.ddmpc.DDMPC`.
+        u_min, u_max: hard input box [m] or scalar (None = unbounded).
+        lam_k: ridge weight on ``||K||^2`` [unit(y)^-2 per unit K^2; K is dimensionless].
+        lam_sigma: weight on the slack of the past outputs ``||sigma||^2`` [unit(y)^-2].
+        osqp_settings: overrides of the OSQP settings (DDMPC's, with sigma = 1e-3).
+    """
+
+    def __init__(
+        self,
+        u_data: np.ndarray,
+        y_data: np.ndarray,
+        n_ini: int = 2,
+        horizon: int = 6,
+        *,
+        Q=1e4,
+        R=70.0,
+        S=0.01,
+        F=0.01,
+        P=0.1,
+        u_min=None,
+        u_max=None,
+        lam_k: float = 1e-6,
+        lam_sigma: float = 1e9,
+        osqp_settings: dict | None = None,
+    ) -> None:
+        _check_horizons(n_ini, horizon)
+        u_data, y_data = np.asarray(u_data, float), np.asarray(y_data, float)
+        L = n_ini + horizon
+        check_persistently_exciting(u_data, L)
+        m, c, l = u_data.shape[1], y_data.shape[1], horizon
+        self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, l
+        Hu, Hy = block_hankel(u_data, L), block_hankel(y_data, L)
+        self.n_k = Hu.shape[1]
+        self.Q, self.R, self.S = _weight(Q, c, "Q"), _weight(R, m, "R"), _weight(S, c, "S")
+        self.F, self.P = _weight(F, m, "F"), _weight(P, c, "P")
+        self.u_min, self.u_max = _bound_pair(u_min, u_max, m, "u")
+        self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
+        n_u, n_y, n_s = l * m, l * c, n_ini * c
+        self._slices = _layout(self.n_k, n_u, n_y, n_s)
+        P_qp = self._hessian(lam_k, lam_sigma)
+        self._A = _constraints(Hu, Hy, m, c, n_ini, self.n_k, n_u, n_y, n_s)
+        self._q = np.zeros(P_qp.shape[0])
+        n_eq = n_ini * (m + c) + n_u + n_y
+        self._l = np.r_[np.zeros(n_eq), np.tile(self.u_min, l)]
+        self._u = np.r_[np.zeros(n_eq), np.tile(self.u_max, l)]
+        self._n_eq = n_eq
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.triu(P_qp, format="csc"),
+            self._q,
+            self._A,
+            self._l,
+            self._u,
+            **(_DEEPC_OSQP | (osqp_settings or {})),
+        )
+
+    def _hessian(self, lam_k: float, lam_sigma: float) -> sp.csc_matrix:
+        """P of the QP (the cost is ``x^T P x / 2 + q^T x``): eq. (14) quadratic terms."""
+        l, m, c = self.horizon, self.m, self.c
+        eye_l = np.eye(l)
+        E_last = np.zeros((c, l * c))
+        E_last[:, -c:] = np.eye(c)
+        Dc, Dm = _difference(l, c), _difference(l, m)
+        H_y = (
+            np.kron(eye_l, self.Q) + E_last.T @ self.S @ E_last + Dc.T @ np.kron(eye_l, self.P) @ Dc
+        )
+        H_u = np.kron(eye_l, self.R) + Dm.T @ np.kron(eye_l, self.F) @ Dm
+        self._lin = (np.kron(eye_l, self.Q), E_last.T @ self.S, np.kron(eye_l, self.R))
+        self._rate = (np.kron(eye_l, self.F)[:, :m], np.kron(eye_l, self.P)[:, :c])
+        blocks = [
+            lam_k * sp.eye(self.n_k),
+            sp.csc_matrix(H_u),
+            sp.csc_matrix(H_y),
+            lam_sigma * sp.eye(self.n_ini * c),
+        ]
+        return 2.0 * sp.block_diag(blocks, format="csc")
+
+    def solve(
+        self,
+        u_ini: np.ndarray,
+        y_ini: np.ndarray,
+        y_ref: np.ndarray,
+        u_ref: np.ndarray | None = None,
+        y_terminal: np.ndarray | None = None,
+    ) -> MPCResult:
+        """Solve the QP for the current past window (arguments as :meth:`DDMPC.solve`).
+
+        Args:
+            u_ini: last applied inputs [n_ini, m], oldest first.
+            y_ini: last measured outputs [n_ini, c], oldest first.
+            y_ref: output targets, [c] (held) or [horizon, c].
+            u_ref: input targets, [m] or [horizon, m]; None is zero.
+            y_terminal: terminal target [c]; None is ``y_ref``'s last row.
+        """
+        t0 = time.perf_counter()
+        l, m, c = self.horizon, self.m, self.c
+        u_ini = _rows(u_ini, self.n_ini, m, "u_ini")
+        y_ini = _rows(y_ini, self.n_ini, c, "y_ini")
+        y_tar = _rows(y_ref, l, c, "y_ref", hold=True)
+        u_tar = np.zeros((l, m)) if u_ref is None else _rows(u_ref, l, m, "u_ref", hold=True)
+        y_ter = y_tar[-1] if y_terminal is None else _rows(y_terminal, 1, c, "y_terminal", True)[0]
+        self._set_vectors(u_ini, y_ini, y_tar, u_tar, y_ter)
+        self._solver.update(q=self._q, l=self._l, u=self._u)
+        out = self._solver.solve(raise_error=False)
+        status, x = out.info.status, out.x
+        _, s_u, s_y, _ = self._slices
+        if status in _USABLE_STATUSES and np.all(np.isfinite(x)):
+            u = np.clip(x[s_u].reshape(l, m), self.u_min, self.u_max)
+            y = x[s_y].reshape(l, c)
+        else:
+            u, y = self._safe_u.copy(), np.repeat(y_ini[-1:], l, axis=0)
+            self._solver.warm_start(x=np.zeros_like(self._q))
+        return MPCResult(
+            u=u,
+            y=y,
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            slack_active=False,
+            slack_max=0.0,
+            cost=float(out.info.obj_val) if np.isfinite(out.info.obj_val) else float("nan"),
+            iterations=int(out.info.iter),
+        )
+
+    def _set_vectors(self, u_ini, y_ini, y_tar, u_tar, y_ter) -> None:
+        """q (linear cost) and the equality right-hand sides for this window."""
+        Qb, ES, Rb = self._lin
+        F1, P1 = self._rate
+        _, s_u, s_y, _ = self._slices
+        # Linear terms of the expanded squares; the rate terms of step 1 reach back to
+        # u_0 = u_ini[-1] and y_0 = y_ini[-1].
+        self._q[s_u] = -2.0 * (Rb @ u_tar.ravel() + F1 @ u_ini[-1])
+        self._q[s_y] = -2.0 * (Qb @ y_tar.ravel() + ES @ y_ter + P1 @ y_ini[-1])
+        past = np.r_[u_ini.ravel(), y_ini.ravel()]
+        self._l[: past.size] = past
+        self._u[: past.size] = past
+
+
+def _layout(n_k: int, n_u: int, n_y: int, n_s: int) -> tuple[slice, slice, slice, slice]:
+    """Slices of K, u, y and sigma in the decision vector."""
+    edges = np.cumsum([0, n_k, n_u, n_y, n_s])
+    return tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(edges))
+
+
+def _constraints(Hu, Hy, m, c, n_ini, n_k, n_u, n_y, n_s) -> sp.csc_matrix:
+    """A: rows [U_p K; Y_p K - sigma; U_f K - u; Y_f K - y] (= [u_ini; y_ini; 0; 0]) and the
+    input box rows on u."""
+    Up, Uf = Hu[: m * n_ini], Hu[m * n_ini :]
+    Yp, Yf = Hy[: c * n_ini], Hy[c * n_ini :]
+    Z = sp.csc_matrix
+
+    def row(K, u=None, y=None, s=None, height=None):
+        height = K.shape[0] if K is not None else height
+        parts = [
+            Z(K) if K is not None else Z((height, n_k)),
+            u if u is not None else Z((height, n_u)),
+            y if y is not None else Z((height, n_y)),
+            s if s is not None else Z((height, n_s)),
+        ]
+        return sp.hstack(parts)
+
+    return sp.vstack(
+        [
+            row(Up),
+            row(Yp, s=-sp.eye(n_s)),
+            row(Uf, u=-sp.eye(n_u)),
+            row(Yf, y=-sp.eye(n_y)),
+            row(None, u=sp.eye(n_u), height=n_u),
+        ],
+        format="csc",
+    )
