@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from fcra_sim.arm import ArmError
 from fcra_sim.collect import PAPER_PAYLOADS, PAPER_SAMPLES, CollectError, collect_payloads
 from fcra_sim.excitation import EXCITATIONS, make_excitation
 
@@ -46,6 +47,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--overwrite", action="store_true", help="replace files made with other settings"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--arm", choices=("sim", "can"), default="sim",
+        help="sim: the twin, one process per payload (default); can: the arm on the CAN bus "
+        "of --config, one dataset labelled with the single --payloads value",
+    )  # fmt: skip
+    p.add_argument(
+        "--config", default=None, metavar="TOML",
+        help="hardware config for --arm can (default: the shipped twin on `virtual`)",
+    )  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -55,11 +65,13 @@ def run(args: argparse.Namespace) -> int:
         excitation = make_excitation(args.excitation, **params)
         if args.jobs is not None and args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.arm == "can":
+            return _collect_can(args, excitation)
         summary = collect_payloads(
             args.payloads, args.samples, args.out, seed=args.seed, jobs=args.jobs,
             excitation=excitation, overwrite=args.overwrite, show_progress=not args.quiet,
         )  # fmt: skip
-    except (CollectError, ValueError) as exc:
+    except (CollectError, ValueError, ArmError) as exc:
         print(f"fcra collect: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -73,4 +85,38 @@ def run(args: argparse.Namespace) -> int:
         f"{len(summary['files'])} dataset(s) in {args.out} "
         f"({summary['wall_seconds']:.1f} s); summary in {args.out}/collect.json"
     )
+    return 0
+
+
+def _collect_can(args: argparse.Namespace, excitation) -> int:
+    """One dataset from the arm on the CAN bus (or the twin on `virtual`), same format."""
+    from pathlib import Path
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from fcra_sim.collect import collect_dataset, file_name, payload_seed
+    from fcra_sim.datasets import save
+    from fcra_sim.hardware import make_arm
+
+    if len(args.payloads) != 1:
+        raise ValueError(
+            "with --arm can give exactly one --payloads value: the payload hanging on the arm"
+        )
+    payload = args.payloads[0]
+    path = Path(args.out) / file_name(payload)
+    if path.exists() and not args.overwrite:
+        raise ValueError(f"{path} exists; pass --overwrite to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    seed = payload_seed(args.seed, payload)
+    arm = make_arm("can", args.config, payload=payload, seed=args.seed)
+    meta = {"source": "can", "seed": args.seed, "payload_seed": seed,
+            "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
+    with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:
+        ds = collect_dataset(
+            arm, excitation, args.samples, payload=payload, rng=np.random.default_rng(seed),
+            meta=meta, progress=bar.update,
+        )  # fmt: skip
+    save(ds, path)
+    print(f"wrote {path} ({ds.n_samples} samples from the CAN arm)")
     return 0

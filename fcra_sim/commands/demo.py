@@ -21,6 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--payload", type=float, default=1.092, help="payload of the runs, kg")
     p.add_argument("--seed", type=int, default=0, help="seed of data, noise and probe")
     p.add_argument("--tasks", nargs="+", default=["es-ee", "five"], help="tasks to run")
+    p.add_argument("--n-ini", type=int, default=2, help="DDMPC past window (paper: 2)")
     p.set_defaults(func=run)
 
 
@@ -68,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
         for name in ("ddmpc", "pid"):
             with SimArm(cfg, payload=args.payload, seed=args.seed) as arm:
                 if name == "ddmpc":
-                    policy = selecting_mpc(data, arm.u_max, arm.dt, initial_index=index)
+                    policy = selecting_mpc(
+                        data, arm.u_max, arm.dt, n_ini=args.n_ini, initial_index=index
+                    )
                 else:
                     policy = pid_policy(out / "pid_gains.json", arm.dt, arm.u_max)
                 ref = task_reference(task, cfg, arm.get_observation().joint_angles)

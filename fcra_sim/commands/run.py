@@ -33,6 +33,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="tuned PID gains from `fcra tune-pid`",
     )
     p.add_argument("--samples", type=int, default=None, help="use the first N samples per set")
+    p.add_argument("--n-ini", type=int, default=2, help="DDMPC past window (paper: 2)")
+    p.add_argument("--horizon", type=int, default=6, help="DDMPC horizon l (paper: 6)")
     p.add_argument("--arm", choices=("sim", "can"), default="sim", help="twin or CAN arm")
     p.add_argument("--config", type=Path, default=None, help="hardware config TOML (--arm can)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
@@ -74,10 +76,17 @@ def run(args: argparse.Namespace) -> int:
                 f"||K_j|| = {[round(s, 3) for s in scores]}"
             )
             policy = selecting_mpc(
-                data, arm.u_max, arm.dt, args.models, args.samples, initial_index=index
+                data,
+                arm.u_max,
+                arm.dt,
+                args.models,
+                args.samples,
+                args.n_ini,
+                args.horizon,
+                initial_index=index,
             )
         elif args.controller == "ddmpc-all":
-            policy = pooled_mpc(data, arm.u_max, arm.dt, args.samples)
+            policy = pooled_mpc(data, arm.u_max, arm.dt, args.samples, args.n_ini, args.horizon)
         else:
             policy = pid_policy(args.pid_gains, arm.dt, arm.u_max)
         # task geometry: the twin's own config, else the arm the datasets were recorded on

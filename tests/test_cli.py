@@ -1,0 +1,72 @@
+"""The `fcra` command line: sub-commands wire up and write what they promise."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fcra_sim import datasets
+from fcra_sim.cli import build_parser, main
+
+
+def test_every_command_is_registered():
+    names = set(build_parser()._subparsers._group_actions[0].choices)
+    expected = {"demo", "collect", "train", "run", "tune-pid", "twin-report", "view", "sim-can"}
+    assert expected <= names
+
+
+def test_collect_from_the_can_arm_writes_a_dataset(tmp_path):
+    code = main(
+        ["collect", "--arm", "can", "--payloads", "0.5", "--samples", "80", "--quiet",
+         "--out", str(tmp_path)]
+    )  # fmt: skip
+    assert code == 0
+    ds = datasets.load(tmp_path / "load_0.50kg.npz")
+    assert ds.u.shape == (80, 9) and ds.y.shape == (80, 6)
+    assert ds.meta["source"] == "can" and ds.payload == 0.5
+    assert np.all(np.isfinite(ds.y))
+    # a second run does not overwrite silently
+    assert main(["collect", "--arm", "can", "--payloads", "0.5", "--samples", "80",
+                 "--quiet", "--out", str(tmp_path)]) == 1  # fmt: skip
+
+
+def test_collect_from_the_can_arm_needs_one_payload(tmp_path, capsys):
+    code = main(["collect", "--arm", "can", "--payloads", "0", "1", "--out", str(tmp_path)])
+    assert code == 1
+    assert "exactly one --payloads" in capsys.readouterr().err
+
+
+def test_tune_pid_then_run_pid(tmp_path):
+    data = tmp_path / "data"
+    assert main(["collect", "--payloads", "1.0", "--samples", "2500", "--jobs", "1",
+                 "--quiet", "--out", str(data)]) == 0  # fmt: skip
+    gains = tmp_path / "pid.json"
+    assert main(["tune-pid", "--data", str(data), "--evaluations", "14",
+                 "--out", str(gains)]) == 0  # fmt: skip
+    saved = json.loads(gains.read_text())
+    assert np.array(saved["joint_to_motor"]).shape == (9, 6)
+    out = tmp_path / "run"
+    assert main(["run", "--controller", "pid", "--pid-gains", str(gains), "--task", "five",
+                 "--payload", "1.0", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "run.json").read_text())
+    assert report["metrics"]["mae_deg"] < 1.0
+    assert report["steps"] == 1000
+
+
+@pytest.mark.parametrize("controller", ["ddmpc", "ddmpc-all"])
+def test_run_ddmpc_on_collected_data(tmp_path, controller):
+    data = tmp_path / "data"
+    assert main(["collect", "--payloads", "0", "1", "--samples", "3000", "--jobs", "1",
+                 "--quiet", "--out", str(data)]) == 0  # fmt: skip
+    out = tmp_path / "run"
+    rrd = tmp_path / "run.rrd"
+    assert main(["run", "--controller", controller, "--data", str(data), "--payload", "0.9",
+                 "--task", "es-ee", "--out", str(out), "--rerun", str(rrd)]) == 0  # fmt: skip
+    report = json.loads((out / "run.json").read_text())
+    assert report["metrics"]["failed_solves"] == 0
+    assert report["metrics"]["final_error_deg"] < 1.0
+    assert rrd.stat().st_size > 0
+    if controller == "ddmpc":
+        assert report["selected_load_kg"] == 1.0
