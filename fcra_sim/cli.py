@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.commands.view",
     "fcra_sim.commands.run",
     "fcra_sim.commands.tune_pid",
+    "fcra_sim.commands.bench",
     "fcra_sim.commands.train",
     "fcra_sim.commands.collect",
     "fcra_sim.commands.sim_can",

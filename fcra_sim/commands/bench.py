@@ -1,0 +1,45 @@
+"""`fcra bench`: run the speed and memory benchmarks in benchmarks/ (results as JSON there)."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+BENCHMARKS = {
+    "twin": "bench_twin.py",
+    "controllers": "bench_controllers.py",
+    "mlp": "bench_mlp.py",
+    "collect": "bench_collect.py",
+}
+BENCH_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "bench", help="run the benchmarks (twin step, controller step, DSA, MLP, collection)"
+    )
+    p.add_argument(
+        "names",
+        nargs="*",
+        choices=[*BENCHMARKS, []],
+        default=[],
+        metavar="NAME",
+        help=f"which ({', '.join(BENCHMARKS)}; default all)",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not BENCH_DIR.is_dir():
+        print(f"{BENCH_DIR} not found: `fcra bench` runs from a source checkout of fcra-sim")
+        return 2
+    failed = []
+    for name in args.names or list(BENCHMARKS):
+        script = BENCH_DIR / BENCHMARKS[name]
+        print(f"== {name}: {script}")
+        if subprocess.run([sys.executable, str(script)], check=False).returncode != 0:
+            failed.append(name)
+    print(f"results in {BENCH_DIR / 'results'}" + (f"; failed: {failed}" if failed else ""))
+    return 1 if failed else 0
