@@ -35,6 +35,10 @@ def run(args: argparse.Namespace) -> int:
     if not BENCH_DIR.is_dir():
         print(f"{BENCH_DIR} not found: `fcra bench` runs from a source checkout of fcra-sim")
         return 2
+    unknown = sorted(set(args.names) - set(BENCHMARKS))
+    if unknown:
+        print(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
+        return 2
     failed = []
     for name in args.names or list(BENCHMARKS):
         script = BENCH_DIR / BENCHMARKS[name]
