@@ -23,8 +23,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "names",
         nargs="*",
-        choices=[*BENCHMARKS, []],
-        default=[],
         metavar="NAME",
         help=f"which ({', '.join(BENCHMARKS)}; default all)",
     )
@@ -34,6 +32,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if not BENCH_DIR.is_dir():
         print(f"{BENCH_DIR} not found: `fcra bench` runs from a source checkout of fcra-sim")
+        return 2
+    unknown = sorted(set(args.names) - set(BENCHMARKS))
+    if unknown:
+        print(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
         return 2
     unknown = sorted(set(args.names) - set(BENCHMARKS))
     if unknown:
