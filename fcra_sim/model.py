@@ -117,6 +117,10 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         '    <flag contact="disable"/>',
         "  </option>",
         '  <visual><global offwidth="1280" offheight="960"/></visual>',
+        "  <asset>",
+        '    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" '
+        'rgb2="0.05 0.05 0.08" width="64" height="64"/>',
+        "  </asset>",
         "  <default>",
         f'    <joint damping="{_f(cfg.joint_damping)}" range="{_f(-rng)} {_f(rng)}" '
         f'solreffriction="{_f(2 * cfg.timestep)} 1" solimpfriction="0.99 0.999 0.001" '
@@ -175,6 +179,8 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         indent += "  "
     ee_x = L + cfg.tool_length
     lines += [
+        f'{indent}<geom name="tool" type="capsule" fromto="{_f(L - d)} 0 0 {_f(ee_x)} 0 0" '
+        f'size="{_f(0.5 * r)}" mass="0"/>',
         f'{indent}<site name="ee" pos="{_f(ee_x)} 0 0" size="0.005" rgba="0.1 0.8 0.2 1"/>',
         f'{indent}<body name="payload" pos="{_f(ee_x)} 0 0">',
         f'{indent}  <inertial pos="0 0 0" mass="{_f(cfg.payload)}" '

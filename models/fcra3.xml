@@ -4,6 +4,9 @@
     <flag contact="disable"/>
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.05 0.05 0.08" width="64" height="64"/>
+  </asset>
   <default>
     <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.008 1"/>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
@@ -115,6 +118,7 @@
           <site name="hole_p2_6" pos="0.012 0.00555674 0.0315138"/>
           <site name="hole_p2_7" pos="0.012 -0.0300702 -0.0109446"/>
           <site name="hole_p2_8" pos="0.012 0.0245134 -0.0205692"/>
+          <geom name="tool" type="capsule" fromto="0.113 0 0 0.17 0 0" size="0.011" mass="0"/>
           <site name="ee" pos="0.17 0 0" size="0.005" rgba="0.1 0.8 0.2 1"/>
           <body name="payload" pos="0.17 0 0">
             <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
