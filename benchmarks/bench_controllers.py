@@ -15,7 +15,8 @@ Prints medians and ratios and writes ``benchmarks/results/controllers.json``. It
    (wall time, tracemalloc peak, and the process's peak RSS);
 4. side by side on the same QP: ours (OSQP set up once, vectors updated), the same condensed
    QP written plainly in CVXPY, and the DeePC form with the Hankel coefficients K as
-   decision variables (CVXPY + OSQP) at N = 1000, 4000, 16000;
+   decision variables (:class:`controllers.deepc.DeePC`, OSQP set up once) at N = 1000,
+   4000, 16000;
 5. tracking error on one plant with one G from all datasets pooled against the DSA's G;
 6. how often the DSA picks the right dataset on closed-loop windows, for windows 8, 16, 32.
 
@@ -48,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.deepc import DeePC
 from controllers.selection import DataSelector, SelectingController, slack_weight_for_noise
 from controllers.trajectory import quintic_via
 
@@ -222,38 +224,6 @@ def cvxpy_condensed(G: np.ndarray, soft: bool):
         ]
     prob = cp.Problem(cp.Minimize(cost), cons)
     return prob, (w, y_tar, u_tar, y_ter), u
-
-
-def cvxpy_deepc(u_data: np.ndarray, y_data: np.ndarray, lam_k: float = 1.0, lam_s: float = 1e6):
-    """DeePC: the Hankel coefficients K [N - L + 1] are decision variables (eq. 9 form),
-    with a slack on y_ini, ridge ||K||^2 and the same cost and input box."""
-    import cvxpy as cp
-
-    from controllers.hankel import block_hankel
-
-    l, m, c, L = HORIZON, M_IN, C_OUT, N_INI + HORIZON
-    Hu, Hy = block_hankel(u_data, L), block_hankel(y_data, L)
-    Up, Uf, Yp, Yf = Hu[: m * N_INI], Hu[m * N_INI :], Hy[: c * N_INI], Hy[c * N_INI :]
-    K = cp.Variable(Hu.shape[1])
-    sigma = cp.Variable(c * N_INI)
-    u_ini, y_ini = cp.Parameter(m * N_INI), cp.Parameter(c * N_INI)
-    y_tar, u_tar, y_ter = cp.Parameter(l * c), cp.Parameter(l * m), cp.Parameter(c)
-    u, y = Uf @ K, Yf @ K
-    du = cp.hstack([u[:m] - u_ini[-m:], u[m:] - u[:-m]])
-    dy = cp.hstack([y[:c] - y_ini[-c:], y[c:] - y[:-c]])
-    W = WEIGHTS
-    cost = (
-        W["Q"] * cp.sum_squares(y - y_tar)
-        + W["R"] * cp.sum_squares(u - u_tar)
-        + W["F"] * cp.sum_squares(du)
-        + W["P"] * cp.sum_squares(dy)
-        + W["S"] * cp.sum_squares(y[-c:] - y_ter)
-        + lam_k * cp.sum_squares(K)
-        + lam_s * cp.sum_squares(sigma)
-    )
-    cons = [Up @ K == u_ini, Yp @ K == y_ini + sigma, u <= U_MAX, u >= -U_MAX]
-    prob = cp.Problem(cp.Minimize(cost), cons)
-    return prob, (u_ini, y_ini, y_tar, u_tar, y_ter)
 
 
 def time_cvxpy(prob, params, values: Sequence[tuple], repeats: int) -> float:
@@ -447,18 +417,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     u2, y2 = datasets[2]
     for nd in deepc_sizes:
         t0 = time.perf_counter()
-        prob, params = cvxpy_deepc(u2[:nd], y2[:nd])
-        vals = [(u_ini.ravel(), y_ini.ravel(), y_ref.ravel(), np.zeros(HORIZON * M_IN), y_ref[-1])]
-        dt_solve = time_cvxpy(prob, params, vals, 3)
-        setup = time.perf_counter() - t0 - 4 * dt_solve
+        deepc = DeePC(u2[:nd], y2[:nd], N_INI, HORIZON, u_min=-U_MAX, u_max=U_MAX, **WEIGHTS)
+        setup = time.perf_counter() - t0
+        dt_solve = median_time(lambda d=deepc: d.solve(u_ini, y_ini, y_ref), 3)
         out["qp_side_by_side"]["deepc"][str(nd)] = {
             "solve_ms": dt_solve * 1e3,
             "setup_s": setup,
             "ratio_over_ours": dt_solve / ours,
         }
         print(
-            f"DeePC (K as variables) N={nd}: {dt_solve * 1e3:.1f} ms per solve "
-            f"({dt_solve / ours:.0f}x ours), first-solve setup {setup:.1f} s"
+            f"DeePC (K as variables, controllers.deepc) N={nd}: {dt_solve * 1e3:.1f} ms per "
+            f"solve ({dt_solve / ours:.0f}x ours), setup {setup:.1f} s"
         )
 
     path = Path(args.out)
