@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import osqp
@@ -37,9 +38,10 @@ from controllers.ddmpc import (
     _check_horizons,
     _difference,
     _rows,
+    _segments,
     _weight,
 )
-from controllers.hankel import block_hankel, check_persistently_exciting
+from controllers.hankel import block_hankel
 
 __all__ = ["DeePC"]
 
@@ -52,7 +54,8 @@ class DeePC:
     """DeePC with K as decision variables on one dataset.
 
     Args:
-        u_data: inputs [N, m] (motor velocities, rad/s).
+        u_data: inputs [N, m] (motor velocities, rad/s), or a list of ``(u, y)`` segments with
+            ``y_data`` omitted (their Hankel matrices side by side, as in DDMPC).
         y_data: outputs [N, c] (joint angles, rad), paired with ``u_data`` as in DDMPC.
         n_ini, horizon: past and future lengths.
         Q, R, S, F, P: the weights of eq. (14), as in :class:`~controllers.ddmpc.DDMPC`.
@@ -64,8 +67,8 @@ class DeePC:
 
     def __init__(
         self,
-        u_data: np.ndarray,
-        y_data: np.ndarray,
+        u_data: np.ndarray | Sequence[tuple[np.ndarray, np.ndarray]],
+        y_data: np.ndarray | None = None,
         n_ini: int = 2,
         horizon: int = 6,
         *,
@@ -81,12 +84,13 @@ class DeePC:
         osqp_settings: dict | None = None,
     ) -> None:
         _check_horizons(n_ini, horizon)
-        u_data, y_data = np.asarray(u_data, float), np.asarray(y_data, float)
         L = n_ini + horizon
-        check_persistently_exciting(u_data, L)
-        m, c, l = u_data.shape[1], y_data.shape[1], horizon
+        segments = _segments(u_data, y_data)
+        m, c, l = segments[0][0].shape[1], segments[0][1].shape[1], horizon
         self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, l
-        Hu, Hy = block_hankel(u_data, L), block_hankel(y_data, L)
+        Hu = np.hstack([block_hankel(u, L) for u, _ in segments])
+        Hy = np.hstack([block_hankel(y, L) for _, y in segments])
+        _check_rank(Hu, L)
         self.n_k = Hu.shape[1]
         self.Q, self.R, self.S = _weight(Q, c, "Q"), _weight(R, m, "R"), _weight(S, c, "S")
         self.F, self.P = _weight(F, m, "F"), _weight(P, c, "P")
@@ -190,6 +194,16 @@ class DeePC:
         past = np.r_[u_ini.ravel(), y_ini.ravel()]
         self._l[: past.size] = past
         self._u[: past.size] = past
+
+
+def _check_rank(Hu: np.ndarray, L: int) -> None:
+    """The (mosaic) H_L(u) [L m, n_K] must have full row rank (PE of order L)."""
+    rank = np.linalg.matrix_rank(Hu)
+    if rank < Hu.shape[0]:
+        raise ValueError(
+            f"input data are not persistently exciting of order L={L}: rank H_L(u) = {rank}, "
+            f"needed {Hu.shape[0]}"
+        )
 
 
 def _layout(n_k: int, n_u: int, n_y: int, n_s: int) -> tuple[slice, slice, slice, slice]:
