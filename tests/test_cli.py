@@ -70,3 +70,19 @@ def test_run_ddmpc_on_collected_data(tmp_path, controller):
     assert rrd.stat().st_size > 0
     if controller == "ddmpc":
         assert report["selected_load_kg"] == 1.0
+
+
+def test_train_then_run_ddmpc_with_the_inverse_mlps(tmp_path):
+    data, models = tmp_path / "data", tmp_path / "mlp"
+    assert main(["collect", "--payloads", "0", "1", "--samples", "3000", "--jobs", "1",
+                 "--quiet", "--out", str(data)]) == 0  # fmt: skip
+    assert main(["train", "--data", str(data), "--out", str(models), "--epochs", "3"]) == 0
+    table = json.loads((models / "train.json").read_text())
+    assert len(table) > 0
+    out = tmp_path / "run"
+    assert main(["run", "--controller", "ddmpc", "--data", str(data), "--models", str(models),
+                 "--payload", "0.9", "--task", "five", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "run.json").read_text())
+    assert report["selected_load_kg"] == 1.0
+    assert report["metrics"]["failed_solves"] == 0
+    assert report["metrics"]["mae_deg"] < 2.0
