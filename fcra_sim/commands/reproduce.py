@@ -1,0 +1,38 @@
+"""`fcra reproduce`: the paper's experiments (Sec. V) on the twin, each beside the paper's
+number; writes REPORT.md, results.json, markdown tables, figures and Rerun recordings."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("reproduce", help="the paper's Sec. V experiments on the twin")
+    p.add_argument("--out", type=Path, default=Path("out/reproduce"), help="output folder")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="6000 samples per load, 3 repeatability cycles, a smaller sweep (minutes); "
+        "default: the paper's 120000 samples and 30 cycles",
+    )
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
+    )
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
+
+    results = reproduce(args.out, QUICK if args.quick else FULL, args.data, args.jobs)
+    print(f"\n{(args.out / 'REPORT.md').read_text()}")
+    print(
+        f"wrote {args.out / 'REPORT.md'}, {args.out / 'results.json'}, tables, figures and "
+        f"Rerun recordings in {args.out} ({results['seconds']['total']:.0f} s)"
+    )
+    return 0

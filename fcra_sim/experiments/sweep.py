@@ -1,0 +1,199 @@
+"""Hyperparameter sweep of the paper's Fig. 7 on the twin: tracking error eq. (16) over N and
+over n_ini, for several prediction horizons l.
+
+The paper ran it on the MLP forward model; here it runs on the twin itself (noise, friction
+and hysteresis on). Each point is one closed-loop run of a DDMPC built on the first ``N``
+samples of one stored dataset: the arm is brought to E_s along a quintic (4 s, then 2 s still;
+not scored), then the reference steps to E_e and eq. (16), ``(1/c) sum_t ||y_t - y_ter||^2``
+in deg^2, is summed over the next ``T_a = 1200`` steps. Points whose data are too short to be
+persistently exciting, or whose run leaves the joint range, have no value (None).
+
+Points run in parallel (spawn-safe: :func:`sweep_point` is a top-level function and each
+worker loads the dataset file itself).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from controllers.hankel import paper_min_samples
+
+T_A = 1200
+"""Scored steps after the step to E_e (24 s at 50 Hz)."""
+H_STATES = 15
+"""The paper's state count h in eq. (17)."""
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run of the sweep: a DDMPC on ``samples`` samples of the dataset ``path``."""
+
+    path: str
+    samples: int
+    n_ini: int
+    horizon: int
+    payload: float
+    seed: int
+
+
+def step_reference(start: np.ndarray, e_s: np.ndarray, e_e: np.ndarray, dt: float):
+    """The sweep's reference and the index of its first scored sample.
+
+    Quintic from ``start`` to ``e_s`` in 4 s, 2 s still, then a step to ``e_e`` held for
+    ``T_A`` steps (joint angles [c], rad).
+    """
+    from fcra_sim.closed_loop import Reference
+
+    approach = Reference.via_points(np.stack([start, e_s]), 4.0, dt, dwell_time=2.0)
+    hold = np.repeat(e_e[None], T_A, axis=0)
+    y = np.vstack([approach.y, hold])
+    ter = np.vstack([approach.terminal, hold])
+    return Reference(y, ter, dt), len(approach.y)
+
+
+def sweep_point(point: SweepPoint) -> float | None:
+    """Eq. (16) in deg^2 of one sweep run (None: data not PE, or the run failed)."""
+    from fcra_sim.arm import ArmError
+    from fcra_sim.closed_loop import LinearInverse, MPCPolicy, io_pairs, make_mpc, run
+    from fcra_sim.datasets import load
+    from fcra_sim.kinematics import E_E, E_S, Kinematics
+    from fcra_sim.sim_arm import SimArm
+
+    ds = load(point.path)[: point.samples]
+    cfg = ds.arm_config
+    kin = Kinematics(cfg)
+    with SimArm(cfg, payload=point.payload, seed=point.seed) as arm:
+        try:
+            mpc = make_mpc(*io_pairs(ds.u, ds.y), arm.u_max, point.n_ini, point.horizon)
+        except ValueError:
+            return None
+        policy = MPCPolicy(mpc, arm.dt, arm.u_max, LinearInverse.fit(ds.y, ds.motor_angles))
+        ref, first = step_reference(
+            arm.get_observation().joint_angles,
+            kin.inverse(E_S).joint_angles,
+            kin.inverse(E_E).joint_angles,
+            arm.dt,
+        )
+        try:
+            result = run(arm, policy, ref)
+        except ArmError:
+            return None
+    if np.abs(result.y).max() > 0.97 * cfg.joint_range:
+        return None
+    err = np.rad2deg(result.y[first:] - result.y_ter[first:])
+    return float(np.sum(err**2) / err.shape[1])
+
+
+def run_sweep(
+    path: Path,
+    samples: tuple[int, ...],
+    n_inis: tuple[int, ...],
+    horizons: tuple[int, ...],
+    payload: float,
+    seed: int = 0,
+    jobs: int | None = None,
+    n_ini_at_n: int = 8,
+    n_at_n_ini: int = 401,
+) -> dict:
+    """Both panels of Fig. 7 on every core.
+
+    Args:
+        path: dataset file (``fcra collect``); N values above its length are dropped.
+        samples: N grid of panel (a), at ``n_ini = n_ini_at_n``.
+        n_inis: n_ini grid of panel (b), at ``N = n_at_n_ini``.
+        horizons: prediction horizons l.
+        payload: payload of the runs, kg.
+        seed: seed of every run's noise.
+        jobs: worker processes (default: CPU count).
+
+    Returns:
+        ``{"over_N": {"n_ini", "N": [...], "error_eq16": {l: [...]}, "bound_eq17": {l: N}},
+        "over_n_ini": {"N", "n_ini": [...], "error_eq16": {l: [...]}}, ...}``, errors in deg^2.
+    """
+    from fcra_sim.datasets import load
+
+    ds = load(path)
+    m, c = ds.u.shape[1], ds.y.shape[1]
+    samples = tuple(n for n in samples if n <= len(ds.u))
+    grid_a = [
+        SweepPoint(str(path), n, n_ini_at_n, l, payload, seed) for l in horizons for n in samples
+    ]
+    grid_b = [
+        SweepPoint(str(path), n_at_n_ini, k, l, payload, seed) for l in horizons for k in n_inis
+    ]
+    values = _map(sweep_point, grid_a + grid_b, jobs)
+    a, b = values[: len(grid_a)], values[len(grid_a) :]
+    return {
+        "plant": "twin (SimArm, noise and friction on)",
+        "dataset_load_kg": ds.payload,
+        "payload_kg": payload,
+        "T_a": T_A,
+        "h": H_STATES,
+        "over_N": {
+            "n_ini": n_ini_at_n,
+            "N": list(samples),
+            "error_eq16": {
+                str(l): a[i * len(samples) : (i + 1) * len(samples)] for i, l in enumerate(horizons)
+            },
+            "bound_eq17": {
+                str(l): paper_min_samples(m, c, n_ini_at_n, l, H_STATES) for l in horizons
+            },
+        },
+        "over_n_ini": {
+            "N": n_at_n_ini,
+            "n_ini": list(n_inis),
+            "error_eq16": {
+                str(l): b[i * len(n_inis) : (i + 1) * len(n_inis)] for i, l in enumerate(horizons)
+            },
+        },
+    }
+
+
+def _map(fn, items: list, jobs: int | None) -> list:
+    """``[fn(x) for x in items]`` over ``jobs`` spawned processes (in order)."""
+    jobs = jobs or os.cpu_count() or 1
+    if jobs == 1:
+        return [fn(x) for x in items]
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        return list(pool.map(fn, items))
+
+
+def plot_sweep(sweep: dict, path: Path) -> None:
+    """Fig. 7: (a) eq. (16) over N with the eq. (17) bounds, (b) over n_ini; log scales."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(11, 4))
+    a, b = sweep["over_N"], sweep["over_n_ini"]
+    for i, (l, errs) in enumerate(a["error_eq16"].items()):
+        colour = f"C{i}"
+        ax_a.plot(a["N"], _nan(errs), "o-", color=colour, label=f"l = {l}")
+        ax_a.axvline(a["bound_eq17"][l], color=colour, ls=":", lw=1)
+    for i, (l, errs) in enumerate(b["error_eq16"].items()):
+        ax_b.plot(b["n_ini"], _nan(errs), "o-", color=f"C{i}", label=f"l = {l}")
+    ax_a.set(
+        xscale="log",
+        yscale="log",
+        xlabel="N (samples)",
+        ylabel="eq. (16) [deg$^2$]",
+        title=f"(a) n_ini = {a['n_ini']} (dotted: eq. 17 bound)",
+    )
+    ax_b.set(yscale="log", xlabel="n_ini", ylabel="eq. (16) [deg$^2$]", title=f"(b) N = {b['N']}")
+    for ax in (ax_a, ax_b):
+        ax.legend()
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _nan(values: list) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
