@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.commands.train",
     "fcra_sim.commands.collect",
     "fcra_sim.commands.sim_can",
+    "fcra_sim.commands.reproduce",
 )
 
 
