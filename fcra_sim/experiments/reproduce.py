@@ -141,11 +141,14 @@ def closed_loop(ctx: Context, name: str, make_policy, make_reference) -> RunResu
             return run(arm, policy, ref, recorder=rec)
 
 
-def dsa_policy(ctx: Context):
-    """arm -> the DDMPC with DSA as shipped, on the probe's pick."""
+def dsa_policy(ctx: Context, samples: int | None = None):
+    """arm -> the DDMPC with DSA as shipped, on the probe's pick (the first ``samples`` of
+    each dataset; all when None)."""
     from fcra_sim.policies import selecting_mpc
 
-    return lambda arm: selecting_mpc(ctx.data, arm.u_max, arm.dt, initial_index=ctx.index)
+    return lambda arm: selecting_mpc(
+        ctx.data, arm.u_max, arm.dt, samples=samples, initial_index=ctx.index
+    )
 
 
 def task(ctx: Context, name: str):
@@ -195,7 +198,11 @@ def dsa_table(ctx: Context) -> dict:
 
 def solve_time(ctx: Context) -> dict:
     """Solve time and tracking error of the E_s -> E_e task (``es-ee``) for DDMPC and DeePC,
-    with all data pooled and with the DSA's dataset."""
+    with all data pooled and with the DSA's dataset.
+
+    DDMPC runs on all ``scale.samples`` per dataset and, like DeePC (whose QP grows with N),
+    on the first ``scale.deepc_samples`` ("_small"), so the two forms compare on equal data.
+    """
     from controllers.deepc import DeePC
     from fcra_sim.policies import pooled_mpc
 
@@ -217,21 +224,29 @@ def solve_time(ctx: Context) -> dict:
 
         return make
 
+    n = ctx.scale.samples
     cases = {
-        "ddmpc_pooled": (lambda arm: pooled_mpc(ctx.data, arm.u_max, arm.dt), ctx.scale.samples, 6),
-        "ddmpc_dsa": (dsa_policy(ctx), ctx.scale.samples, 1),
-        "deepc_pooled": (deepc([d[:n_d] for d in ctx.data]), n_d, 6),
-        "deepc_dsa": (deepc([ctx.selected[:n_d]]), n_d, 1),
+        "ddmpc_pooled": (lambda arm: pooled_mpc(ctx.data, arm.u_max, arm.dt), n, 6),
+        "ddmpc_dsa": (dsa_policy(ctx), n, 1),
+        "ddmpc_pooled_small": (
+            lambda arm: pooled_mpc(ctx.data, arm.u_max, arm.dt, samples=n_d),
+            n_d,
+            6,
+        ),
+        "ddmpc_dsa_small": (dsa_policy(ctx, samples=n_d), n_d, 1),
+        "deepc_pooled_small": (deepc([d[:n_d] for d in ctx.data]), n_d, 6),
+        "deepc_dsa_small": (deepc([ctx.selected[:n_d]]), n_d, 1),
     }
     out = {"task": "es-ee", "deepc_samples_per_dataset": n_d, "cases": {}}
-    for name, (make, n, count) in cases.items():
-        ctx.log(f"    {name}: {count} x {n} samples")
+    for name, (make, size, count) in cases.items():
+        ctx.log(f"    {name}: {count} x {size} samples")
         res = closed_loop(ctx, f"solve_time_{name}", make, task(ctx, "es-ee"))
-        out["cases"][name] = {"samples_per_dataset": n, "datasets": count} | res.metrics()
+        out["cases"][name] = {"samples_per_dataset": size, "datasets": count} | res.metrics()
     c = out["cases"]
     out["dsa_over_pooled_median"] = {
-        form: c[f"{form}_dsa"]["solve_ms_median"] / c[f"{form}_pooled"]["solve_ms_median"]
-        for form in ("ddmpc", "deepc")
+        f"{form}{size}": c[f"{form}_dsa{size}"]["solve_ms_median"]
+        / c[f"{form}_pooled{size}"]["solve_ms_median"]
+        for form, size in (("ddmpc", ""), ("ddmpc", "_small"), ("deepc", "_small"))
     }
     rows = [
         [

@@ -1,0 +1,110 @@
+"""`fcra reproduce` at a tiny scale: every experiment runs, results.json has the paper's keys,
+shapes and sane numbers; the repeatability statistics on known points."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fcra_sim.experiments.reproduce import EXPERIMENTS, Scale, markdown_table, reproduce
+from fcra_sim.experiments.task_space import repeatability
+
+TINY = Scale(
+    samples=2000,
+    cycles=3,
+    sweep_samples=(120, 401),
+    sweep_n_ini=(8,),
+    sweep_horizons=(4,),
+    deepc_samples=500,
+    dsa_seconds=4.0,
+    pid_evaluations=13,
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    reproduce(out, TINY, jobs=2, log=lambda _: None)
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_files_and_keys(run) -> None:
+    out, res = run
+    assert set(EXPERIMENTS) <= set(res)
+    report = (out / "REPORT.md").read_text()
+    for name in ("dsa_table", "solve_time", "sweep", "repeatability", "tracking", "letters"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+    for name in ("repeatability", "tracking_ddmpc", "tracking_pid", "letters"):
+        assert (out / f"{name}.rrd").stat().st_size > 1000
+    assert "Table III" in report and "| **Average** |" in report
+
+
+def test_dsa_table(run) -> None:
+    _, res = run
+    table = res["dsa_table"]
+    assert table["loads_kg"] == [0.0, 0.5, 1.0, 1.5, 2.0, 2.5]
+    picks = [r["selected_load_kg"] for r in table["runs"]]
+    assert [len(r["scores"]) for r in table["runs"]] == [6, 6, 6]
+    for r in table["runs"]:
+        assert abs(r["selected_load_kg"] - r["payload_kg"]) <= 0.5
+    assert picks == sorted(picks) and picks[0] == 0.0
+    assert res["probe"]["selected"] in (2, 3)  # 1.092 kg: the 1 kg dataset (or 1.5 kg)
+
+
+def test_solve_time(run) -> None:
+    _, res = run
+    cases = res["solve_time_ms"]["cases"]
+    assert len(cases) == 6
+    for name, c in cases.items():
+        assert c["failed_solves"] == 0, name
+        assert 0 < c["solve_ms_median"] <= c["solve_ms_p99"]
+        assert np.isfinite(c["error_eq16"])
+    assert cases["ddmpc_dsa"]["mae_deg"] < 2.0
+    # DeePC on the same data is the same controller: its tracking error is DDMPC's
+    small = cases["ddmpc_dsa_small"]["mae_deg"]
+    assert cases["deepc_dsa_small"]["mae_deg"] == pytest.approx(small, rel=0.2)
+
+
+def test_sweep_shapes_and_bound(run) -> None:
+    _, res = run
+    a, b = res["sweep"]["over_N"], res["sweep"]["over_n_ini"]
+    assert a["N"] == [120, 401] and b["n_ini"] == [8]
+    assert a["bound_eq17"] == {"4": 270}  # max{10 * 27, 16 * 12}
+    assert a["error_eq16"]["4"][0] is None  # 120 samples are not PE of order 12
+    assert 0 < a["error_eq16"]["4"][1] == b["error_eq16"]["4"][0]
+
+
+def test_repeatability_tracking_letters(run) -> None:
+    _, res = run
+    rep = res["repeatability_mm"]
+    assert rep["cycles"] == 3 and len(rep["points"]) == 5
+    assert np.array(rep["reached_mm"]).shape == (3, 5, 3)
+    assert all(np.isfinite(p["std"]) and p["mean"] < 5.0 for p in rep["points"])
+    tr = res["tracking_deg"]
+    for name in ("ddmpc", "pid"):
+        assert len(tr[name]["per_target"]) == 5
+        assert tr[name]["mean"] == pytest.approx(np.mean(tr[name]["per_target"]))
+        assert tr[name]["mean"] < 2.0
+    let = res["letters"]
+    assert let["stroke_samples"] > 500
+    assert 0 < let["path_rms_mm"] <= let["path_max_mm"] < 30.0
+
+
+def test_repeatability_statistics() -> None:
+    """Reached points +-1 mm along x around a centre: distances 1 mm, std 0; and a spread."""
+    centre = np.array([0.3, 0.1, 0.0])
+    step = np.array([1e-3, 0.0, 0.0])
+    reached = np.stack([centre + step, centre - step])[:, None].repeat(5, axis=1)
+    stats = repeatability(reached)
+    assert stats["average"]["mean"] == pytest.approx(1.0)
+    assert stats["average"]["std"] == pytest.approx(0.0, abs=1e-12)
+    spread = np.stack([centre, centre, centre + 3 * step, centre - 3 * step])[:, None]
+    row = repeatability(spread)["points"][0]
+    # distances 0, 0, 3, 3 mm: mean 1.5, std 1.5, 3-sigma = mean + 3 std = 6
+    assert (row["mean"], row["std"], row["three_sigma"]) == pytest.approx((1.5, 1.5, 6.0))
+
+
+def test_markdown_table() -> None:
+    assert markdown_table(["a", "b"], [["1", "2"]]) == "| a | b |\n|---|---|\n| 1 | 2 |\n"
