@@ -166,7 +166,16 @@ def test_a_nan_command(tmp_path):
         arm.send_action(np.zeros(9))
 
 
-def test_ctrl_c_stops_the_motors_before_exit():
+@pytest.fixture
+def sigint_raises():
+    """Python's own Ctrl-C handler, also where the tests run with SIGINT ignored (a background
+    job of a non-interactive shell inherits SIG_IGN, and Python then installs none)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_stops_the_motors_before_exit(sigint_raises):
     hw = bench_config()
     with TwinOnBus(hw, seed=0) as twin:
         t0 = {}

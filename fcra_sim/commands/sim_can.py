@@ -10,6 +10,7 @@ with the same file. python-can's ``virtual`` interface does not leave its proces
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     ids = ", ".join(str(i) for i in hw.node_ids())
     print(f"serving the twin (payload {args.payload} kg) as nodes {ids} on "
           f"{hw.bus.interface} {hw.bus.channel}; Ctrl-C stops", flush=True)  # fmt: skip
+    _stop_on_signals()
     start = time.monotonic()
     try:
         while args.duration is None or time.monotonic() - start < args.duration:
@@ -80,3 +82,14 @@ def run(args: argparse.Namespace) -> int:
         twin.close()
     print(f"\nanswered {twin.sync_count} SYNCs in {time.monotonic() - start:.1f} s", flush=True)
     return 0
+
+
+def _stop_on_signals() -> None:
+    """Ctrl-C (SIGINT) and SIGTERM end the server cleanly, also when it was started from a
+    non-interactive shell in the background, where SIGINT arrives ignored."""
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
