@@ -37,6 +37,7 @@ from controllers.pid import PID
 from controllers.selection import SelectingController
 from controllers.trajectory import quintic
 from fcra_sim.arm import Arm, Observation
+from fcra_sim.sim_arm import SimArm
 
 DEG2 = (180.0 / np.pi) ** 2
 
@@ -386,15 +387,14 @@ def run(
     status: list[str] = []
     choice = np.full(steps, -1)
     scores: list[np.ndarray] = []
-    ee = np.empty((steps + 1, 3)) if hasattr(arm, "end_effector_position") else None
-    model = getattr(arm, "model", None)
-    data = getattr(arm, "data", None)
+    twin = arm if isinstance(arm, SimArm) else None
+    ee = np.empty((steps + 1, 3)) if twin is not None else None
 
     obs = arm.get_observation()
     policy.reset(obs)
     time_[0], y[0] = obs.time, obs.joint_angles
-    if ee is not None:
-        ee[0] = arm.end_effector_position()
+    if twin is not None:
+        ee[0] = twin.end_effector_position()
     u_last = np.zeros(m)
     try:
         for t in tqdm(range(steps), disable=not progress, desc="closed loop", unit="step"):
@@ -415,7 +415,7 @@ def run(
                     solve_time=info.solve_time,
                     scores=info.scores,
                     choice=info.choice,
-                    data=data if model is not None else None,
+                    data=None if twin is None else twin.data,
                 )
             obs = arm.get_observation()
             time_[t + 1], y[t + 1], u[t] = obs.time, obs.joint_angles, u_last
@@ -427,8 +427,8 @@ def run(
                 choice[t] = info.choice
             if info.scores is not None:
                 scores.append(info.scores)
-            if ee is not None:
-                ee[t + 1] = arm.end_effector_position()
+            if twin is not None:
+                ee[t + 1] = twin.end_effector_position()
     finally:
         arm.stop()
     idx = np.minimum(np.arange(steps + 1), len(reference.y) - 1)
