@@ -246,8 +246,8 @@ class MPCPolicy:
     def act(
         self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
     ) -> StepInfo:
-        self._u_hist = np.roll(self._u_hist, -1, axis=0)
-        self._y_hist = np.roll(self._y_hist, -1, axis=0)
+        self._u_hist[:-1] = self._u_hist[1:]  # shift the past window in place
+        self._y_hist[:-1] = self._y_hist[1:]
         self._u_hist[-1] = u_last
         self._y_hist[-1] = obs.joint_angles
         y_ref_now, self._y_ref_now = self._y_ref_now, y_ref[0]
