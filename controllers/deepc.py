@@ -8,9 +8,9 @@ QP over ``x = [K (n_K); u (l m); y (l c); sigma (n_ini c)]`` is::
     s.t. U_p K = u_ini,  Y_p K = y_ini + sigma,  U_f K = u,  Y_f K = y,
          u_min <= u <= u_max
 
-(``lam_k``, ``lam_sigma`` are relative to ``lambda_max(Q)``.) ``n_K = N - L + 1`` grows
-with the data, so each solve costs O(N) (the condensed DDMPC's QP
-does not depend on N). ``u`` and ``y`` are kept as variables so that the Hessian stays
+(``lam_k``, ``lam_sigma`` are relative to ``lambda_max(Q)``, see the class.)
+``n_K = N - L + 1`` grows with the data, so each solve costs O(N) (the condensed DDMPC's
+QP does not depend on N). ``u`` and ``y`` are kept as variables so that the Hessian stays
 diagonal in ``K`` and the constraint matrix holds the Hankel matrix once. With noise-free
 data from an LTI system, ``lam_k -> 0`` and ``lam_sigma -> inf`` give DDMPC's
 minimum-norm-``K`` optimum; on noisy data it needs the ridge (see ``lam_k``).
@@ -61,12 +61,14 @@ class DeePC:
         n_ini, horizon: past and future lengths.
         Q, R, S, F, P: the weights of eq. (14), as in :class:`~controllers.ddmpc.DDMPC`.
         u_min, u_max: hard input box [m] or scalar (None = unbounded).
-        lam_k: ridge weight on ``||K||^2`` relative to ``lambda_max(Q)``. On noisy data with
-            more Hankel columns than rows, ``Y_f K`` can fit any y through the noise, so
-            a small ``lam_k`` lets the QP "predict" whatever it wants (the input then is the
-            feed-forward alone); the default 0.3 is the best of a closed-loop scan on the
-            twin (3e-5 to 3, N = 1000 and 2000). Near 0 (with noise-free
-            data) the optimum is DDMPC's.
+        lam_k: ridge weight on ``||K||^2`` relative to ``lambda_max(Q)`` and per Hankel
+            column (the weight is ``lam_k * lambda_max(Q) * n_K``: the ``K`` that explains a
+            given trajectory shrinks like ``1 / n_K``). On noisy data with more columns than
+            rows, ``Y_f K`` can fit any y through the noise, so a small ``lam_k`` lets the QP
+            "predict" whatever it wants (the input is then the feed-forward alone); the
+            default is the best of a closed-loop scan on the twin (1e-5 to 1e-3 at N = 500,
+            1000, 2000).
+            Near 0 (with noise-free data) the optimum is DDMPC's.
         lam_sigma: weight on the slack of the past outputs ``||sigma||^2``, relative to
             ``lambda_max(Q)``.
         osqp_settings: overrides of the OSQP settings (DDMPC's, with sigma = 1e-3).
@@ -86,7 +88,7 @@ class DeePC:
         P=0.1,
         u_min=None,
         u_max=None,
-        lam_k: float = 0.3,
+        lam_k: float = 1e-4,
         lam_sigma: float = 30.0,
         osqp_settings: dict | None = None,
     ) -> None:
@@ -106,7 +108,7 @@ class DeePC:
         n_u, n_y, n_s = l * m, l * c, n_ini * c
         self._slices = _layout(self.n_k, n_u, n_y, n_s)
         q_max = max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
-        P_qp = self._hessian(lam_k * q_max, lam_sigma * q_max)
+        P_qp = self._hessian(lam_k * q_max * self.n_k, lam_sigma * q_max)
         self._A = _constraints(Hu, Hy, m, c, n_ini, self.n_k, n_u, n_y, n_s)
         self._q = np.zeros(P_qp.shape[0])
         n_eq = n_ini * (m + c) + n_u + n_y

@@ -24,7 +24,7 @@ def pair():
     y_run, _ = system.simulate(u_run)
     kw = {"n_ini": N_INI, "horizon": HORIZON} | WEIGHTS
     ddmpc = DDMPC(u, y, osqp_settings=TIGHT, **kw)
-    deepc = DeePC(u, y, lam_k=1e-9, lam_sigma=1e7, osqp_settings=TIGHT, **kw)
+    deepc = DeePC(u, y, lam_k=1e-12, lam_sigma=1e7, osqp_settings=TIGHT, **kw)
     return ddmpc, deepc, u_run, y_run, rng
 
 

@@ -94,11 +94,12 @@ FULL = Scale(
 QUICK = Scale(
     samples=6000,
     cycles=3,
-    sweep_samples=(200, 250, 300, 401, 1000, 4000),
-    sweep_n_ini=(1, 2, 4, 8, 12),
-    dsa_seconds=10.0,
-    pid_evaluations=30,
+    sweep_samples=FULL.sweep_samples,
+    sweep_n_ini=FULL.sweep_n_ini,
+    deepc_samples=1000,
 )
+"""The quick run differs from the full one in the data size and the repeatability cycles
+(the sweep's N above the data size are dropped)."""
 
 
 @dataclass
@@ -361,40 +362,66 @@ def five_point_errors(res: RunResult, targets: int = 5) -> list[float]:
     return [float(seg.mean()) for seg in np.array_split(err, targets)]
 
 
+PID_VARIANTS = {"pid": None, "pid_grid": 12}
+"""The PIDs of Table IV: the tuner's result (grid, then Nelder-Mead with
+``scale.pid_evaluations`` runs) and its coarse grid stage alone (12 runs: Nelder-Mead adds
+nothing then), whose gains are more conservative."""
+
+
 def tracking(ctx: Context) -> dict:
-    """Table IV: five-point tracking, DDMPC (DSA) against the PID tuned on the twin."""
+    """Table IV: five-point tracking, DDMPC (DSA) against the PIDs tuned on the twin."""
     from fcra_sim.experiments.pid_tuning import tune_pid
     from fcra_sim.policies import nearest, pid_policy
 
-    tuned = tune_pid(
-        ctx.data[nearest(ctx.data, PAYLOAD)], ctx.cfg, max_evaluations=ctx.scale.pid_evaluations
-    )
-    gains_file = ctx.out / "pid_gains.json"
-    tuned.save(gains_file)
-    policies = {
-        "ddmpc": dsa_policy(ctx),
-        "pid": lambda arm: pid_policy(gains_file, arm.dt, arm.u_max),
-    }
+    policies = {"ddmpc": dsa_policy(ctx)}
+    out: dict = {}
+    for name, evaluations in PID_VARIANTS.items():
+        tuned = tune_pid(
+            ctx.data[nearest(ctx.data, PAYLOAD)],
+            ctx.cfg,
+            max_evaluations=evaluations or ctx.scale.pid_evaluations,
+        )
+        gains_file = ctx.out / f"{name}_gains.json"
+        tuned.save(gains_file)
+        policies[name] = lambda arm, f=gains_file: pid_policy(f, arm.dt, arm.u_max)
+        out[name] = {
+            "gains": tuned.gains.to_dict(),
+            "evaluations": tuned.evaluations,
+            "tuning_score_deg": tuned.score_deg,
+        }
     runs = {
         name: closed_loop(ctx, f"tracking_{name}", p, task(ctx, "five"))
         for name, p in policies.items()
     }
-    out: dict = {"pid_gains": tuned.gains.to_dict(), "pid_evaluations": tuned.evaluations}
     for name, res in runs.items():
         per = five_point_errors(res)
-        out[name] = {"per_target": per, "mean": float(np.mean(per))} | res.metrics()
+        out[name] = out.get(name, {}) | {"per_target": per, "mean": float(np.mean(per))}
+        out[name] |= res.metrics()
     paper = PAPER["tracking_deg"]
+    names = ("pid", "pid_grid", "ddmpc")
     rows = [
-        [f"TT{k + 1}", *(f"{out[n]['per_target'][k]:.3f}" for n in ("pid", "ddmpc"))]
+        [f"TT{k + 1}", *(f"{out[n]['per_target'][k]:.3f}" for n in names)]
         + [f"{paper[n][k]:.3f}" for n in ("pid", "ddmpc")]
         for k in range(5)
     ]
     rows.append(
-        ["**Average**", *(f"**{out[n]['mean']:.3f}**" for n in ("pid", "ddmpc"))]
+        ["**Average**", *(f"**{out[n]['mean']:.3f}**" for n in names)]
         + [f"{paper[f'{n}_mean']:.3f}" for n in ("pid", "ddmpc")]
     )
-    header = ["target", "PID [deg]", "DDMPC [deg]", "paper PID", "paper DDMPC"]
-    write_table(ctx, "tracking", header, rows, "mean |y - y_ref| over the joints and the segment")
+    gains = "; ".join(
+        f"{n}: kp {out[n]['gains']['kp']:.3g}, ki {out[n]['gains']['ki']:.3g}, "
+        f"kd {out[n]['gains']['kd']:.3g} ({out[n]['evaluations']} tuning runs, "
+        f"{out[n]['tuning_score_deg']:.3f} deg on the tuning task)"
+        for n in PID_VARIANTS
+    )
+    header = ["target", "PID tuned [deg]", "PID grid [deg]", "DDMPC [deg]"]
+    write_table(
+        ctx,
+        "tracking",
+        [*header, "paper PID", "paper DDMPC"],
+        rows,
+        f"mean |y - y_ref| over the joints and the segment (move + dwell). Gains: {gains}",
+    )
     _tracking_figure(runs, ctx.out / "tracking.png")
     return out
 
@@ -563,20 +590,21 @@ def _bar_figure(path: Path, groups, values, labels, ylabel: str, log: bool = Fal
 
 
 def _tracking_figure(runs: dict[str, RunResult], path: Path) -> None:
-    """Joint angles of DDMPC and PID over the reference (paper Fig. 9 colours)."""
+    """Joint angles of DDMPC (red) and the PIDs (blues) over the reference (green)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    mpc, pid = runs["ddmpc"], runs["pid"]
+    mpc = runs["ddmpc"]
     c = mpc.y.shape[1]
+    colours = {"ddmpc": "r", "pid": "b", "pid_grid": "c"}
     fig, axes = plt.subplots(c // 2, 2, figsize=(12, 2.2 * (c // 2)), sharex=True)
     t = mpc.time - mpc.time[0]
     for j, ax in enumerate(axes.ravel()):
         ax.plot(t, np.rad2deg(mpc.y_ref[:, j]), "g-", lw=2, alpha=0.6, label="reference")
-        ax.plot(t, np.rad2deg(mpc.y[:, j]), "r-", lw=1, label="DDMPC")
-        ax.plot(t, np.rad2deg(pid.y[:, j]), "b-", lw=1, label="PID")
+        for name, res in runs.items():
+            ax.plot(t, np.rad2deg(res.y[:, j]), f"{colours[name]}-", lw=1, label=name)
         ax.set(ylabel=f"beta_{j + 1} [deg]")
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
