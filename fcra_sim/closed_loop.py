@@ -310,6 +310,7 @@ class RunResult:
     Attributes:
         time: [T + 1] observation times, s.
         y: [T + 1, c] measured joint angles, rad.
+        motor_angles: [T + 1, m] measured motor angles, rad.
         y_ref: [T + 1, c] reference, rad.
         y_ter: [T + 1, c] terminal target in force, rad.
         u: [T, m] commands sent, rad/s.
@@ -323,6 +324,7 @@ class RunResult:
 
     time: np.ndarray
     y: np.ndarray
+    motor_angles: np.ndarray
     y_ref: np.ndarray
     y_ter: np.ndarray
     u: np.ndarray
@@ -381,6 +383,7 @@ def run(
     m, c = arm.n_motors, arm.n_joints
     time_ = np.empty(steps + 1)
     y = np.empty((steps + 1, c))
+    theta = np.empty((steps + 1, m))
     u = np.empty((steps, m))
     u_ref = np.full((steps, m), np.nan)
     solve = np.empty(steps)
@@ -392,7 +395,7 @@ def run(
 
     obs = arm.get_observation()
     policy.reset(obs)
-    time_[0], y[0] = obs.time, obs.joint_angles
+    time_[0], y[0], theta[0] = obs.time, obs.joint_angles, obs.motor_angles
     if twin is not None:
         ee[0] = twin.end_effector_position()
     u_last = np.zeros(m)
@@ -418,7 +421,8 @@ def run(
                     data=None if twin is None else twin.data,
                 )
             obs = arm.get_observation()
-            time_[t + 1], y[t + 1], u[t] = obs.time, obs.joint_angles, u_last
+            time_[t + 1], y[t + 1], theta[t + 1] = obs.time, obs.joint_angles, obs.motor_angles
+            u[t] = u_last
             solve[t] = info.solve_time
             status.append(info.status)
             if info.u_ref is not None:
@@ -435,6 +439,7 @@ def run(
     return RunResult(
         time=time_,
         y=y,
+        motor_angles=theta,
         y_ref=reference.y[idx],
         y_ter=reference.terminal[idx],
         u=u,
