@@ -34,8 +34,9 @@ _SUBMODULES = {
     "env",
     "training",
     "closed_loop",
-    "logging",
     "recording",
+    "collect",
+    "policies",
     "twin_report",
 }
 
