@@ -66,8 +66,9 @@ class DeePC:
             given trajectory shrinks like ``1 / n_K``). On noisy data with more columns than
             rows, ``Y_f K`` can fit any y through the noise, so a small ``lam_k`` lets the QP
             "predict" whatever it wants (the input is then the feed-forward alone); the
-            default is the best of a closed-loop scan on the twin (1e-5 to 1e-3 at N = 500,
-            1000, 2000).
+            default is the best of a closed-loop scan on the twin at N = 1000 and 2000 (1e-7
+            to 1e-3); with fewer columns (N = 500, the Hankel matrix four times wider than
+            tall) a smaller ridge (1e-6) tracks better and 1e-4 over-regularizes.
             Near 0 (with noise-free data) the optimum is DDMPC's.
         lam_sigma: weight on the slack of the past outputs ``||sigma||^2``, relative to
             ``lambda_max(Q)``.

@@ -278,13 +278,21 @@ def solve_time(ctx: Context) -> dict:
 def sweep(ctx: Context) -> dict:
     """Fig. 7 on the twin, on the dataset nearest ``PAYLOAD``."""
     from fcra_sim.collect import file_name
-    from fcra_sim.experiments.sweep import plot_sweep, run_sweep
+    from fcra_sim.experiments.sweep import (
+        N_AT_N_INI,
+        N_INI_AT_N,
+        SweepPoint,
+        plot_sweep,
+        run_sweep,
+        sweep_point,
+    )
     from fcra_sim.policies import nearest
 
     ds = ctx.data[nearest(ctx.data, PAYLOAD)]
     s = ctx.scale
+    path = ctx.data_dir / file_name(ds.payload)
     result = run_sweep(
-        ctx.data_dir / file_name(ds.payload),
+        path,
         s.sweep_samples,
         s.sweep_n_ini,
         s.sweep_horizons,
@@ -293,11 +301,11 @@ def sweep(ctx: Context) -> dict:
         jobs=ctx.jobs,
     )
     plot_sweep(result, ctx.out / "sweep.png")
+    l_max = max(s.sweep_horizons)
+    shown = SweepPoint(str(path), N_AT_N_INI, N_INI_AT_N, l_max, PAYLOAD, SEED)
+    sweep_point(shown, recording=ctx.out / "sweep.rrd")  # one run of the grid, to watch
     a, b = result["over_N"], result["over_n_ini"]
-    rows_a = [
-        [str(n)] + [_fmt(a["error_eq16"][str(l)][i]) for l in s.sweep_horizons]
-        for i, n in enumerate(a["N"])
-    ]
+    rows_a = [[str(n)] + [_fmt(a, l, i) for l in s.sweep_horizons] for i, n in enumerate(a["N"])]
     bounds = ", ".join(f"l = {l}: N >= {v}" for l, v in a["bound_eq17"].items())
     write_table(
         ctx,
@@ -305,11 +313,10 @@ def sweep(ctx: Context) -> dict:
         ["N"] + [f"l = {l}" for l in s.sweep_horizons],
         rows_a,
         f"eq. (16) in deg^2 at n_ini = {a['n_ini']}; eq. (17) bound (h = 15): {bounds}; "
-        "- : not persistently exciting or the run failed",
+        "(not PE): too few samples; (joint range): the run left the joint range",
     )
     rows_b = [
-        [str(k)] + [_fmt(b["error_eq16"][str(l)][i]) for l in s.sweep_horizons]
-        for i, k in enumerate(b["n_ini"])
+        [str(k)] + [_fmt(b, l, i) for l in s.sweep_horizons] for i, k in enumerate(b["n_ini"])
     ]
     write_table(
         ctx,
@@ -531,18 +538,60 @@ def write_table(ctx: Context, name: str, header, rows, note: str | None = None) 
 
 
 SECTIONS = [
-    ("DSA (paper Table II)", "dsa_table", "dsa_table.png"),
+    (
+        "DSA (paper Table II)",
+        "dsa_table",
+        "dsa_table.png",
+        "A PRBS probe at each payload, scored with eq. (15) over sliding windows of 16 samples "
+        "and averaged (`experiments.dsa.dsa_table`). The magnitudes depend on the data scaling "
+        "and the window, so only the pick compares with the paper.",
+    ),
     (
         "Solve time per step (paper Sec. V-A: about 19 ms pooled, 4 ms after DSA)",
         "solve_time",
         "solve_time.png",
+        "Task `es-ee` (E_s, then E_e, 1200 steps) at the run's payload. DDMPC condenses the "
+        "predictor G offline: its QP has m l = 54 inputs whatever N, so pooling all data costs "
+        "what one dataset costs; the paper's 19 vs 4 ms is the cost of a solve that grows with "
+        "the data, which is what the DeePC rows (K as decision variables) show. `_small` rows: "
+        "DDMPC on the DeePC's data, for an equal-data comparison. Times: the QP call per step on "
+        "this machine.",
     ),
-    ("Hyperparameters (paper Fig. 7): over N", "sweep_over_N", "sweep.png"),
-    ("Hyperparameters (paper Fig. 7): over n_ini", "sweep_over_n_ini", None),
-    ("Position repeatability (paper Table III)", "repeatability", "repeatability.png"),
-    ("Five-point tracking (paper Table IV)", "tracking", "tracking.png"),
-    ('Letters "SMC" (paper Fig. 10)', "letters", "letters.png"),
+    (
+        "Hyperparameters (paper Fig. 7): over N",
+        "sweep_over_N",
+        "sweep.png",
+        "On the twin (the paper used the MLP forward model). Reference: a step from E_s to E_e; "
+        "eq. (16) summed over the T_a = 1200 steps after it; DDMPC on the first N samples of the "
+        "dataset nearest the payload, with the paper's weights.",
+    ),
+    ("Hyperparameters (paper Fig. 7): over n_ini", "sweep_over_n_ini", None, None),
+    (
+        "Position repeatability (paper Table III)",
+        "repeatability",
+        "repeatability.png",
+        "DDMPC on IK joint targets, P1 -> ... -> P5 per cycle (2 s moves, 2 s dwells); the "
+        "reached position is the twin's end-effector site at the end of each dwell. The twin's "
+        "cables do not creep or lengthen over time (the paper's stated main cause); the first "
+        "visit of P1 comes from the home pose.",
+    ),
+    (
+        "Five-point tracking (paper Table IV)",
+        "tracking",
+        "tracking.png",
+        "The PIDs are tuned on the twin by `experiments.pid_tuning` (its own task through P2, P3, "
+        "P1); the DDMPC runs on the dataset the DSA probe picked.",
+    ),
+    (
+        'Letters "SMC" (paper Fig. 10)',
+        "letters",
+        "letters.png",
+        "IK of every path point (10 mm/s), tracked by DDMPC; end effector measured on the twin. "
+        "Path error: distance to the nearest point of the reference stroke; tracking error: "
+        "distance to the reference point of the same time step.",
+    ),
 ]
+"""(title, table, figure, how it was measured) of each REPORT.md section."""
 
 
 def write_report(out: Path, results: dict) -> None:
@@ -556,16 +605,20 @@ def write_report(out: Path, results: dict) -> None:
         f"({results['loads_kg'][results['probe']['selected']]:g} kg). Total "
         f"{results['seconds']['total']:.0f} s. Recordings: `rerun {out}/<name>.rrd`.\n",
     ]
-    for title, table, figure in SECTIONS:
+    for title, table, figure, how in SECTIONS:
         lines.append(f"## {title}\n")
+        if how:
+            lines.append(f"{how}\n")
         lines.append((out / f"{table}.md").read_text())
         if figure:
             lines.append(f"![{table}]({figure})\n")
     (out / "REPORT.md").write_text("\n".join(lines))
 
 
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4g}"
+def _fmt(panel: dict, l: int, i: int) -> str:
+    """Entry ``i`` of a sweep panel's ``l`` row: the value, or why there is none."""
+    value = panel["error_eq16"][str(l)][i]
+    return f"({panel['status'][str(l)][i]})" if value is None else f"{value:.4g}"
 
 
 def _bar_figure(path: Path, groups, values, labels, ylabel: str, log: bool = False) -> None:

@@ -6,7 +6,8 @@ and hysteresis on). Each point is one closed-loop run of a DDMPC built on the fi
 samples of one stored dataset: the arm is brought to E_s along a quintic (4 s, then 2 s still;
 not scored), then the reference steps to E_e and eq. (16), ``(1/c) sum_t ||y_t - y_ter||^2``
 in deg^2, is summed over the next ``T_a = 1200`` steps. Points whose data are too short to be
-persistently exciting, or whose run leaves the joint range, have no value (None).
+persistently exciting, or whose run leaves the joint range, have no value (None) and say
+which in ``status``.
 
 Points run in parallel (spawn-safe: :func:`sweep_point` is a top-level function and each
 worker loads the dataset file itself).
@@ -28,6 +29,8 @@ T_A = 1200
 """Scored steps after the step to E_e (24 s at 50 Hz)."""
 H_STATES = 15
 """The paper's state count h in eq. (17)."""
+N_INI_AT_N, N_AT_N_INI = 8, 401
+"""Fig. 7: panel (a) sweeps N at n_ini = 8, panel (b) n_ini at N = 401."""
 
 
 @dataclass(frozen=True)
@@ -57,12 +60,15 @@ def step_reference(start: np.ndarray, e_s: np.ndarray, e_e: np.ndarray, dt: floa
     return Reference(y, ter, dt), len(approach.y)
 
 
-def sweep_point(point: SweepPoint) -> float | None:
-    """Eq. (16) in deg^2 of one sweep run (None: data not PE, or the run failed)."""
+def sweep_point(point: SweepPoint, recording: Path | None = None) -> tuple[float | None, str]:
+    """Eq. (16) in deg^2 of one sweep run and what happened: ``(value, "ok")``, or
+    ``(None, "not PE")`` (too few samples), ``(None, "joint range")`` (the run left 97 % of
+    the joint range or hit an ArmError). With ``recording``, the run is logged to that file."""
     from fcra_sim.arm import ArmError
     from fcra_sim.closed_loop import LinearInverse, MPCPolicy, io_pairs, make_mpc, run
     from fcra_sim.datasets import load
     from fcra_sim.kinematics import E_E, E_S, Kinematics
+    from fcra_sim.recording import Recorder
     from fcra_sim.sim_arm import SimArm
 
     ds = load(point.path)[: point.samples]
@@ -72,7 +78,7 @@ def sweep_point(point: SweepPoint) -> float | None:
         try:
             mpc = make_mpc(*io_pairs(ds.u, ds.y), arm.u_max, point.n_ini, point.horizon)
         except ValueError:
-            return None
+            return None, "not PE"
         policy = MPCPolicy(mpc, arm.dt, arm.u_max, LinearInverse.fit(ds.y, ds.motor_angles))
         ref, first = step_reference(
             arm.get_observation().joint_angles,
@@ -81,13 +87,17 @@ def sweep_point(point: SweepPoint) -> float | None:
             arm.dt,
         )
         try:
-            result = run(arm, policy, ref)
+            if recording is None:
+                result = run(arm, policy, ref)
+            else:
+                with Recorder(recording, arm.n_joints, arm.n_motors, arm_model=arm.model) as rec:
+                    result = run(arm, policy, ref, recorder=rec)
         except ArmError:
-            return None
+            return None, "joint range"
     if np.abs(result.y).max() > 0.97 * cfg.joint_range:
-        return None
+        return None, "joint range"
     err = np.rad2deg(result.y[first:] - result.y_ter[first:])
-    return float(np.sum(err**2) / err.shape[1])
+    return float(np.sum(err**2) / err.shape[1]), "ok"
 
 
 def run_sweep(
@@ -98,8 +108,8 @@ def run_sweep(
     payload: float,
     seed: int = 0,
     jobs: int | None = None,
-    n_ini_at_n: int = 8,
-    n_at_n_ini: int = 401,
+    n_ini_at_n: int = N_INI_AT_N,
+    n_at_n_ini: int = N_AT_N_INI,
 ) -> dict:
     """Both panels of Fig. 7 on every core.
 
@@ -113,8 +123,9 @@ def run_sweep(
         jobs: worker processes (default: CPU count).
 
     Returns:
-        ``{"over_N": {"n_ini", "N": [...], "error_eq16": {l: [...]}, "bound_eq17": {l: N}},
-        "over_n_ini": {"N", "n_ini": [...], "error_eq16": {l: [...]}}, ...}``, errors in deg^2.
+        ``{"over_N": {"n_ini", "N": [...], "error_eq16": {l: [...]}, "status": {l: [...]},
+        "bound_eq17": {l: N}}, "over_n_ini": {"N", "n_ini": [...], "error_eq16", "status"},
+        ...}``, errors in deg^2 (None where the status is not "ok", see :func:`sweep_point`).
     """
     from fcra_sim.datasets import load
 
@@ -127,8 +138,15 @@ def run_sweep(
     grid_b = [
         SweepPoint(str(path), n_at_n_ini, k, l, payload, seed) for l in horizons for k in n_inis
     ]
-    values = _map(sweep_point, grid_a + grid_b, jobs)
-    a, b = values[: len(grid_a)], values[len(grid_a) :]
+    done = _map(sweep_point, grid_a + grid_b, jobs)
+    values, status = [v for v, _ in done], [st for _, st in done]
+
+    def per_l(items: list, grid_len: int, offset: int = 0) -> dict[str, list]:
+        return {
+            str(l): items[offset + i * grid_len : offset + (i + 1) * grid_len]
+            for i, l in enumerate(horizons)
+        }
+
     return {
         "plant": "twin (SimArm, noise and friction on)",
         "dataset_load_kg": ds.payload,
@@ -138,9 +156,8 @@ def run_sweep(
         "over_N": {
             "n_ini": n_ini_at_n,
             "N": list(samples),
-            "error_eq16": {
-                str(l): a[i * len(samples) : (i + 1) * len(samples)] for i, l in enumerate(horizons)
-            },
+            "error_eq16": per_l(values, len(samples)),
+            "status": per_l(status, len(samples)),
             "bound_eq17": {
                 str(l): paper_min_samples(m, c, n_ini_at_n, l, H_STATES) for l in horizons
             },
@@ -148,9 +165,8 @@ def run_sweep(
         "over_n_ini": {
             "N": n_at_n_ini,
             "n_ini": list(n_inis),
-            "error_eq16": {
-                str(l): b[i * len(n_inis) : (i + 1) * len(n_inis)] for i, l in enumerate(horizons)
-            },
+            "error_eq16": per_l(values, len(n_inis), len(grid_a)),
+            "status": per_l(status, len(n_inis), len(grid_a)),
         },
     }
 
@@ -186,6 +202,8 @@ def plot_sweep(sweep: dict, path: Path) -> None:
         ylabel="eq. (16) [deg$^2$]",
         title=f"(a) n_ini = {a['n_ini']} (dotted: eq. 17 bound)",
     )
+    ax_a.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax_a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax_b.set(yscale="log", xlabel="n_ini", ylabel="eq. (16) [deg$^2$]", title=f"(b) N = {b['N']}")
     for ax in (ax_a, ax_b):
         ax.legend()
