@@ -36,7 +36,14 @@ def test_files_and_keys(run) -> None:
     report = (out / "REPORT.md").read_text()
     for name in ("dsa_table", "solve_time", "sweep", "repeatability", "tracking", "letters"):
         assert (out / f"{name}.png").stat().st_size > 1000
-    for name in ("repeatability", "tracking_ddmpc", "tracking_pid_grid", "letters", "sweep"):
+    for name in (
+        "repeatability",
+        "tracking_ddmpc",
+        "tracking_pid_grid",
+        "letters",
+        "sweep",
+        "dsa_probe",
+    ):
         assert (out / f"{name}.rrd").stat().st_size > 1000
     assert "Table III" in report and "| **Average** |" in report
 

@@ -13,7 +13,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="6000 samples per load, 3 repeatability cycles, a smaller sweep (minutes); "
+        help="6000 samples per load, 3 repeatability cycles, DeePC on 1000 (minutes); "
         "default: the paper's 120000 samples and 30 cycles",
     )
     p.add_argument(

@@ -171,9 +171,29 @@ def identify(ctx: Context) -> None:
     ctx.index, ctx.probe_scores = index, [float(s) for s in scores]
 
 
-def dsa_table(ctx: Context) -> dict:
-    """Table II on the twin."""
+def record_probe(ctx: Context, seconds: float = 4.0) -> None:
+    """``out/dsa_probe.rrd``: an excitation probe at ``PAYLOAD`` with the ``||K_j||`` of the
+    window ending at each sample (stride 1) and its pick."""
     from fcra_sim.experiments import dsa
+
+    selector = dsa.selector_for(ctx.data)
+    with SimArm(ctx.cfg, payload=PAYLOAD, seed=SEED) as arm:
+        u, y = dsa.probe(arm, round(seconds / arm.dt), SEED, dsa.guard_for(ctx.data[0]))
+    scores = dsa.window_scores(selector, u, y, stride=1)
+    names = [f"{d.payload:g} kg" for d in ctx.data]
+    with Recorder(ctx.out / "dsa_probe.rrd", y.shape[1], u.shape[1], dataset_names=names) as rec:
+        for k, sc in enumerate(scores):
+            t = k + selector.window - 1
+            rec.log_step(
+                t * ctx.cfg.control_dt, y[t], y[t], u[t], scores=sc, choice=int(sc.argmin())
+            )
+
+
+def dsa_table(ctx: Context) -> dict:
+    """Table II on the twin (and a recording of a probe at ``PAYLOAD``)."""
+    from fcra_sim.experiments import dsa
+
+    record_probe(ctx)
 
     table = dsa.dsa_table(ctx.data, seconds=ctx.scale.dsa_seconds, cfg=ctx.cfg)
     table["probe_seconds"] = ctx.scale.dsa_seconds
