@@ -654,7 +654,7 @@ def _bar_figure(path: Path, groups, values, labels, ylabel: str, log: bool = Fal
     x = np.arange(len(groups))
     for k, label in enumerate(labels):
         ax.bar(x + k * width, values[:, k], width, label=label)
-    ax.set_xticks(x + 0.4 - width / 2, groups)
+    ax.set_xticks(x + 0.4 - width / 2, groups, rotation=15)
     ax.set(ylabel=ylabel, yscale="log" if log else "linear")
     ax.legend(fontsize=8)
     fig.tight_layout()
