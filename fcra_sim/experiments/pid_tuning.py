@@ -4,11 +4,11 @@ A strawman PID makes every comparison worthless, so its gains are searched, not 
 
 1. The joint-to-motor map ``M`` is identified from a dataset
    (:func:`controllers.pid.identify_joint_to_motor_map`).
-2. A coarse log-spaced grid over (kp, ki/kp, kd) is run in closed loop on the twin along the
-   tuning task (quintic moves between the paper's points with dwells, the same kind of
-   motion the MPC is scored on), scoring each by the mean absolute tracking error in
-   degrees (``RunResult.metrics()["mae_deg"]``). Runs that hit a joint stop, diverge, or
-   end far from the target score as failures.
+2. A coarse log-spaced grid over (kp, ki/kp, kd) is run in closed loop on the twin along two
+   tuning routes (quintic moves between the paper's points with dwells, the same kind of
+   motion the MPC is scored on), scoring each by its worst mean absolute tracking error in
+   degrees (``RunResult.metrics()["mae_deg"]``) over the routes. Runs that hit a joint stop,
+   diverge, or end far from the target score as failures.
 3. Nelder-Mead in log-gains refines the best grid point.
 
 The gains are the same for every joint (three numbers); the map ``M`` carries the coupling.
@@ -64,28 +64,42 @@ def load_pid(path: Path, dt: float, u_max: np.ndarray) -> PID:
     return PID(PIDGains.load(path), np.array(data["joint_to_motor"]), dt, -u_max, u_max)
 
 
-def tuning_reference(cfg: ArmConfig, start: np.ndarray, move_time: float = 2.0) -> Reference:
-    """Quintic moves from ``start`` through P2 (E_s), P3 (E_e) and P1, with 1 s dwells."""
+TUNING_ROUTES = ((1, 2, 0), (3, 4, 0))
+"""Indices into FIVE_POINTS of the two tuning routes: P2 (E_s), P3 (E_e), P1; P4, P5, P1."""
+
+
+def tuning_reference(
+    cfg: ArmConfig,
+    start: np.ndarray,
+    route: tuple[int, ...] = TUNING_ROUTES[0],
+    move_time: float = 2.0,
+) -> Reference:
+    """Quintic moves from ``start`` through the points of ``route``, with 1 s dwells."""
     kin = Kinematics(cfg)
-    goals = [kin.inverse(p).joint_angles for p in FIVE_POINTS[[1, 2, 0]]]
+    goals = [kin.inverse(FIVE_POINTS[i]).joint_angles for i in route]
     return Reference.via_points(np.vstack([start, *goals]), move_time, cfg.control_dt, 1.0)
 
 
 def evaluate(
     gains: PIDGains, M: np.ndarray, cfg: ArmConfig, payload: float, seed: int = 0
 ) -> float:
-    """Mean absolute tracking error (deg) of the PID on the tuning task; FAILED on failure."""
-    with SimArm(cfg, payload=payload, seed=seed) as arm:
-        ref = tuning_reference(cfg, arm.get_observation().joint_angles)
-        pid = PID(gains, M, arm.dt, -arm.u_max, arm.u_max)
-        try:
-            result = run(arm, PIDPolicy(pid, arm.dt), ref)
-        except ArmError:
+    """Worst mean absolute tracking error (deg) of the PID over the tuning routes (each with
+    its own noise seed); FAILED if any run fails. Taking the worst route keeps the search away
+    from gains that are fast on one motion and marginally stable on another."""
+    scores = []
+    for k, route in enumerate(TUNING_ROUTES):
+        with SimArm(cfg, payload=payload, seed=seed + k) as arm:
+            ref = tuning_reference(cfg, arm.get_observation().joint_angles, route)
+            pid = PID(gains, M, arm.dt, -arm.u_max, arm.u_max)
+            try:
+                result = run(arm, PIDPolicy(pid, arm.dt), ref)
+            except ArmError:
+                return FAILED
+        metrics = result.metrics()
+        if np.abs(result.y).max() > 0.97 * cfg.joint_range or metrics["final_error_deg"] > 5.0:
             return FAILED
-    metrics = result.metrics()
-    if np.abs(result.y).max() > 0.97 * cfg.joint_range or metrics["final_error_deg"] > 5.0:
-        return FAILED
-    return metrics["mae_deg"]
+        scores.append(metrics["mae_deg"])
+    return max(scores)
 
 
 def tune_pid(
