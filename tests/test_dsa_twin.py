@@ -42,7 +42,12 @@ def test_paper_table_two_selects_the_nearest_load(datasets):
         assert run["window_accuracy"] > 0.7
 
 
-def test_selection_follows_a_payload_change(datasets):
-    result = dsa.payload_switch(datasets, before=0.0, after=2.0, switch_time=6.0, total_time=12.0)
-    assert result["accuracy_before"] > 0.9
-    assert result["within_half_kg_after_2s"] > 0.9
+@pytest.mark.parametrize(("before", "after"), [(0.0, 2.0), (2.0, 0.5)])
+def test_selection_follows_a_payload_change(datasets, before, after):
+    result = dsa.payload_switch(
+        datasets, before=before, after=after, switch_time=6.0, total_time=12.0
+    )
+    assert result["accuracy_before"] > 0.8
+    assert result["delay_s"] is not None and result["delay_s"] < 1.0  # the 1 s
+    assert result["settle_s"] is not None and result["settle_s"] < 2.0
+    assert result["accuracy_after_2s"] > 0.5

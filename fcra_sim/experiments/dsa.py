@@ -120,18 +120,18 @@ def payload_switch(
     after: float = 2.0,
     switch_time: float = 10.0,
     total_time: float = 20.0,
-    vote_time: float = 0.5,
+    vote_time: float = 0.2,
     seed: int = 7,
     cfg: ArmConfig | None = None,
 ) -> dict:
     """Excite the twin, change the payload at ``switch_time``: how fast the selection follows.
 
-    The running choice is the majority of single-window picks over the last ``vote_time`` s
-    (windows one sample apart). Returns the choice per step, ``delay_s``, the time from the
-    switch until the choice first is the dataset nearest ``after`` (None if never), and
-    ``accuracy_after_2s``, the share of choices on target from 2 s after the switch on. The
-    sudden load makes the arm ring for about a second (see ``fcra twin-report``), and no
-    stored dataset explains those windows, so the delay includes that transient.
+    The running choice is the dataset with the smallest ``||K_j||`` summed over the windows of
+    the last ``vote_time`` s (windows one sample apart). Returns the choice per step and, from
+    the switch on: ``delay_s``, until the choice first is the dataset nearest ``after`` (None
+    if never); ``settle_s``, until it stays within 0.5 kg of ``after``; ``accuracy_after_2s``,
+    the share of choices on target from 2 s after the switch. The sudden load makes the arm
+    ring for about a second (see ``fcra twin-report``), which no stored dataset explains.
     """
     cfg = cfg or ArmConfig()
     selector = selector_for(datasets)
@@ -143,33 +143,32 @@ def payload_switch(
         arm.set_payload(after)
         u2, y2 = probe(arm, round((total_time - switch_time) / arm.dt) + 1, seed + 1, guard)
     u, y = np.vstack([u1, u2]), np.vstack([y1, y2])
-    picks = window_scores(selector, u, y, stride=1).argmin(axis=1)
-    L, votes = selector.window, max(round(vote_time / cfg.control_dt), 1)
-    choice = np.array(
-        [
-            np.bincount(picks[max(0, k - votes + 1) : k + 1], minlength=len(loads)).argmax()
-            for k in range(len(picks))
-        ]
-    )
+    scores = window_scores(selector, u, y, stride=1)  # [W, M]
+    votes = max(round(vote_time / cfg.control_dt), 1)
+    sums = np.cumsum(np.vstack([np.zeros(len(loads)), scores]), axis=0)
+    first = np.maximum(np.arange(len(scores)) - votes + 1, 0)
+    choice = (sums[1:] - sums[first]).argmin(axis=1)
     target = int(np.argmin(np.abs(loads - after)))
-    end_of_window = np.arange(len(picks)) + L  # sample index of each window's last pair
+    end_of_window = np.arange(len(scores)) + selector.window  # last sample of each window
     after_switch = end_of_window > n1
-    wrong = np.flatnonzero(after_switch & (choice != target))
-    first_ok = (wrong[-1] + 1) if wrong.size else int(np.flatnonzero(after_switch)[0])
-    delay = (
-        None if first_ok >= len(choice) else float((end_of_window[first_ok] - n1) * cfg.control_dt)
-    )
+
+    def since_switch(k: int) -> float:
+        return float((end_of_window[k] - n1) * cfg.control_dt)
+
+    hits = np.flatnonzero(after_switch & (choice == target))
+    off = np.flatnonzero(after_switch & (np.abs(loads[choice] - after) > 0.5))
+    stays = int(np.flatnonzero(after_switch)[0]) if not off.size else off[-1] + 1
     settled = end_of_window > n1 + round(2.0 / cfg.control_dt)
     return {
+        "delay_s": since_switch(hits[0]) if hits.size else None,
+        "settle_s": since_switch(stays) if stays < len(choice) else None,
         "accuracy_after_2s": float(np.mean(choice[settled] == target)),
-        "within_half_kg_after_2s": float(np.mean(np.abs(loads[choice[settled]] - after) <= 0.5)),
         "accuracy_before": float(
             np.mean(choice[end_of_window <= n1] == int(np.argmin(np.abs(loads - before))))
         ),
         "before_kg": before,
         "after_kg": after,
         "target_index": target,
-        "delay_s": delay,
         "choice": choice.tolist(),
         "time_s": (end_of_window * cfg.control_dt).tolist(),
     }
