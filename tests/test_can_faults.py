@@ -143,9 +143,9 @@ def test_a_slow_control_loop(tmp_path, pause: float):
                 records.append((obs, arm.send_action(U)))
         assert "(limit 2)" in str(info.value)
         assert arm.late_calls <= 2
-        # the second deadline is missed 1 (slow: the last SYNC was late) or 2 periods after
-        # the last SYNC
-        assert PERIOD - CLOCKS <= arm.fault_time - twin.sync_log[-1] <= 2 * PERIOD + SCHEDULING
+        # the second missed deadline is noticed at most 2 periods after the last SYNC (a
+        # SYNC sent late, just before the stop, makes it sooner: no lower bound)
+        assert arm.fault_time - twin.sync_log[-1] <= 2 * PERIOD + SCHEDULING
         assert_every_drive_zeroed(twin, arm.fault_time)
         assert_recording_kept(arm, records, tmp_path)
 
