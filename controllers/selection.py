@@ -33,7 +33,7 @@ import scipy.linalg
 from controllers.ddmpc import DDMPC, MPCResult
 from controllers.hankel import hankel_r_factor
 
-__all__ = ["DataSelector", "SelectingController", "slack_weight_for_noise"]
+__all__ = ["DataSelector", "SelectingController", "feedforward_velocity", "slack_weight_for_noise"]
 
 InverseModel = Callable[[np.ndarray], np.ndarray]
 """Joint angles [B, c] (rad) -> motor angles [B, m] (rad)."""
@@ -44,6 +44,29 @@ def slack_weight_for_noise(noise_std: float, n_samples: int, window: int = 8) ->
     if not noise_std > 0:
         raise ValueError(f"noise_std must be > 0, got {noise_std!r}")
     return 1.0 / ((n_samples - window + 1) * noise_std**2)
+
+
+def feedforward_velocity(
+    inverse: InverseModel,
+    y_ref_now: np.ndarray,
+    y_ref: np.ndarray,
+    dt: float,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+) -> np.ndarray:
+    """u_tar [l, m]: finite differences of the inverse model along the reference, clipped.
+
+    Args:
+        inverse: joint angles [B, c] -> motor angles [B, m].
+        y_ref_now: [c] reference of the current step (the start of the first difference).
+        y_ref: [l, c] references of the next steps.
+        dt: control period [s].
+        u_min, u_max: [m] input box.
+    """
+    motor = np.asarray(inverse(np.vstack([np.reshape(y_ref_now, (1, -1)), y_ref])))
+    if motor.shape[0] != len(y_ref) + 1:
+        raise ValueError(f"inverse model returned {motor.shape}, expected [{len(y_ref) + 1}, m]")
+    return np.clip(np.diff(motor, axis=0) / dt, u_min, u_max)
 
 
 class DataSelector:
@@ -291,11 +314,7 @@ class SelectingController:
         """Motor velocities [horizon, m] along the reference from the selected inverse model."""
         mpc = self.mpc
         refs = np.broadcast_to(y_ref, (mpc.horizon, mpc.c)) if y_ref.ndim == 1 else y_ref
-        start = refs[:1] if y_ref_now is None else np.reshape(y_ref_now, (1, mpc.c))
-        motor = np.asarray(self.inverse_models[self.index](np.vstack([start, refs])))
-        if motor.shape != (mpc.horizon + 1, mpc.m):
-            raise ValueError(
-                f"inverse model {self.index} returned {motor.shape}, "
-                f"expected [{mpc.horizon + 1}, {mpc.m}]"
-            )
-        return np.clip(np.diff(motor, axis=0) / self.dt, mpc.u_min, mpc.u_max)
+        start = refs[0] if y_ref_now is None else y_ref_now
+        return feedforward_velocity(
+            self.inverse_models[self.index], start, refs, self.dt, mpc.u_min, mpc.u_max
+        )

@@ -34,7 +34,7 @@ import numpy as np
 
 from controllers.ddmpc import DDMPC
 from controllers.pid import PID
-from controllers.selection import SelectingController
+from controllers.selection import SelectingController, feedforward_velocity
 from controllers.trajectory import quintic
 from fcra_sim.arm import Arm, Observation
 from fcra_sim.sim_arm import SimArm
@@ -189,22 +189,6 @@ class LinearInverse:
         return beta @ self.coef[:-1] + self.coef[-1]
 
 
-def feedforward_velocity(
-    inverse: InverseModel, y_now_ref: np.ndarray, y_ref: np.ndarray, dt: float, u_max: np.ndarray
-) -> np.ndarray:
-    """u_tar [horizon, m]: finite differences of the inverse model along the reference.
-
-    Args:
-        inverse: joint angles -> motor angles.
-        y_now_ref: [c] reference of the current step, rad.
-        y_ref: [horizon, c] references of the next steps, rad.
-        dt: control period, s.
-        u_max: [m] motor velocity limits, rad/s.
-    """
-    theta = inverse(np.vstack([y_now_ref, y_ref]))
-    return np.clip(np.diff(theta, axis=0) / dt, -u_max, u_max)
-
-
 @dataclass
 class MPCPolicy:
     """DDMPC on the arm: keeps the past window and the feed-forward reference.
@@ -265,7 +249,9 @@ class MPCPolicy:
             )
         u_ref = None
         if self.inverse is not None:
-            u_ref = feedforward_velocity(self.inverse, y_ref_now, y_ref, self.dt, self.u_max)
+            u_ref = feedforward_velocity(
+                self.inverse, y_ref_now, y_ref, self.dt, -self.u_max, self.u_max
+            )
         res = self.controller.solve(
             self._u_hist, self._y_hist, y_ref, u_ref=u_ref, y_terminal=y_ter
         )
