@@ -114,22 +114,30 @@ def test_a_simulation_that_reset_itself_is_an_error():
 
 def test_range_guard_bends_the_command_on_the_twin():
     """Driven hard to bend joint 1 (hinge a), the guarded twin stops in the guard band and
-    keeps the other hinges still; unguarded, the joint runs further and the others follow."""
+    keeps the other hinges still; unguarded, the joint runs further and the others follow.
+
+    Peaks over the run, not final values: once unguarded, the overdriven chain buckles and
+    where it ends up is chaotic (it moves with the engine's release), how far it got is not.
+    """
     G = motor_joint_map()
     push = 60.0 * G[:, 0] / np.max(np.abs(G[:, 0]))  # motor velocities, rad/s
-    final = {}
+    peak, final = {}, {}
     for guarded in (True, False):
         with SimArm(payload=0.0, seed=0) as arm:
             g = RangeGuard(arm.cfg.joint_range, J=np.linalg.pinv(G))
+            peak[guarded] = np.zeros(arm.n_joints)
             for _ in range(400):  # 8 s, enough to cross the whole range twice
                 obs = arm.get_observation()
                 arm.send_action(
                     g.apply(push, obs.joint_angles, obs.motor_angles) if guarded else push
                 )
-            final[guarded] = np.abs(arm.true_joint_angles()) / arm.cfg.joint_range
-    assert 0.75 < final[True][0] < 0.9
-    assert np.max(final[True][1:]) < 0.1
-    assert final[False][0] > 0.85 and np.max(final[False][1:]) > 0.3
+                reach = np.abs(arm.true_joint_angles()) / arm.cfg.joint_range
+                peak[guarded] = np.maximum(peak[guarded], reach)
+            final[guarded] = reach
+    assert 0.75 < final[True][0] < 0.9 and peak[True][0] < 0.9
+    assert np.max(peak[True][1:]) < 0.1
+    assert peak[False][0] > peak[True][0] + 0.05
+    assert np.max(peak[False][1:]) > 0.3
 
 
 def test_collect_payloads_parallel_then_resume(tmp_path):
