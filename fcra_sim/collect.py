@@ -3,20 +3,19 @@ payloads on the twin in parallel.
 
 :func:`collect_dataset` drives one arm with an excitation plus a range guard and returns a
 :class:`~fcra_sim.datasets.Dataset` (the CAN arm reuses it). :func:`collect_payloads` runs one
-twin per payload in worker processes and writes ``load_<kg>kg.npz`` files and a
-``collect.json`` summary; it is resumable: finished files whose settings match are skipped,
-files with other settings are an error (or replaced with ``overwrite=True``).
+twin per payload through :func:`fcra_sim.parallel.run_jobs` (local worker processes or Ray
+tasks) and writes ``load_<kg>kg.npz`` files and a ``collect.json`` summary in this process,
+so the output folder need not be shared with the workers; it is resumable: finished files
+whose settings match are skipped, files with other settings are an error (or replaced with
+``overwrite=True``).
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import queue
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -29,6 +28,7 @@ from fcra_sim.arm import Arm, ArmError
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets import Dataset, DatasetError, load, save
 from fcra_sim.excitation import Excitation, RangeGuard, excitation_from_dict
+from fcra_sim.parallel import Backend, run_jobs
 
 PAPER_PAYLOADS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
 """The paper's M = 6 loads, kg (Sec. V-A)."""
@@ -213,8 +213,9 @@ def _file_summary(ds: Dataset, path: Path, status: str, seconds: float | None) -
     }
 
 
-def _run_task(task: _Task, progress: Callable[[int], None] | None) -> dict[str, Any]:
-    """Collect one payload on a fresh twin and save it atomically; returns its summary."""
+def _run_task(task: _Task, progress: Callable[[int], None] | None = None) -> tuple[Dataset, float]:
+    """Collect one payload on a fresh twin (in a worker); returns the dataset and the seconds
+    it took. ``progress`` gets the number of new samples every few thousand."""
     from fcra_sim.sim_arm import SimArm
 
     start = time.perf_counter()
@@ -230,20 +231,7 @@ def _run_task(task: _Task, progress: Callable[[int], None] | None) -> dict[str, 
             meta={k: v for k, v in settings.items() if k not in ("guard", "n_samples")},
             progress=progress,
         )
-    path = save(ds, task.path)
-    return _file_summary(ds, path, "collected", time.perf_counter() - start)
-
-
-_worker_queue: Any = None
-
-
-def _init_worker(progress_queue: Any) -> None:
-    global _worker_queue
-    _worker_queue = progress_queue
-
-
-def _worker(task: _Task) -> dict[str, Any]:
-    return _run_task(task, _worker_queue.put)
+    return ds, time.perf_counter() - start
 
 
 def _plan(
@@ -304,13 +292,15 @@ def collect_payloads(
     *,
     seed: int = 0,
     jobs: int | None = None,
+    backend: Backend = "process",
+    address: str | None = None,
     excitation: Excitation | None = None,
     cfg: ArmConfig | None = None,
     overwrite: bool = False,
     show_progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Collect one twin dataset per payload into ``out`` (resumable), one process per job.
+    """Collect one twin dataset per payload into ``out`` (resumable), payloads in parallel.
 
     Files are ``out/load_<kg>kg.npz`` (:func:`file_name`), each written atomically; a file
     already there with the same settings is skipped, one with other settings (or unreadable)
@@ -323,7 +313,10 @@ def collect_payloads(
         n_samples: samples per dataset.
         out: folder (created).
         seed: base seed; payload p uses :func:`payload_seed` (seed, p).
-        jobs: worker processes (default: CPU count); 1 runs in this process.
+        jobs: payloads collected at a time (default: the CPU count, of the Ray cluster with
+            ``backend="ray"``); 1 with the process backend runs in this process.
+        backend, address: where the payloads run, see :func:`fcra_sim.parallel.run_jobs`;
+            the files are written here as each payload arrives.
         excitation: the signal (default :class:`~fcra_sim.excitation.PRBS`).
         cfg: the arm (default ``ArmConfig()``); its payload field is replaced per file.
         overwrite: replace files made with other settings.
@@ -349,7 +342,6 @@ def collect_payloads(
     for entry in done:
         log(f"skip {out / entry['file']}: already collected with these settings")
     _carry_over_seconds(out / SUMMARY_NAME, done)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     start = time.perf_counter()
     results: list[dict[str, Any]] = []
     errors: list[str] = []
@@ -358,24 +350,26 @@ def collect_payloads(
         unit="sample",
         unit_scale=True,
         disable=not show_progress,
-        desc=f"collect {len(todo)} payload(s), {jobs} job(s)",
+        desc=f"collect {len(todo)} payload(s) ({backend})",
     ) as bar:
-        if jobs == 1:
-            for task in todo:
-                try:
-                    results.append(_run_task(task, bar.update))
-                except Exception as exc:
-                    errors.append(f"{task.path}: {type(exc).__name__}: {exc}")
-        else:
-            results, errors = _run_pool(todo, jobs, bar)
-    for entry in results:
-        log(f"wrote {out / entry['file']} ({entry['n_samples']} samples, {entry['seconds']:.1f} s)")
+        for task, outcome in run_jobs(
+            _run_task, todo, backend=backend, address=address, workers=jobs,
+            progress=bar.update, return_exceptions=True,
+        ):  # fmt: skip
+            if isinstance(outcome, BaseException):
+                errors.append(f"{task.path}: {type(outcome).__name__}: {outcome}")
+                continue
+            ds, seconds = outcome
+            path = save(ds, task.path)
+            results.append(_file_summary(ds, path, "collected", seconds))
+            log(f"wrote {path} ({ds.n_samples} samples, {seconds:.1f} s)")
     summary = {
         "settings": {
             "payloads": payloads,
             "n_samples": n_samples,
             "seed": seed,
             "jobs": jobs,
+            "backend": backend,
             "excitation": excitation.to_dict(),
             "arm_config": cfg.to_dict(),
         },
@@ -404,39 +398,6 @@ def _carry_over_seconds(summary_path: Path, done: list[dict[str, Any]]) -> None:
         old = by_name.get(entry["file"], {})
         if old.get("created") == entry["created"]:
             entry["seconds"] = old.get("seconds")
-
-
-def _run_pool(todo: list[_Task], jobs: int, bar: Any) -> tuple[list[dict[str, Any]], list[str]]:
-    """Run the tasks in spawned worker processes, feeding the progress bar from a queue.
-
-    At most ``jobs`` tasks are handed to the pool at a time, so after Ctrl-C (which the
-    workers get too) no queued payload starts.
-    """
-    ctx = mp.get_context("spawn")
-    progress_queue = ctx.Queue()
-    results, errors = [], []
-    waiting = list(reversed(todo))
-    with ProcessPoolExecutor(
-        max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(progress_queue,)
-    ) as pool:
-        running: dict[Future[dict[str, Any]], _Task] = {}
-        while waiting or running:
-            while waiting and len(running) < jobs:
-                task = waiting.pop()
-                running[pool.submit(_worker, task)] = task
-            try:
-                bar.update(progress_queue.get(timeout=0.2))
-            except queue.Empty:
-                pass
-            for f in [f for f in running if f.done()]:
-                task = running.pop(f)
-                try:
-                    results.append(f.result())
-                except Exception as exc:
-                    errors.append(f"{task.path}: {type(exc).__name__}: {exc}")
-        while not progress_queue.empty():
-            bar.update(progress_queue.get())
-    return results, errors
 
 
 def _write_json(path: Path, obj: Any) -> None:

@@ -8,6 +8,7 @@ import sys
 from fcra_sim.arm import ArmError
 from fcra_sim.collect import PAPER_PAYLOADS, PAPER_SAMPLES, CollectError, collect_payloads
 from fcra_sim.excitation import EXCITATIONS, make_excitation
+from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,10 +33,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument(
-        "--jobs", type=int, default=None, metavar="J",
-        help="worker processes (default: one per CPU core)",
-    )  # fmt: skip
-    p.add_argument(
         "--excitation", choices=sorted(EXCITATIONS), default="prbs",
         help="excitation signal (default prbs)",
     )  # fmt: skip
@@ -56,6 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--config", default=None, metavar="TOML",
         help="hardware config for --arm can (default: the shipped twin on `virtual`)",
     )  # fmt: skip
+    add_backend_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -63,15 +61,15 @@ def run(args: argparse.Namespace) -> int:
     params = {} if args.amplitude is None else {"amplitude": args.amplitude}
     try:
         excitation = make_excitation(args.excitation, **params)
-        if args.jobs is not None and args.jobs < 1:
-            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        parallel = backend_options(args)
         if args.arm == "can":
             return _collect_can(args, excitation)
         summary = collect_payloads(
-            args.payloads, args.samples, args.out, seed=args.seed, jobs=args.jobs,
-            excitation=excitation, overwrite=args.overwrite, show_progress=not args.quiet,
+            args.payloads, args.samples, args.out, seed=args.seed, jobs=parallel["workers"],
+            backend=parallel["backend"], address=parallel["address"], excitation=excitation,
+            overwrite=args.overwrite, show_progress=not args.quiet,
         )  # fmt: skip
-    except (CollectError, ValueError, ArmError) as exc:
+    except (CollectError, ValueError, ArmError, ParallelError) as exc:
         print(f"fcra collect: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fcra_sim.parallel import add_backend_arguments, backend_options
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reproduce", help="the paper's Sec. V experiments on the twin")
@@ -22,14 +24,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
     )
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    add_backend_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
 
-    results = reproduce(args.out, QUICK if args.quick else FULL, args.data, args.jobs)
+    parallel = backend_options(args)
+    results = reproduce(
+        args.out,
+        QUICK if args.quick else FULL,
+        args.data,
+        parallel["workers"],
+        backend=parallel["backend"],
+        address=parallel["address"],
+    )
     print(f"\n{(args.out / 'REPORT.md').read_text()}")
     print(
         f"wrote {args.out / 'REPORT.md'}, {args.out / 'results.json'}, tables, figures and "

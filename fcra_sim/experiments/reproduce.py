@@ -32,6 +32,7 @@ import numpy as np
 from fcra_sim.closed_loop import LinearInverse, MPCPolicy, RunResult, io_pairs, paper_weights, run
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets import Dataset
+from fcra_sim.parallel import Backend
 from fcra_sim.recording import Recorder
 from fcra_sim.sim_arm import SimArm
 
@@ -112,6 +113,8 @@ class Context:
     scale: Scale
     cfg: ArmConfig = field(default_factory=ArmConfig)
     jobs: int | None = None
+    backend: Backend = "process"
+    address: str | None = None
     index: int = 0
     probe_scores: list[float] = field(default_factory=list)
     log: Callable[[str], None] = print
@@ -319,6 +322,8 @@ def sweep(ctx: Context) -> dict:
         PAYLOAD,
         seed=SEED,
         jobs=ctx.jobs,
+        backend=ctx.backend,
+        address=ctx.address,
     )
     plot_sweep(result, ctx.out / "sweep.png")
     l_max = max(s.sweep_horizons)
@@ -501,10 +506,16 @@ def reproduce(
     data_dir: Path | None = None,
     jobs: int | None = None,
     log: Callable[[str], None] = print,
+    *,
+    backend: Backend = "process",
+    address: str | None = None,
 ) -> dict:
     """Run every experiment; write ``out/results.json``, ``out/REPORT.md``, tables, figures
     and recordings. Data are collected into ``out/data`` (resumable) unless ``data_dir``
     holds them (``fcra collect``; the first ``scale.samples`` of each are used).
+
+    The collection and the sweep run ``jobs`` at a time on ``backend`` (``"process"`` or
+    ``"ray"`` at ``address``, see :func:`fcra_sim.parallel.run_jobs`); the rest runs here.
 
     Returns:
         The results (as in ``results.json``).
@@ -518,10 +529,13 @@ def reproduce(
     if data_dir is None:
         data_dir = out / "data"
         log(f"collecting {len(PAPER_PAYLOADS)} x {scale.samples} samples into {data_dir}")
-        collect_payloads(PAPER_PAYLOADS, scale.samples, data_dir, seed=SEED, jobs=jobs, log=log)
+        collect_payloads(
+            PAPER_PAYLOADS, scale.samples, data_dir, seed=SEED, jobs=jobs, backend=backend,
+            address=address, log=log,
+        )  # fmt: skip
     data_dir = Path(data_dir)
     data = [d[: scale.samples] for d in load_all(data_dir)]
-    ctx = Context(out, data_dir, data, scale, jobs=jobs, log=log)
+    ctx = Context(out, data_dir, data, scale, jobs=jobs, backend=backend, address=address, log=log)
     identify(ctx)
     log(f"DSA probe at {PAYLOAD} kg picks dataset {ctx.index} ({ctx.selected.payload:g} kg)")
     results: dict = {

@@ -9,21 +9,23 @@ in deg^2, is summed over the next ``T_a = 1200`` steps. Points whose data are to
 persistently exciting, or whose run leaves the joint range, have no value (None) and say
 which in ``status``.
 
-Points run in parallel (spawn-safe: :func:`sweep_point` is a top-level function and each
-worker loads the dataset file itself).
+Points run in parallel through :func:`fcra_sim.parallel.run_jobs` (local processes or a Ray
+cluster); the dataset is sent to the workers once, so they need not see its file.
 """
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controllers.hankel import paper_min_samples
+from fcra_sim.parallel import Backend, map_jobs
+
+if TYPE_CHECKING:
+    from fcra_sim.datasets import Dataset
 
 T_A = 1200
 """Scored steps after the step to E_e (24 s at 50 Hz)."""
@@ -35,7 +37,7 @@ N_INI_AT_N, N_AT_N_INI = 8, 401
 
 @dataclass(frozen=True)
 class SweepPoint:
-    """One run of the sweep: a DDMPC on ``samples`` samples of the dataset ``path``."""
+    """One run of the sweep: a DDMPC on the first ``samples`` samples of the dataset ``path``."""
 
     path: str
     samples: int
@@ -60,10 +62,13 @@ def step_reference(start: np.ndarray, e_s: np.ndarray, e_e: np.ndarray, dt: floa
     return Reference(y, ter, dt), len(approach.y)
 
 
-def sweep_point(point: SweepPoint, recording: Path | None = None) -> tuple[float | None, str]:
+def sweep_point(
+    point: SweepPoint, recording: Path | None = None, dataset: Dataset | None = None
+) -> tuple[float | None, str]:
     """Eq. (16) in deg^2 of one sweep run and what happened: ``(value, "ok")``, or
     ``(None, "not PE")`` (too few samples), ``(None, "joint range")`` (the run left 97 % of
-    the joint range or hit an ArmError). With ``recording``, the run is logged to that file."""
+    the joint range or hit an ArmError). With ``recording``, the run is logged to that file;
+    ``dataset`` is the content of ``point.path`` when the caller has it (else it is read)."""
     from fcra_sim.arm import ArmError
     from fcra_sim.closed_loop import LinearInverse, MPCPolicy, io_pairs, make_mpc, run
     from fcra_sim.datasets import load
@@ -71,7 +76,7 @@ def sweep_point(point: SweepPoint, recording: Path | None = None) -> tuple[float
     from fcra_sim.recording import Recorder
     from fcra_sim.sim_arm import SimArm
 
-    ds = load(point.path)[: point.samples]
+    ds = (load(point.path) if dataset is None else dataset)[: point.samples]
     cfg = ds.arm_config
     kin = Kinematics(cfg)
     with SimArm(cfg, payload=point.payload, seed=point.seed) as arm:
@@ -110,8 +115,10 @@ def run_sweep(
     jobs: int | None = None,
     n_ini_at_n: int = N_INI_AT_N,
     n_at_n_ini: int = N_AT_N_INI,
+    backend: Backend = "process",
+    address: str | None = None,
 ) -> dict:
-    """Both panels of Fig. 7 on every core.
+    """Both panels of Fig. 7, the points in parallel.
 
     Args:
         path: dataset file (``fcra collect``); N values above its length are dropped.
@@ -120,7 +127,9 @@ def run_sweep(
         horizons: prediction horizons l.
         payload: payload of the runs, kg.
         seed: seed of every run's noise.
-        jobs: worker processes (default: CPU count).
+        jobs: points run at a time (default: the CPU count, of the Ray cluster with
+            ``backend="ray"``).
+        backend, address: where the points run, see :func:`fcra_sim.parallel.run_jobs`.
 
     Returns:
         ``{"over_N": {"n_ini", "N": [...], "error_eq16": {l: [...]}, "status": {l: [...]},
@@ -138,7 +147,9 @@ def run_sweep(
     grid_b = [
         SweepPoint(str(path), n_at_n_ini, k, l, payload, seed) for l in horizons for k in n_inis
     ]
-    done = _map(sweep_point, grid_a + grid_b, jobs)
+    done = map_jobs(
+        _sweep_job, grid_a + grid_b, backend=backend, address=address, workers=jobs, shared=ds
+    )
     values, status = [v for v, _ in done], [st for _, st in done]
 
     def per_l(items: list, grid_len: int, offset: int = 0) -> dict[str, list]:
@@ -171,13 +182,9 @@ def run_sweep(
     }
 
 
-def _map(fn, items: list, jobs: int | None) -> list:
-    """``[fn(x) for x in items]`` over ``jobs`` spawned processes (in order)."""
-    jobs = jobs or os.cpu_count() or 1
-    if jobs == 1:
-        return [fn(x) for x in items]
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        return list(pool.map(fn, items))
+def _sweep_job(point: SweepPoint, shared: Dataset) -> tuple[float | None, str]:
+    """:func:`sweep_point` as a :func:`~fcra_sim.parallel.run_jobs` job (the dataset shared)."""
+    return sweep_point(point, dataset=shared)
 
 
 def plot_sweep(sweep: dict, path: Path) -> None:

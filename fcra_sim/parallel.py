@@ -1,0 +1,313 @@
+"""One job runner for every sweep of the project: a local process pool or a Ray cluster.
+
+Collection (:mod:`fcra_sim.collect`), the hyper-parameter sweep
+(:mod:`fcra_sim.experiments.sweep`), ``fcra reproduce``, PID tuning and the compare campaign
+hand their independent runs to :func:`run_jobs`::
+
+    for job, result in run_jobs(fn, jobs, backend="ray", address="auto"):
+        ...
+
+* ``backend="process"`` (default): spawned worker processes on this machine
+  (:class:`concurrent.futures.ProcessPoolExecutor`, ``spawn`` context, so MuJoCo and torch
+  start clean in every worker); ``workers=1`` runs the jobs one after another in this process.
+* ``backend="ray"``: one Ray task per job (``ray.remote``) on the cluster that
+  ``ray.init(address=address)`` connects to (``None``: a local Ray instance; ``"auto"`` or
+  ``"ray://host:10001"``: a running cluster). A Ray session already initialised by the caller
+  is used as it is. Needs the optional extra ``fcra-sim[ray]``.
+
+Both backends call the same top-level ``fn`` on the same jobs, so a job that carries its own
+seed gives the same result on either (tested in ``tests/test_parallel.py``). ``fn`` and the
+jobs must be picklable (a module-level function, frozen dataclasses); what a job reads from
+disk must be reachable on the node that runs it, so large inputs go through ``shared``
+(sent once per worker process or once into Ray's object store) instead of file paths.
+
+:func:`add_backend_arguments` gives every command the same ``--backend``, ``--address`` and
+``--jobs`` flags and :func:`backend_options` turns them into :func:`run_jobs` keywords.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import queue
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Literal, TypeVar
+
+J = TypeVar("J")
+R = TypeVar("R")
+Backend = Literal["process", "ray"]
+BACKENDS: tuple[str, ...] = ("process", "ray")
+_POLL_S = 0.2
+"""How often the progress queue is read while jobs run, s."""
+
+
+class ParallelError(RuntimeError):
+    """A backend could not start (unknown name, Ray not installed, bad worker count)."""
+
+
+def run_jobs(
+    fn: Callable[..., R],
+    jobs: Sequence[J],
+    *,
+    backend: Backend = "process",
+    address: str | None = None,
+    workers: int | None = None,
+    shared: Any = None,
+    progress: Callable[[int], None] | None = None,
+    return_exceptions: bool = False,
+) -> Iterator[tuple[J, R | BaseException]]:
+    """Run ``fn`` on every job in parallel and yield ``(job, result)`` as each finishes.
+
+    Args:
+        fn: a module-level function, called ``fn(job)``; ``fn(job, shared=shared)`` when
+            ``shared`` is given, and with ``progress=report`` too when ``progress`` is given
+            (``report(n)`` adds ``n`` units of work done, from inside the job).
+        jobs: the work items (picklable).
+        backend: ``"process"`` (local spawned processes) or ``"ray"``.
+        address: Ray cluster address for ``ray.init`` (``None``: start a local instance;
+            ``"auto"``: the cluster this node belongs to); ignored by ``"process"``.
+        workers: at most this many jobs run at a time (default: this machine's CPU count for
+            ``"process"``, the cluster's CPUs for ``"ray"``). With ``"process"``, 1 runs the jobs
+            in this process, in order. Jobs are handed out only as workers free up, so after
+            Ctrl-C no queued job starts.
+        shared: one read-only object every job needs (e.g. a dataset), sent once per worker
+            process (``"process"``) or put once into Ray's object store.
+        progress: called in this process with the units each job reports.
+        return_exceptions: yield a failed job's exception as its result instead of raising
+            it (the other jobs go on either way until the generator is closed).
+
+    Yields:
+        ``(job, result)`` in the order the jobs finish.
+
+    Raises:
+        ParallelError: unknown backend, ``workers < 1``, or Ray is not installed.
+    """
+    jobs = list(jobs)
+    for i, result in _dispatch(
+        fn, jobs, backend, address, workers, shared, progress, return_exceptions
+    ):
+        yield jobs[i], result
+
+
+def map_jobs(fn: Callable[..., R], jobs: Sequence[J], **options: Any) -> list[R | BaseException]:
+    """``[fn(job) for job in jobs]`` through :func:`run_jobs` (same keyword ``options``),
+    results in job order."""
+    jobs = list(jobs)
+    results: list[Any] = [None] * len(jobs)
+    for i, result in _dispatch(fn, jobs, **options):
+        results[i] = result
+    return results
+
+
+def _dispatch(
+    fn: Callable[..., Any],
+    jobs: list[Any],
+    backend: Backend = "process",
+    address: str | None = None,
+    workers: int | None = None,
+    shared: Any = None,
+    progress: Callable[[int], None] | None = None,
+    return_exceptions: bool = False,
+) -> Iterator[tuple[int, Any]]:
+    """:func:`run_jobs` with the job's index in place of the job."""
+    if backend not in BACKENDS:
+        raise ParallelError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if workers is not None and workers < 1:
+        raise ParallelError(f"workers (--jobs) must be >= 1, got {workers}")
+    if not jobs:
+        return iter(())
+    if backend == "ray":
+        return _run_ray(fn, jobs, address, workers, shared, progress, return_exceptions)
+    n = min(workers or os.cpu_count() or 1, len(jobs))
+    if n == 1:
+        return _run_here(fn, jobs, shared, progress, return_exceptions)
+    return _run_processes(fn, jobs, n, shared, progress, return_exceptions)
+
+
+def _kwargs(shared: Any, report: Callable[[int], None] | None) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {}
+    if shared is not None:
+        kwargs["shared"] = shared
+    if report is not None:
+        kwargs["progress"] = report
+    return kwargs
+
+
+def _run_here(fn, jobs, shared, progress, return_exceptions) -> Iterator[tuple[int, Any]]:
+    """The jobs one after another in this process."""
+    for i, job in enumerate(jobs):
+        try:
+            result = fn(job, **_kwargs(shared, progress))
+        except Exception as exc:
+            if not return_exceptions:
+                raise
+            result = exc
+        yield i, result
+
+
+# -- local processes ------------------------------------------------------------------------
+_worker_state: dict[str, Any] = {}
+
+
+def _init_process(shared: Any, progress_queue: Any) -> None:
+    _worker_state["shared"] = shared
+    _worker_state["queue"] = progress_queue
+
+
+def _call_in_process(fn: Callable[..., Any], job: Any) -> Any:
+    q = _worker_state["queue"]
+    return fn(job, **_kwargs(_worker_state["shared"], None if q is None else q.put))
+
+
+def _run_processes(
+    fn, jobs, workers, shared, progress, return_exceptions
+) -> Iterator[tuple[int, Any]]:
+    """The jobs in ``workers`` spawned processes, at most ``workers`` submitted at a time."""
+    ctx = mp.get_context("spawn")
+    progress_queue = ctx.Queue() if progress is not None else None
+
+    def drain() -> None:
+        if progress_queue is None:
+            return
+        while True:
+            try:
+                progress(progress_queue.get_nowait())
+            except queue.Empty:
+                return
+
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=ctx,
+        initializer=_init_process,
+        initargs=(shared, progress_queue),
+    ) as pool:
+        waiting = list(range(len(jobs)))[::-1]
+        running: dict[Future[Any], int] = {}
+        try:
+            while waiting or running:
+                while waiting and len(running) < workers:
+                    i = waiting.pop()
+                    running[pool.submit(_call_in_process, fn, jobs[i])] = i
+                finished, _ = wait(running, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                drain()
+                for f in finished:
+                    i = running.pop(f)
+                    exc = f.exception()
+                    if exc is not None and not return_exceptions:
+                        raise exc
+                    yield i, exc if exc is not None else f.result()
+        finally:
+            for f in running:
+                f.cancel()
+    drain()  # the workers have exited: their queue feeders have flushed
+
+
+# -- Ray ------------------------------------------------------------------------------------
+def _import_ray():
+    try:
+        import ray
+    except ImportError as exc:
+        raise ParallelError(
+            f"--backend ray needs Ray: pip install 'fcra-sim[ray]' ({exc})"
+        ) from exc
+    return ray
+
+
+def _ray_call(fn: Callable[..., Any], job: Any, shared: Any, progress_queue: Any) -> Any:
+    """The body of every Ray task (``shared`` arrives dereferenced from the object store)."""
+    report = None if progress_queue is None else progress_queue.put
+    return fn(job, **_kwargs(shared, report))
+
+
+def _run_ray(
+    fn, jobs, address, workers, shared, progress, return_exceptions
+) -> Iterator[tuple[int, Any]]:
+    """One Ray task per job, at most ``workers`` in flight."""
+    ray = _import_ray()
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False)
+    if workers is None:
+        workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    task = ray.remote(_ray_call)
+    shared_ref = ray.put(shared) if shared is not None else None
+    progress_queue = None
+    if progress is not None:
+        from ray.util.queue import Queue
+
+        progress_queue = Queue()
+
+    def drain() -> None:
+        if progress_queue is None:
+            return
+        while not progress_queue.empty():
+            for n in progress_queue.get_nowait_batch(progress_queue.qsize()):
+                progress(n)
+
+    waiting = list(range(len(jobs)))[::-1]
+    running: dict[Any, int] = {}
+    try:
+        while waiting or running:
+            while waiting and len(running) < workers:
+                i = waiting.pop()
+                running[task.remote(fn, jobs[i], shared_ref, progress_queue)] = i
+            finished, _ = ray.wait(list(running), num_returns=1, timeout=_POLL_S)
+            drain()
+            for ref in finished:
+                i = running.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = exc.as_instanceof_cause()
+                    if not return_exceptions:
+                        raise cause from None
+                    result = cause
+                yield i, result
+        drain()
+    finally:
+        for ref in running:
+            ray.cancel(ref)
+        if progress_queue is not None:
+            progress_queue.shutdown()
+
+
+# -- command-line flags ---------------------------------------------------------------------
+def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--backend {process,ray}``, ``--address ADDR`` and ``--jobs N`` to a command."""
+    group = parser.add_argument_group("parallel runs")
+    group.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="process",
+        help="process: worker processes on this machine (default); ray: tasks on a Ray "
+        "cluster (pip install 'fcra-sim[ray]')",
+    )
+    group.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="Ray cluster to join with --backend ray: 'auto' (the cluster of this node), "
+        "'ray://HOST:10001', or HOST:6379 (default: start a local Ray instance)",
+    )
+    group.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="at most N runs at a time (default: the CPU cores of this machine, or of the "
+        "Ray cluster); 1 with --backend process runs in this process",
+    )
+
+
+def backend_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The :func:`run_jobs` keywords of :func:`add_backend_arguments`'s flags.
+
+    Raises:
+        ParallelError: ``--jobs`` below 1, or ``--address`` without ``--backend ray``.
+    """
+    if args.jobs is not None and args.jobs < 1:
+        raise ParallelError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.address is not None and args.backend != "ray":
+        raise ParallelError("--address is the Ray cluster's; give it with --backend ray")
+    return {"backend": args.backend, "address": args.address, "workers": args.jobs}
