@@ -19,7 +19,9 @@ optional reference velocity rd [c] (rad/s, feed-forward)::
   ``"clamping"``: the integrator holds while any motor saturates; ``"none"`` for comparison.
 
 Gains are per joint (scalar or [c]): kp [1/s], ki [1/s^2], kd [-]; :class:`PIDGains` saves
-and loads them as JSON.
+and loads them as JSON. :class:`GainSchedule` interpolates gains tuned at several payloads;
+:meth:`PID.set_gains` switches gains during a run without a bump (the integral state is stored
+already multiplied by ki, so a new ki does not rescale it).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PID", "PIDGains", "identify_joint_to_motor_map"]
+__all__ = ["PID", "GainSchedule", "PIDGains", "identify_joint_to_motor_map"]
 
 _ANTI_WINDUP = ("back-calculation", "clamping", "none")
 
@@ -75,6 +77,70 @@ class PIDGains:
         if missing:
             raise ValueError(f"{path}: PID gains file lacks {', '.join(missing)}")
         return cls(kp=data["kp"], ki=data["ki"], kd=data["kd"])
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """PID gains tuned at several payloads, linearly interpolated on the known payload.
+
+    Attributes:
+        payloads: [K] strictly increasing payloads the gains were tuned at, kg.
+        gains: K :class:`PIDGains`, one per payload.
+
+    Outside the tuned range the end gains hold (no extrapolation).
+    """
+
+    payloads: tuple[float, ...]
+    gains: tuple[PIDGains, ...]
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.payloads, dtype=float)
+        if p.ndim != 1 or len(p) == 0 or len(self.gains) != len(p):
+            raise ValueError(
+                f"GainSchedule: need K >= 1 payloads and K gains, got {len(p)} payloads and "
+                f"{len(self.gains)} gains"
+            )
+        if not np.all(np.isfinite(p)) or np.any(np.diff(p) <= 0):
+            raise ValueError(f"GainSchedule: payloads must be finite and increasing, got {p}")
+
+    def at(self, payload: float) -> PIDGains:
+        """Gains at ``payload`` (kg), interpolated per gain and joint."""
+        if not np.isfinite(payload):
+            raise ValueError(f"GainSchedule.at: payload must be finite, got {payload!r}")
+        values = {
+            k: np.array([np.asarray(getattr(g, k), dtype=float) for g in self.gains])
+            for k in ("kp", "ki", "kd")
+        }
+        p = np.asarray(self.payloads, dtype=float)
+        out = {}
+        for k, v in values.items():  # v: [K] or [K, c]
+            cols = v.reshape(len(p), -1)
+            interp = [float(np.interp(payload, p, cols[:, j])) for j in range(cols.shape[1])]
+            out[k] = interp[0] if v.ndim == 1 else interp
+        return PIDGains(**out)
+
+    def to_dict(self) -> dict:
+        return {
+            "schedule": [
+                {"payload": float(p)} | g.to_dict()
+                for p, g in zip(self.payloads, self.gains, strict=True)
+            ]
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "gain schedule") -> GainSchedule:
+        """Inverse of :meth:`to_dict`; ``source`` names the file in errors."""
+        rows = data.get("schedule") if isinstance(data, dict) else None
+        if not isinstance(rows, list) or not rows:
+            raise ValueError(f"{source}: no 'schedule' list of {{payload, kp, ki, kd}}")
+        for i, row in enumerate(rows):
+            missing = [k for k in ("payload", "kp", "ki", "kd") if k not in row]
+            if missing:
+                raise ValueError(f"{source}: schedule[{i}] lacks {', '.join(missing)}")
+        return cls(
+            tuple(float(r["payload"]) for r in rows),
+            tuple(PIDGains(r["kp"], r["ki"], r["kd"]) for r in rows),
+        )
 
 
 def identify_joint_to_motor_map(joint_angles: np.ndarray, motor_angles: np.ndarray) -> np.ndarray:
@@ -157,6 +223,7 @@ class PID:
             raise ValueError(f"derivative_tau must be >= 0, got {derivative_tau!r}")
         self._alpha = tau / (tau + dt)
         self.anti_windup = anti_windup
+        self._tracking_time_fixed = tracking_time
         self._t_track = self._tracking_time(tracking_time)
         self.reset()
 
@@ -173,6 +240,14 @@ class PID:
     @property
     def gains(self) -> PIDGains:
         return PIDGains(self.kp.tolist(), self.ki.tolist(), self.kd.tolist())
+
+    def set_gains(self, gains: PIDGains) -> None:
+        """New gains from the next step on, keeping the integral, the derivative filter and
+        the last measurement (bumpless: the integral is stored multiplied by ki)."""
+        self.kp = _per_joint(gains.kp, self.c, "kp")
+        self.ki = _per_joint(gains.ki, self.c, "ki")
+        self.kd = _per_joint(gains.kd, self.c, "kd")
+        self._t_track = self._tracking_time(self._tracking_time_fixed)
 
     def reset(self) -> None:
         """Clear the integrator, the derivative filter and the last measurement."""

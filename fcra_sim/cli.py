@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.commands.collect",
     "fcra_sim.commands.sim_can",
     "fcra_sim.commands.reproduce",
+    "fcra_sim.commands.compare",
 )
 
 

@@ -1,22 +1,52 @@
-"""`fcra tune-pid`: search the PID baseline's gains on the twin and save them."""
+"""`fcra tune-pid`: search the PID baseline's gains on the twin (worst case over payloads and
+seeds, validated for stability) and save them; ``--schedule`` tunes a gain schedule."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from fcra_sim.parallel import add_backend_arguments
+
     p = subparsers.add_parser(
-        "tune-pid", help="tune the PID baseline on the twin (grid + Nelder-Mead on the error)"
+        "tune-pid",
+        help="tune the PID baseline on the twin (worst case over payloads and seeds, "
+        "stability-checked)",
     )
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
     p.add_argument(
         "--payload",
         type=float,
         default=1.0,
-        help="tune at the dataset nearest this payload, kg (default 1.0)",
+        help="identify the joint-to-motor map on the dataset nearest this payload, kg; the "
+        "tuning payload unless --payloads (default 1.0)",
+    )
+    p.add_argument(
+        "--payloads",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="KG",
+        help="take the worst case over these payloads (e.g. 0 1.25 2.5 for the whole range)",
+    )
+    p.add_argument(
+        "--schedule",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="KG",
+        help="tune a gain schedule at these loads instead (interpolated on the known payload)",
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="noise seeds (default 0)")
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=1.25,
+        help="the gains times this must pass the stability check too (default 1.25)",
     )
     p.add_argument(
         "--samples",
@@ -24,14 +54,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=20000,
         help="samples used to identify the joint-to-motor map (default 20000)",
     )
-    p.add_argument("--evaluations", type=int, default=60, help="closed-loop runs (default 60)")
+    p.add_argument("--evaluations", type=int, default=60, help="candidates per tuning (default 60)")
     p.add_argument("--out", type=Path, default=Path("models/pid_gains.json"), help="gains file")
+    add_backend_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fcra_sim import datasets
-    from fcra_sim.experiments.pid_tuning import tune_pid
+    from fcra_sim.experiments.pid_tuning import TuningError, tune_pid, tune_schedule
+    from fcra_sim.parallel import backend_options, map_jobs
     from fcra_sim.policies import nearest
 
     data = datasets.load_all(args.data)
@@ -39,15 +71,40 @@ def run(args: argparse.Namespace) -> int:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
         return 2
     ds = data[nearest(data, args.payload)][: args.samples]
-    result = tune_pid(ds, max_evaluations=args.evaluations)
+    mapper = partial(map_jobs, **backend_options(args))
+    try:
+        if args.schedule:
+            result = tune_schedule(
+                [d[: args.samples] for d in data],
+                args.schedule,
+                max_evaluations=args.evaluations,
+                seeds=args.seeds,
+                margin=args.margin,
+                mapper=mapper,
+            )
+        else:
+            result = tune_pid(
+                ds,
+                max_evaluations=args.evaluations,
+                payloads=args.payloads or (ds.payload,),
+                seeds=args.seeds,
+                margin=args.margin,
+                mapper=mapper,
+            )
+    except TuningError as err:
+        print(f"no gains saved: {err}")
+        return 1
     result.save(args.out)
-    g = result.gains
-    print(
-        f"PID tuned on the {ds.payload:g} kg dataset in {result.evaluations} closed-loop runs: "
-        f"kp {g.kp:.3g} 1/s, ki {g.ki:.3g} 1/s^2, kd {g.kd:.3g}; "
-        f"tracking error {result.score_deg:.3f} deg (mean absolute)"
-    )
+    parts = result.parts if args.schedule else (result,)
+    for part in parts:
+        g = part.gains
+        print(
+            f"PID at {', '.join(f'{p:g}' for p in part.payloads)} kg (seeds "
+            f"{', '.join(map(str, part.seeds))}), {part.evaluations} candidates: kp {g.kp:.3g} "
+            f"1/s, ki {g.ki:.3g} 1/s^2, kd {g.kd:.3g}; worst tracking error {part.score_deg:.3f} "
+            f"deg (mean absolute); stable also at {part.margin:g} x the gains"
+        )
     print(f"wrote {args.out}")
-    summary = args.out.with_suffix(".history.json")
-    summary.write_text(json.dumps([{"gains": h[0], "mae_deg": h[1]} for h in result.history]))
+    history = [{"gains": h[0], "mae_deg": h[1]} for part in parts for h in part.history]
+    args.out.with_suffix(".history.json").write_text(json.dumps(history))
     return 0

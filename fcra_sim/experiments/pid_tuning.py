@@ -1,32 +1,57 @@
-"""Automatic tuning of the PID baseline on the twin, against the error the MPC is judged by.
+"""Automatic tuning of the PID baseline on the twin: worst case over payloads and seeds, and
+never a gain set that fails a stability check.
 
 A strawman PID makes every comparison worthless, so its gains are searched, not guessed:
 
 1. The joint-to-motor map ``M`` is identified from a dataset
    (:func:`controllers.pid.identify_joint_to_motor_map`).
-2. A coarse log-spaced grid over (kp, ki/kp, kd) is run in closed loop on the twin along two
-   tuning routes (quintic moves between the paper's points with dwells, the same kind of
-   motion the MPC is scored on), scoring each by its worst mean absolute tracking error in
-   degrees (``RunResult.metrics()["mae_deg"]``) over the routes. Runs that hit a joint stop,
-   diverge, or end far from the target score as failures.
-3. Nelder-Mead in log-gains refines the best grid point.
+2. Each candidate (kp, ki, kd) is run in closed loop on the twin along two tuning routes
+   (quintic moves between the paper's points with dwells, the same kind of motion the MPC is
+   scored on, then a :data:`HOLD` s hold), at every tuning payload and noise seed. Its score
+   is the *worst* mean absolute tracking error over those runs, in degrees
+   (``RunResult.metrics()["mae_deg"]``); a run that fails :func:`check_run` scores
+   :data:`FAILED`.
+3. A coarse log-spaced grid over (kp, ki/kp, kd), then Nelder-Mead in log-gains from its
+   best point.
+4. Before anything is returned, the best gains are *validated*: they and the same gains times
+   ``margin`` (a gain margin: the loop must stay stable when the plant's gain grows by that
+   factor, e.g. with a heavier load or stiffer cables) must pass :func:`check_run` at every
+   tuning payload and seed. The best-scoring candidate that passes is returned;
+   :class:`TuningError` when none does. So a tuner never ships gains that are only marginally
+   stable (the single-seed, single-payload tuner before this one did: its gains rang at
+   >= 1.5 kg with sensor seed 5).
 
-The gains are the same for every joint (three numbers); the map ``M`` carries the coupling.
+:func:`check_run` (the stability check) fails a run that diverges (MuJoCo), comes within 3 % of
+a joint stop, or whose error on the final hold (a still target: any motion left there is the
+loop's own) does one of: stays far off (largest joint error over the hold's second half above
+:data:`SETTLED_DEG`); grows (RMS error of the second half above the first's); rings (a joint's
+error over the hold swings more than :data:`RING_DEG` peak to peak and crosses its mean at
+least :data:`RING_CROSSINGS` times: an oscillation still alive a second after the move, such
+as the +-1 deg stick-slip limit cycle, period about 1 s, that kp 18, ki 36 keep up at 1 kg;
+a slow one-sided convergence is not ringing).
+
+Three PIDs of the comparison come from here: tuned at the nominal load (one payload), tuned
+for the whole range (the worst case over payloads spanning it), and gain-scheduled on the
+known payload (:func:`tune_schedule`: gains tuned at several loads, interpolated by
+:class:`controllers.pid.GainSchedule`, validated at the loads between them too). The gains are
+the same for every joint (three numbers); the map ``M`` carries the coupling.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
 
-from controllers.pid import PID, PIDGains, identify_joint_to_motor_map
-from fcra_sim.arm import ArmError
-from fcra_sim.closed_loop import PIDPolicy, Reference, run
+from controllers.pid import PID, GainSchedule, PIDGains, identify_joint_to_motor_map
+from fcra_sim.arm import ArmError, Observation
+from fcra_sim.closed_loop import PIDPolicy, Reference, RunResult, StepInfo, run
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets import Dataset
 from fcra_sim.experiments.tasks import FIVE_POINTS
@@ -34,34 +59,159 @@ from fcra_sim.kinematics import Kinematics
 from fcra_sim.sim_arm import SimArm
 
 FAILED = 1e3
-"""Score (deg) of a run that failed."""
+"""Score (deg) of a candidate with a failed run."""
+HOLD = 3.0
+"""Seconds the tuning reference holds its last point (the stability check's window)."""
+SETTLED_DEG = 2.0
+"""Largest joint error (deg) allowed over the last half of the final hold."""
+RING_DEG = 1.0
+"""Peak-to-peak joint error (deg) over the hold that, oscillating, is ringing."""
+RING_CROSSINGS = 4
+"""Mean crossings of a joint's error over the hold (two periods) that make it oscillating."""
+GROWTH_TOL_DEG = 0.05
+"""RMS error (deg) by which the hold's second half may exceed its first (noise allowance)."""
+JOINT_STOP = 0.97
+"""Fraction of the joint range that counts as hitting the stop."""
+GRID = tuple(itertools.product([2.0, 6.0, 18.0], [0.5, 2.0], [0.01, 0.1]))
+"""The coarse grid: (kp [1/s], ki / kp [1/s], kd [-])."""
+
+
+class TuningError(RuntimeError):
+    """No candidate passed the stability check at every tuning payload and seed."""
 
 
 @dataclass(frozen=True)
 class TuningResult:
+    """Tuned gains, the map and how they were found.
+
+    Attributes:
+        gains: the validated gains.
+        joint_to_motor: M [m, c].
+        score_deg: worst mean absolute error over the tuning runs, deg.
+        evaluations: candidates scored.
+        history: (kp, ki, kd) and score of every candidate, in order.
+        payloads, seeds: what the worst case was taken over (kg; noise seeds).
+        margin: the gain factor the validation ran at as well.
+    """
+
     gains: PIDGains
     joint_to_motor: np.ndarray
     score_deg: float
     evaluations: int
     history: list[tuple[list[float], float]]
+    payloads: tuple[float, ...] = (1.0,)
+    seeds: tuple[int, ...] = (0,)
+    margin: float = 1.0
+
+    def to_dict(self) -> dict:
+        return self.gains.to_dict() | {
+            "joint_to_motor": self.joint_to_motor.tolist(),
+            "score_mae_deg": self.score_deg,
+            "evaluations": self.evaluations,
+            "payloads_kg": list(self.payloads),
+            "seeds": list(self.seeds),
+            "margin": self.margin,
+        }
 
     def save(self, path: Path) -> None:
         """Gains and map as JSON (``PIDGains`` fields plus ``joint_to_motor`` and the score)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        d = self.gains.to_dict() | {
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+@dataclass(frozen=True)
+class ScheduleResult:
+    """Gains tuned at several loads, interpolated on the known payload.
+
+    Attributes:
+        schedule: the gain schedule.
+        joint_to_motor: M [m, c] shared by all loads.
+        parts: the :class:`TuningResult` of each load.
+        validated_at: the payloads (kg) the interpolated gains were validated at.
+    """
+
+    schedule: GainSchedule
+    joint_to_motor: np.ndarray
+    parts: tuple[TuningResult, ...]
+    validated_at: tuple[float, ...] = field(default=())
+
+    def save(self, path: Path) -> None:
+        """The schedule and map as JSON (``GainSchedule.to_dict`` plus ``joint_to_motor``)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        d = self.schedule.to_dict() | {
             "joint_to_motor": self.joint_to_motor.tolist(),
-            "score_mae_deg": self.score_deg,
-            "evaluations": self.evaluations,
+            "score_mae_deg": [p.score_deg for p in self.parts],
+            "validated_at_kg": list(self.validated_at),
         }
         path.write_text(json.dumps(d, indent=2) + "\n")
 
 
-def load_pid(path: Path, dt: float, u_max: np.ndarray) -> PID:
-    """A PID from a file written by :meth:`TuningResult.save`."""
-    data = json.loads(Path(path).read_text())
-    if "joint_to_motor" not in data:
+def _read(path: Path) -> dict:
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(data, dict) or "joint_to_motor" not in data:
         raise ValueError(f"{path}: no joint_to_motor map; make it with `fcra tune-pid`")
+    return data
+
+
+def load_pid(path: Path, dt: float, u_max: np.ndarray) -> PID:
+    """A fixed-gain PID from a file written by :meth:`TuningResult.save`."""
+    data = _read(path)
+    if "schedule" in data:
+        raise ValueError(f"{path}: a gain schedule; load it with load_scheduled_pid")
     return PID(PIDGains.load(path), np.array(data["joint_to_motor"]), dt, -u_max, u_max)
+
+
+def load_schedule(path: Path) -> tuple[GainSchedule, np.ndarray]:
+    """(schedule, M [m, c]) from a file written by :meth:`ScheduleResult.save`."""
+    data = _read(path)
+    return GainSchedule.from_dict(data, str(path)), np.array(data["joint_to_motor"])
+
+
+@dataclass
+class ScheduledPIDPolicy(PIDPolicy):
+    """:class:`~fcra_sim.closed_loop.PIDPolicy` whose gains follow the known payload.
+
+    Args:
+        schedule: the gain schedule.
+        payload: callable returning the current payload, kg (the payload is *known*: on the
+            twin, ``lambda: arm.payload``); read every period, so a load change is followed
+            from the next period on, bumplessly (:meth:`controllers.pid.PID.set_gains`).
+    """
+
+    schedule: GainSchedule | None = None
+    payload: Callable[[], float] | None = None
+    _current: float = field(default=float("nan"), init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.schedule is None or self.payload is None:
+            raise ValueError("ScheduledPIDPolicy needs a schedule and a payload source")
+
+    def reset(self, obs: Observation) -> None:
+        self._current = float("nan")
+        self._follow()
+        super().reset(obs)
+
+    def act(
+        self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
+    ) -> StepInfo:
+        self._follow()
+        return super().act(obs, u_last, y_ref, y_ter)
+
+    def _follow(self) -> None:
+        mass = float(self.payload())
+        if mass != self._current:
+            self.pid.set_gains(self.schedule.at(mass))
+            self._current = mass
+
+
+def scheduled_pid_policy(path: Path, arm: SimArm) -> ScheduledPIDPolicy:
+    """The gain-scheduled PID of ``path`` on ``arm``, reading its payload."""
+    schedule, M = load_schedule(path)
+    pid = PID(schedule.at(arm.payload), M, arm.dt, -arm.u_max, arm.u_max)
+    return ScheduledPIDPolicy(pid, arm.dt, schedule=schedule, payload=lambda: arm.payload)
 
 
 TUNING_ROUTES = ((1, 2, 0), (3, 4, 0))
@@ -74,32 +224,132 @@ def tuning_reference(
     route: tuple[int, ...] = TUNING_ROUTES[0],
     move_time: float = 2.0,
 ) -> Reference:
-    """Quintic moves from ``start`` through the points of ``route``, with 1 s dwells."""
+    """Quintic moves from ``start`` through the points of ``route``, with 1 s dwells, then the
+    last point held for :data:`HOLD` s more."""
     kin = Kinematics(cfg)
     goals = [kin.inverse(FIVE_POINTS[i]).joint_angles for i in route]
-    return Reference.via_points(np.vstack([start, *goals]), move_time, cfg.control_dt, 1.0)
+    total = len(goals) * (move_time + 1.0) + HOLD
+    return Reference.via_points(
+        np.vstack([start, *goals]), move_time, cfg.control_dt, 1.0, total_time=total
+    )
+
+
+def check_run(result: RunResult, cfg: ArmConfig, hold: float = HOLD) -> str | None:
+    """Why a tuning run fails the stability check, or None when it passes (module docstring).
+
+    Args:
+        result: a run whose reference ends with ``hold`` s on a still target.
+        cfg: the arm (joint range).
+        hold: length of the final hold, s.
+    """
+    if not np.all(np.isfinite(result.y)):
+        return "diverged"
+    if np.abs(result.y).max() > JOINT_STOP * cfg.joint_range:
+        return "joint limit"
+    n = round(hold / cfg.control_dt)
+    err = np.rad2deg(result.y[-n:] - result.y_ref[-n:])
+    first, second = err[: n // 2], err[n // 2 :]
+    if np.abs(second).max() > SETTLED_DEG:
+        return "not settled"
+    if np.sqrt(np.mean(second**2)) > np.sqrt(np.mean(first**2)) + GROWTH_TOL_DEG:
+        return "growing"
+    swing = np.ptp(err, axis=0)
+    centred = np.sign(err - err.mean(axis=0))
+    crossings = np.sum(centred[1:] * centred[:-1] < 0, axis=0)
+    if np.any((swing > RING_DEG) & (crossings >= RING_CROSSINGS)):
+        return "rings"
+    return None
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One tuning run (picklable for a worker)."""
+
+    gains: tuple[float, float, float]
+    joint_to_motor: np.ndarray
+    cfg: ArmConfig
+    payload: float
+    seed: int
+    route: tuple[int, ...]
+
+
+def trial(job: TrialJob) -> tuple[float, str | None]:
+    """(mean absolute error in deg, failure reason or None) of one tuning run."""
+    cfg = job.cfg
+    with SimArm(cfg, payload=job.payload, seed=job.seed) as arm:
+        ref = tuning_reference(cfg, arm.get_observation().joint_angles, job.route)
+        pid = PID(PIDGains(*job.gains), job.joint_to_motor, arm.dt, -arm.u_max, arm.u_max)
+        try:
+            result = run(arm, PIDPolicy(pid, arm.dt), ref)
+        except ArmError:
+            return FAILED, "diverged"
+    return result.metrics()["mae_deg"], check_run(result, cfg)
+
+
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list[Any]]
+"""``mapper(fn, jobs) -> [fn(job) for job in jobs]``, possibly in parallel."""
+
+
+def _serial(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> list[Any]:
+    return [fn(j) for j in jobs]
+
+
+def _jobs(
+    gains: Sequence[float],
+    M: np.ndarray,
+    cfg: ArmConfig,
+    payloads: Sequence[float],
+    seeds: Sequence[int],
+) -> list[TrialJob]:
+    """Every (payload, seed, route) run of one candidate; route k of seed s runs with noise
+    seed ``len(TUNING_ROUTES) * s + k`` (distinct for every pair)."""
+    g = tuple(float(x) for x in gains)
+    return [
+        TrialJob(g, M, cfg, float(p), len(TUNING_ROUTES) * int(s) + k, route)
+        for p in payloads
+        for s in seeds
+        for k, route in enumerate(TUNING_ROUTES)
+    ]
+
+
+def _score(results: Sequence[tuple[float, str | None]]) -> float:
+    """Worst MAE over a candidate's runs; FAILED if any run failed."""
+    if any(reason is not None for _, reason in results):
+        return FAILED
+    return max(mae for mae, _ in results)
 
 
 def evaluate(
-    gains: PIDGains, M: np.ndarray, cfg: ArmConfig, payload: float, seed: int = 0
+    gains: PIDGains,
+    M: np.ndarray,
+    cfg: ArmConfig,
+    payloads: Sequence[float] = (1.0,),
+    seeds: Sequence[int] = (0,),
+    mapper: Mapper = _serial,
 ) -> float:
-    """Worst mean absolute tracking error (deg) of the PID over the tuning routes (each with
-    its own noise seed); FAILED if any run fails. Taking the worst route keeps the search away
-    from gains that are fast on one motion and marginally stable on another."""
-    scores = []
-    for k, route in enumerate(TUNING_ROUTES):
-        with SimArm(cfg, payload=payload, seed=seed + k) as arm:
-            ref = tuning_reference(cfg, arm.get_observation().joint_angles, route)
-            pid = PID(gains, M, arm.dt, -arm.u_max, arm.u_max)
-            try:
-                result = run(arm, PIDPolicy(pid, arm.dt), ref)
-            except ArmError:
-                return FAILED
-        metrics = result.metrics()
-        if np.abs(result.y).max() > 0.97 * cfg.joint_range or metrics["final_error_deg"] > 5.0:
-            return FAILED
-        scores.append(metrics["mae_deg"])
-    return max(scores)
+    """Worst mean absolute tracking error (deg) of the PID over the tuning routes, payloads
+    and seeds; FAILED if any run fails the stability check."""
+    g = [float(np.mean(gains.kp)), float(np.mean(gains.ki)), float(np.mean(gains.kd))]
+    return _score(mapper(trial, _jobs(g, M, cfg, payloads, seeds)))
+
+
+def _validate(
+    candidates: Sequence[list[float]],
+    M: np.ndarray,
+    cfg: ArmConfig,
+    payloads: Sequence[float],
+    seeds: Sequence[int],
+    margin: float,
+    mapper: Mapper,
+) -> int | None:
+    """Index of the first candidate whose gains and gains * margin pass every check."""
+    for i, g in enumerate(candidates):
+        jobs = _jobs(g, M, cfg, payloads, seeds)
+        if margin != 1.0:
+            jobs += _jobs([margin * x for x in g], M, cfg, payloads, seeds)
+        if all(reason is None for _, reason in mapper(trial, jobs)):
+            return i
+    return None
 
 
 def tune_pid(
@@ -107,24 +357,119 @@ def tune_pid(
     cfg: ArmConfig | None = None,
     max_evaluations: int = 60,
     seed: int = 0,
+    payloads: Sequence[float] | None = None,
+    seeds: Sequence[int] | None = None,
+    margin: float = 1.25,
+    mapper: Mapper = _serial,
+    joint_to_motor: np.ndarray | None = None,
 ) -> TuningResult:
-    """Search PID gains for the arm and payload of ``dataset`` (see the module docstring)."""
+    """Search PID gains (module docstring) for the worst case over ``payloads`` x ``seeds``.
+
+    Args:
+        dataset: gives the joint-to-motor map (unless ``joint_to_motor``) and the arm.
+        cfg: the arm; the dataset's when None.
+        max_evaluations: candidates scored (the 12-point grid, then Nelder-Mead).
+        seed: noise seed of the runs when ``seeds`` is None.
+        payloads: tuning payloads, kg (default: the dataset's).
+        seeds: noise seeds (each route adds its index).
+        margin: gain factor the validation also runs at (1 skips that part).
+        mapper: runs a list of jobs (e.g. in parallel); the default runs them here.
+        joint_to_motor: M [m, c] to use instead of identifying it from ``dataset``.
+
+    Raises:
+        TuningError: no scored candidate passes the validation.
+    """
     cfg = cfg or ArmConfig.from_dict(dataset.meta["arm_config"])
-    M = identify_joint_to_motor_map(dataset.y, dataset.motor_angles)
+    M = (
+        identify_joint_to_motor_map(dataset.y, dataset.motor_angles)
+        if joint_to_motor is None
+        else np.asarray(joint_to_motor, dtype=float)
+    )
+    payloads = tuple(float(p) for p in (payloads or (dataset.payload,)))
+    seeds = tuple(int(s) for s in (seeds or (seed,)))
+    if not margin >= 1.0:
+        raise ValueError(f"tune_pid: margin must be >= 1, got {margin!r}")
     history: list[tuple[list[float], float]] = []
 
-    def score(log_gains: np.ndarray) -> float:
-        kp, ki, kd = np.exp(log_gains)
-        value = evaluate(PIDGains(kp, ki, kd), M, cfg, dataset.payload, seed)
-        history.append(([float(kp), float(ki), float(kd)], value))
-        return value
+    def record(log_gains: Sequence[np.ndarray], results: list) -> list[float]:
+        n = len(results) // len(log_gains)
+        values = []
+        for k, lg in enumerate(log_gains):
+            value = _score(results[k * n : (k + 1) * n])
+            history.append(([float(x) for x in np.exp(lg)], value))
+            values.append(value)
+        return values
 
-    grid = itertools.product([2.0, 6.0, 18.0], [0.5, 2.0], [0.01, 0.1])
-    starts = [np.log([kp, kp * ratio, kd]) for kp, ratio, kd in grid]
-    best = min(starts, key=score)
-    budget = max(max_evaluations - len(starts), 1)
-    minimize(
-        score, best, method="Nelder-Mead", options={"maxfev": budget, "xatol": 0.05, "fatol": 1e-3}
+    def score(log_gains: np.ndarray) -> float:
+        return record(
+            [log_gains], mapper(trial, _jobs(np.exp(log_gains), M, cfg, payloads, seeds))
+        )[0]
+
+    starts = [np.log([kp, kp * ratio, kd]) for kp, ratio, kd in GRID][:max_evaluations]
+    grid_jobs = [j for lg in starts for j in _jobs(np.exp(lg), M, cfg, payloads, seeds)]
+    grid_scores = record(starts, mapper(trial, grid_jobs))  # the grid runs all at once
+    budget = max_evaluations - len(starts)
+    if budget > 0:
+        best = starts[int(np.argmin(grid_scores))]
+        minimize(
+            score,
+            best,
+            method="Nelder-Mead",
+            options={"maxfev": budget, "xatol": 0.05, "fatol": 1e-3},
+        )
+    ranked = sorted((h for h in history if h[1] < FAILED), key=lambda h: h[1])
+    chosen = _validate([g for g, _ in ranked], M, cfg, payloads, seeds, margin, mapper)
+    if chosen is None:
+        raise TuningError(
+            f"no PID gains of {len(history)} candidates stay stable at payloads {payloads} kg, "
+            f"seeds {seeds} with gain margin {margin}"
+        )
+    (kp, ki, kd), value = ranked[chosen]
+    return TuningResult(
+        PIDGains(kp, ki, kd), M, value, len(history), history, payloads, seeds, margin
     )
-    (kp, ki, kd), value = min(history, key=lambda h: h[1])
-    return TuningResult(PIDGains(kp, ki, kd), M, value, len(history), history)
+
+
+def tune_schedule(
+    datasets: Sequence[Dataset],
+    loads: Sequence[float],
+    cfg: ArmConfig | None = None,
+    max_evaluations: int = 40,
+    seeds: Sequence[int] = (0,),
+    margin: float = 1.25,
+    mapper: Mapper = _serial,
+    joint_to_motor: np.ndarray | None = None,
+) -> ScheduleResult:
+    """Gain schedule: PID gains tuned at each of ``loads`` (kg), then validated, interpolated,
+    at the midpoints between them (the gains there are ones no tuning run saw).
+
+    The map ``M`` is one for all loads: ``joint_to_motor``, or identified on the dataset
+    nearest the middle of ``loads``.
+
+    Raises:
+        TuningError: a load's tuning fails, or the interpolated gains fail at a midpoint.
+    """
+    loads = tuple(sorted(float(p) for p in loads))
+    if not datasets:
+        raise ValueError("tune_schedule: no datasets")
+    middle = 0.5 * (loads[0] + loads[-1])
+    ref = min(datasets, key=lambda d: abs(d.payload - middle))
+    cfg = cfg or ArmConfig.from_dict(ref.meta["arm_config"])
+    M = (
+        identify_joint_to_motor_map(ref.y, ref.motor_angles)
+        if joint_to_motor is None
+        else np.asarray(joint_to_motor, dtype=float)
+    )
+    parts = tuple(
+        tune_pid(ref, cfg, max_evaluations, payloads=(p,), seeds=seeds, margin=margin,
+                 mapper=mapper, joint_to_motor=M)
+        for p in loads
+    )  # fmt: skip
+    schedule = GainSchedule(loads, tuple(p.gains for p in parts))
+    mids = tuple(0.5 * (a + b) for a, b in itertools.pairwise(loads))
+    for p in mids:
+        g = schedule.at(p)
+        gains = [float(np.mean(g.kp)), float(np.mean(g.ki)), float(np.mean(g.kd))]
+        if _validate([gains], M, cfg, (p,), seeds, margin, mapper) is None:
+            raise TuningError(f"the gain schedule's interpolated gains fail the check at {p} kg")
+    return ScheduleResult(schedule, M, parts, loads + mids)

@@ -1,0 +1,775 @@
+"""The comparison campaign: DDMPC and PID over the whole payload range, on the twin.
+
+A grid of *cells*: every controller on every (task, payload, seed), plus mid-task load changes
+(a pick-up 0 -> 2 kg and a drop 2 -> 0 kg halfway through "five", at the start of its third
+dwell, t = 10 s). The controllers (:data:`CONTROLLERS` and one per dataset):
+
+* ``ddmpc-online``: DDMPC with the data selection running online during the task
+  (:func:`fcra_sim.policies.selecting_mpc`);
+* ``ddmpc-<kg>``: DDMPC on each single dataset; their best per payload is the *oracle* the
+  online selection is measured against;
+* ``ddmpc-pooled``: DDMPC on all datasets pooled into one predictor;
+* ``pid-nominal``: PID tuned at the nominal load; ``pid-range``: tuned for the worst case over
+  the range; ``pid-scheduled``: gains tuned at several loads, interpolated on the known
+  payload (all from :mod:`fcra_sim.experiments.pid_tuning`, each validated for stability).
+
+Per cell: MAE, max and final error (deg), eq. (16) (deg^2), median and p99 *step* time (the
+whole controller step, selection + QP, measured around ``Policy.act``, ms), the solver steps
+that failed, and a failure: ``diverged`` (the twin's integration blew up, or NaN), ``joint
+limit`` (a joint within 3 % of its stop), ``no stable gains`` (a PID whose tuning found
+none that passes the stability check), ``error: ...`` (anything else the controller raised).
+A failure is recorded in the cell, never raised. Load-change cells add the recovery time:
+seconds from the change until the largest joint error stays below :data:`RECOVERY_DEG` for
+the rest of the dwell (None if it does not within the dwell's 2 s).
+
+Resumable: every cell is one JSON file under ``out/cells`` written atomically (temporary
+file + ``os.replace``) with a fingerprint of what it depends on (data, settings, PID gains); a
+rerun reuses the cells whose fingerprint matches and runs the rest. The jobs (one controller
+on one task and seed, all payloads: the controller is built once per job) go through
+:func:`fcra_sim.parallel.run_jobs` (all cores, or a Ray cluster).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fcra_sim.arm import ArmError, Observation
+from fcra_sim.closed_loop import PIDPolicy, Policy, RunResult, StepInfo, run
+from fcra_sim.config import ArmConfig
+from fcra_sim.datasets import Dataset
+from fcra_sim.sim_arm import SimArm
+
+MPC_CONTROLLERS = ("ddmpc-online", "ddmpc-pooled")
+PID_CONTROLLERS = ("pid-nominal", "pid-range", "pid-scheduled")
+CONTROLLERS = MPC_CONTROLLERS + PID_CONTROLLERS
+"""The named controllers; ``ddmpc-<kg>`` (one per dataset, e.g. ``ddmpc-0.5kg``) join them."""
+GRID_PAYLOADS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5)
+"""The dataset loads 0..2.5 kg and the held-out ones between them, kg."""
+HELD_OUT = (0.25, 0.75, 1.25, 1.75, 2.25)
+LOAD_CHANGES = ((0.0, 2.0), (2.0, 0.0))
+"""(before, after) payloads of the mid-task load changes, kg: a pick-up and a drop."""
+CHANGE_TASK = "five"
+CHANGE_TIME = 10.0
+"""When the load changes, s: the end of the third move of "five" (its dwell lasts 2 s)."""
+DWELL = 2.0
+RECOVERY_DEG = 0.5
+JOINT_STOP = 0.97
+"""Fraction of the joint range that counts as hitting the stop."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What the campaign runs (every field is in the fingerprint of the cells it affects).
+
+    Attributes:
+        payloads: payloads of the grid, kg.
+        seeds: sensor-noise seeds (one run per seed and cell).
+        tasks: tasks of :func:`fcra_sim.policies.task_reference`.
+        load_changes: (before, after) payloads, kg, of load changes on :data:`CHANGE_TASK`.
+        controllers: controller names (:data:`CONTROLLERS`, ``ddmpc-<kg>``, or
+            ``ddmpc-single`` for one per dataset).
+        samples: samples per dataset the controllers use (None: all).
+        n_ini, horizon: DDMPC past window and horizon.
+        nominal_payload: the load the nominal PID is tuned at, kg.
+        range_payloads: the loads the range PID takes its worst case over, kg.
+        schedule_loads: the loads the scheduled PID is tuned at, kg.
+        pid_evaluations: candidates per PID tuning (12: the coarse grid alone).
+        tuning_seeds: noise seeds of the tuning runs (kept apart from ``seeds``).
+    """
+
+    payloads: tuple[float, ...] = GRID_PAYLOADS
+    seeds: tuple[int, ...] = (0, 1, 2)
+    tasks: tuple[str, ...] = ("es-ee", "five", "letters")
+    load_changes: tuple[tuple[float, float], ...] = LOAD_CHANGES
+    controllers: tuple[str, ...] = ("ddmpc-online", "ddmpc-single", "ddmpc-pooled")
+    controllers_pid: tuple[str, ...] = PID_CONTROLLERS
+    samples: int | None = None
+    n_ini: int = 2
+    horizon: int = 6
+    nominal_payload: float = 1.0
+    range_payloads: tuple[float, ...] = (0.0, 1.25, 2.5)
+    schedule_loads: tuple[float, ...] = (0.0, 1.25, 2.5)
+    pid_evaluations: int = 40
+    tuning_seeds: tuple[int, ...] = (100,)
+
+    @classmethod
+    def quick(cls) -> Spec:
+        """A few minutes on 2 cores: three payloads (one held out), one seed, "five", both
+        load changes, every controller; PID tuning on its coarse grid only."""
+        return cls(payloads=(0.0, 1.25, 2.5), seeds=(0,), tasks=("five",), pid_evaluations=12)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run: ``controller`` on ``task`` at ``payload`` (or a load change) with ``seed``."""
+
+    controller: str
+    task: str
+    payload: float
+    seed: int
+    change_to: float | None = None
+
+    @property
+    def load(self) -> str:
+        """The load label: ``1.25`` or ``0->2`` (kg)."""
+        if self.change_to is None:
+            return f"{self.payload:g}"
+        return f"{self.payload:g}->{self.change_to:g}"
+
+    @property
+    def key(self) -> str:
+        load = self.load.replace("->", "-to-")
+        return f"{self.controller}__{self.task}__{load}kg__s{self.seed}"
+
+
+@dataclass(frozen=True)
+class Job:
+    """The cells one worker runs with one controller built once."""
+
+    controller: str
+    cells: tuple[Cell, ...]
+
+
+@dataclass(frozen=True)
+class Shared:
+    """What every job reads (sent once per worker)."""
+
+    datasets: tuple[Dataset, ...]
+    cfg: ArmConfig
+    spec: Spec
+    pid_files: dict[str, str]
+    cells_dir: str
+    fingerprints: dict[str, str]
+
+
+# -- controllers ------------------------------------------------------------------------------
+def single_name(d: Dataset) -> str:
+    """Name of the DDMPC on dataset ``d`` alone, e.g. ``ddmpc-0.5kg``."""
+    return f"ddmpc-{d.payload:g}kg"
+
+
+def controller_names(spec: Spec, datasets: Sequence[Dataset]) -> tuple[str, ...]:
+    """The spec's controllers with ``ddmpc-single`` expanded to one per dataset."""
+    names: list[str] = []
+    singles = [single_name(d) for d in datasets]
+    for name in (*spec.controllers, *spec.controllers_pid):
+        if name == "ddmpc-single":
+            names += singles
+        elif name in CONTROLLERS or name in singles:
+            names.append(name)
+        else:
+            raise ValueError(
+                f"unknown controller {name!r}; choose from {CONTROLLERS}, ddmpc-single or {singles}"
+            )
+    return tuple(dict.fromkeys(names))
+
+
+@dataclass
+class TimedPolicy:
+    """A policy whose ``StepInfo.solve_time`` is the wall time of its whole ``act`` (s)."""
+
+    policy: Policy
+
+    @property
+    def horizon(self) -> int:
+        return self.policy.horizon
+
+    def reset(self, obs: Observation) -> None:
+        self.policy.reset(obs)
+
+    def act(
+        self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
+    ) -> StepInfo:
+        start = time.perf_counter()
+        info = self.policy.act(obs, u_last, y_ref, y_ter)
+        info.solve_time = time.perf_counter() - start
+        return info
+
+
+def _build_mpc(name: str, shared: Shared) -> Policy:
+    from fcra_sim.policies import pooled_mpc, selecting_mpc
+
+    cfg, spec, data = shared.cfg, shared.spec, list(shared.datasets)
+    u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
+    common = {"samples": spec.samples, "n_ini": spec.n_ini, "horizon": spec.horizon}
+    if name == "ddmpc-online":
+        return selecting_mpc(data, u_max, cfg.control_dt, reselect_every=1, **common)
+    if name == "ddmpc-pooled":
+        return pooled_mpc(data, u_max, cfg.control_dt, **common)
+    (d,) = [d for d in data if single_name(d) == name]
+    return pooled_mpc([d], u_max, cfg.control_dt, **common)
+
+
+def _pid_policy(name: str, arm: SimArm, shared: Shared) -> Policy:
+    from fcra_sim.experiments.pid_tuning import load_pid, scheduled_pid_policy
+
+    path = shared.pid_files[name]
+    if name == "pid-scheduled":
+        return scheduled_pid_policy(Path(path), arm)
+    return PIDPolicy(load_pid(Path(path), arm.dt, arm.u_max), arm.dt)
+
+
+# -- one cell ---------------------------------------------------------------------------------
+class PayloadStepArm(SimArm):
+    """The twin whose payload changes to ``new_payload`` (kg) at ``at`` seconds."""
+
+    def __init__(self, cfg: ArmConfig, payload: float, seed: int, at: float, new_payload: float):
+        super().__init__(cfg, payload=payload, seed=seed)
+        self._at, self._new, self._initial = at, new_payload, payload
+
+    def reset(self, payload=None, seed=None, settle=True) -> Observation:
+        obs = super().reset(self._initial if payload is None else payload, seed, settle)
+        self._pending = True
+        return obs
+
+    def _write(self, u: np.ndarray) -> None:
+        if self._pending and self.data.time >= self._at - 0.5 * self.dt:
+            self.set_payload(self._new)
+            self._pending = False
+        super()._write(u)
+
+
+def recovery_time(result: RunResult, at: float, window: float = DWELL) -> float | None:
+    """Seconds after ``at`` until the largest joint error stays below :data:`RECOVERY_DEG`
+    up to ``at + window``; None when it is still above at the end of the window."""
+    t = result.time - result.time[0]
+    inside = (t >= at - 1e-9) & (t < at + window - 1e-9)
+    err = np.rad2deg(np.abs(result.y - result.y_ref)).max(axis=1)[inside]
+    above = np.flatnonzero(err >= RECOVERY_DEG)
+    if len(above) == 0:
+        return 0.0
+    if above[-1] == len(err) - 1:
+        return None
+    return float(t[inside][above[-1] + 1] - at)
+
+
+def _metrics(result: RunResult, cfg: ArmConfig) -> dict[str, Any]:
+    m = result.metrics()
+    out = {
+        "mae_deg": m["mae_deg"],
+        "max_error_deg": m["max_error_deg"],
+        "final_error_deg": m["final_error_deg"],
+        "error_eq16": m["error_eq16"],
+        "step_ms_median": m["solve_ms_median"],
+        "step_ms_p99": m["solve_ms_p99"],
+        "failed_solves": m["failed_solves"],
+    }
+    if result.choice.max() >= 0:
+        picks = result.choice[result.choice >= 0]
+        out["choices"] = np.bincount(picks, minlength=0).tolist()
+        out["switches"] = int(np.sum(picks[1:] != picks[:-1]))
+    if not np.all(np.isfinite(result.y)):
+        out["failure"] = "diverged"
+    elif np.abs(result.y).max() > JOINT_STOP * cfg.joint_range:
+        out["failure"] = "joint limit"
+    return out
+
+
+def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any]:
+    """Metrics of one cell (never raises for what the run does: see the module docstring)."""
+    from fcra_sim.policies import task_reference
+
+    cfg = shared.cfg
+    record: dict[str, Any] = asdict(cell) | {"key": cell.key, "load": cell.load}
+    record["fingerprint"] = shared.fingerprints[cell.controller]
+    arm = (
+        SimArm(cfg, payload=cell.payload, seed=cell.seed)
+        if cell.change_to is None
+        else PayloadStepArm(cfg, cell.payload, cell.seed, CHANGE_TIME, cell.change_to)
+    )
+    started = time.perf_counter()
+    if policy is None and cell.controller not in shared.pid_files:
+        return record | {"failure": "no stable gains", "wall_s": 0.0}
+    try:
+        with arm:
+            if policy is None:
+                policy = _pid_policy(cell.controller, arm, shared)
+            ref = task_reference(cell.task, cfg, arm.get_observation().joint_angles)
+            result = run(arm, TimedPolicy(policy), ref)
+    except ArmError as err:
+        record |= {"failure": "diverged", "message": str(err)}
+    except Exception as err:  # a controller's own error is a result of the cell
+        record |= {"failure": f"error: {type(err).__name__}", "message": str(err)}
+    else:
+        record |= _metrics(result, cfg)
+        if cell.change_to is not None:
+            record["recovery_s"] = recovery_time(result, CHANGE_TIME)
+            err = np.rad2deg(np.abs(result.y - result.y_ref)).max(axis=1)
+            record["error_series_deg"] = np.round(err, 4).tolist()
+            record["dt"] = cfg.control_dt
+    record.setdefault("failure", None)
+    record["wall_s"] = time.perf_counter() - started
+    return record
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = None) -> list:
+    """Build ``job.controller`` once, run its cells, write each cell file as it finishes."""
+    policy: Policy | None = None
+    build_error: str | None = None
+    if not job.controller.startswith("pid-"):
+        try:
+            policy = _build_mpc(job.controller, shared)
+        except Exception as err:
+            build_error = f"{type(err).__name__}: {err}"
+    records = []
+    for cell in job.cells:
+        if build_error is None:
+            record = run_cell(cell, policy, shared)
+        else:
+            record = asdict(cell) | {
+                "key": cell.key,
+                "load": cell.load,
+                "fingerprint": shared.fingerprints[cell.controller],
+                "failure": "error: build",
+                "message": build_error,
+            }
+        write_atomic(Path(shared.cells_dir) / f"{cell.key}.json", json.dumps(record))
+        records.append(record)
+        if progress is not None:
+            progress(1)
+    return records
+
+
+# -- the campaign -----------------------------------------------------------------------------
+def cells_of(spec: Spec, names: Sequence[str]) -> list[Cell]:
+    """Every cell of the spec, for the controller ``names``."""
+    cells = [
+        Cell(name, task, float(p), int(s))
+        for name in names
+        for task in spec.tasks
+        for s in spec.seeds
+        for p in spec.payloads
+    ]
+    cells += [
+        Cell(name, CHANGE_TASK, float(a), int(s), float(b))
+        for name in names
+        for s in spec.seeds
+        for a, b in spec.load_changes
+    ]
+    return cells
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def data_fingerprint(datasets: Sequence[Dataset]) -> str:
+    """Digest of the datasets' arrays (payload, shapes and contents)."""
+    h = hashlib.sha1()
+    for d in datasets:
+        h.update(f"{d.payload}:{d.u.shape}".encode())
+        for a in (d.u, d.y, d.motor_angles):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class Campaign:
+    """The results: every cell record, the settings and where the files are."""
+
+    spec: Spec
+    controllers: tuple[str, ...]
+    records: list[dict]
+    pid: dict[str, Any]
+    out: Path
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+def tune_pids(
+    spec: Spec,
+    datasets: Sequence[Dataset],
+    cfg: ArmConfig,
+    out: Path,
+    names: Sequence[str],
+    mapper,
+) -> dict[str, Any]:
+    """Tune the PID variants of ``names`` into ``out`` (reused when their file exists).
+
+    Returns:
+        name -> {"file": path or None, "error": message or None}.
+    """
+    from fcra_sim.experiments import pid_tuning
+    from fcra_sim.policies import nearest
+
+    nominal = datasets[nearest(list(datasets), spec.nominal_payload)]
+    M = pid_tuning.identify_joint_to_motor_map(nominal.y, nominal.motor_angles)
+    common = {
+        "cfg": cfg,
+        "max_evaluations": spec.pid_evaluations,
+        "seeds": spec.tuning_seeds,
+        "mapper": mapper,
+        "joint_to_motor": M,
+    }
+    recipes = {
+        "pid-nominal": lambda: pid_tuning.tune_pid(
+            nominal, payloads=(spec.nominal_payload,), **common
+        ),
+        "pid-range": lambda: pid_tuning.tune_pid(nominal, payloads=spec.range_payloads, **common),
+        "pid-scheduled": lambda: pid_tuning.tune_schedule(
+            list(datasets), spec.schedule_loads, **common
+        ),
+    }
+    settings = _digest([asdict(spec)[k] for k in _PID_FIELDS] + [data_fingerprint([nominal])])
+    result: dict[str, Any] = {}
+    for name in names:
+        if name not in recipes:
+            continue
+        path = out / f"{name}.json"
+        stamp = out / f"{name}.settings"
+        if path.exists() and stamp.exists() and stamp.read_text() == settings:
+            result[name] = {"file": str(path), "error": None}
+            continue
+        try:
+            recipes[name]().save(path)
+        except pid_tuning.TuningError as err:
+            path.unlink(missing_ok=True)
+            result[name] = {"file": None, "error": str(err)}
+            continue
+        write_atomic(stamp, settings)
+        result[name] = {"file": str(path), "error": None}
+    return result
+
+
+_PID_FIELDS = (
+    "nominal_payload",
+    "range_payloads",
+    "schedule_loads",
+    "pid_evaluations",
+    "tuning_seeds",
+)
+_MPC_FIELDS = ("samples", "n_ini", "horizon")
+
+
+def compare(
+    spec: Spec,
+    datasets: Sequence[Dataset],
+    out: Path,
+    cfg: ArmConfig | None = None,
+    backend: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> Campaign:
+    """Run (or resume) the campaign of ``spec`` into ``out``; see the module docstring.
+
+    Args:
+        spec: what to run.
+        datasets: the stored datasets (one per load), sorted by payload.
+        out: output folder (``cells/``, ``pid/``; :func:`write_outputs` adds the reports).
+        cfg: the twin; ``ArmConfig()`` when None.
+        backend: :func:`fcra_sim.parallel.run_jobs` keywords (backend, address, workers).
+        progress: a tqdm bar over the cells.
+    """
+    from tqdm import tqdm
+
+    from fcra_sim.parallel import map_jobs, run_jobs
+
+    if not datasets:
+        raise ValueError("compare: no datasets")
+    # The workers are the parallelism: one BLAS thread each (inherited by spawned workers).
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    cfg = cfg or ArmConfig()
+    backend = backend or {}
+    out = Path(out)
+    names = controller_names(spec, datasets)
+    timing: dict[str, float] = {}
+    start = time.perf_counter()
+    pid = tune_pids(spec, datasets, cfg, out / "pid", names, partial(map_jobs, **backend))
+    timing["pid_tuning_s"] = time.perf_counter() - start
+
+    data_id = data_fingerprint(datasets)
+    fingerprints = {}
+    for name in names:
+        if name.startswith("pid-"):
+            file = pid.get(name, {}).get("file")
+            extra: Any = Path(file).read_text() if file else None
+        else:
+            extra = [asdict(spec)[k] for k in _MPC_FIELDS]
+        fingerprints[name] = _digest([name, data_id, cfg.to_dict(), extra])
+    cells_dir = out / "cells"
+    cells = cells_of(spec, names)
+    done: dict[str, dict] = {}
+    for cell in cells:
+        path = cells_dir / f"{cell.key}.json"
+        if path.exists():
+            try:
+                record = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                continue
+            if record.get("fingerprint") == fingerprints[cell.controller]:
+                done[cell.key] = record
+    todo = [c for c in cells if c.key not in done]
+    groups: dict[tuple, list[Cell]] = {}
+    for c in todo:
+        groups.setdefault((c.controller, c.task, c.seed, c.change_to is None), []).append(c)
+    jobs = [Job(k[0], tuple(v)) for k, v in groups.items()]
+    # The slow builds (online selection) and long tasks first, so the pool ends together.
+    jobs.sort(key=lambda j: (j.controller != "ddmpc-online", j.cells[0].task != "letters"))
+    shared = Shared(tuple(datasets), cfg, spec, {
+        k: v["file"] for k, v in pid.items() if v["file"]
+    }, str(cells_dir), fingerprints)  # fmt: skip
+    start = time.perf_counter()
+    bar = tqdm(total=len(todo), disable=not progress, desc="compare", unit="cell")
+    try:
+        for _, records in run_jobs(run_job, jobs, shared=shared, progress=bar.update, **backend):
+            for r in records:
+                done[r["key"]] = r
+    finally:
+        bar.close()
+    timing["cells_s"] = time.perf_counter() - start
+    timing["cells_run"] = len(todo)
+    records = [done[c.key] for c in cells]
+    return Campaign(spec, names, records, pid, out, timing)
+
+
+# -- summaries --------------------------------------------------------------------------------
+def _ok(r: dict) -> bool:
+    return r.get("failure") is None and "mae_deg" in r
+
+
+def summarize(camp: Campaign) -> dict[str, Any]:
+    """Per controller and load: mean metrics over tasks and seeds, failures, and the goals."""
+    by: dict[tuple[str, str], list[dict]] = {}
+    for r in camp.records:
+        by.setdefault((r["controller"], r["load"]), []).append(r)
+    table: dict[str, dict[str, dict]] = {}
+    for (name, load), rs in by.items():
+        ok = [r for r in rs if _ok(r)]
+        row: dict[str, Any] = {
+            "runs": len(rs),
+            "failures": sum(r.get("failure") is not None for r in rs),
+            "failed_solves": sum(r.get("failed_solves", 0) for r in rs),
+        }
+        for k in ("mae_deg", "max_error_deg", "final_error_deg", "error_eq16"):
+            row[k] = float(np.mean([r[k] for r in ok])) if ok else None
+        row["max_error_deg"] = max((r["max_error_deg"] for r in ok), default=None)
+        for k in ("step_ms_median", "step_ms_p99"):
+            row[k] = float(np.median([r[k] for r in ok])) if ok else None
+        if any("recovery_s" in r for r in rs):
+            rec = [r.get("recovery_s") for r in rs]
+            row["recovery_s_max"] = None if None in rec or not ok else max(rec)
+            row["recovered"] = sum(x is not None for x in rec)
+        table.setdefault(name, {})[load] = row
+    return {"table": table, "goals": goals(camp, table)}
+
+
+def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
+    """The campaign's goals for ``ddmpc-online`` (measured, not asserted)."""
+    online = table.get("ddmpc-online")
+    singles = [n for n in camp.controllers if n.startswith("ddmpc-") and n.endswith("kg")]
+    if online is None:
+        return {}
+    loads = [f"{p:g}" for p in camp.spec.payloads]
+    per_load = {}
+    for load in loads:
+        cands = {n: table[n][load]["mae_deg"] for n in singles if table[n][load]["mae_deg"]}
+        best = min(cands, key=cands.get) if cands else None
+        mae = online[load]["mae_deg"]
+        per_load[load] = {
+            "online_mae_deg": mae,
+            "oracle": best,
+            "oracle_mae_deg": cands.get(best),
+            "ratio": None if mae is None or best is None else mae / cands[best],
+        }
+    changes = {k: v for k, v in online.items() if "->" in k}
+    ratios = [v["ratio"] for v in per_load.values()]
+    maes = [online[load]["mae_deg"] for load in loads]
+    return {
+        "stable_everywhere": all(v["failures"] == 0 for v in online.values()),
+        "failures": sum(v["failures"] for v in online.values()),
+        "per_load": per_load,
+        "within_10pct_of_oracle": all(r is not None and r <= 1.10 for r in ratios),
+        "worst_ratio": None if None in ratios or not ratios else max(ratios),
+        "grid_mean_mae_deg": None if None in maes else float(np.mean(maes)),
+        "recovery_s_max": {k: v.get("recovery_s_max") for k, v in changes.items()},
+        "step_ms_median": float(np.median([v["step_ms_median"] for v in online.values()
+                                           if v["step_ms_median"] is not None])),
+    }  # fmt: skip
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def markdown(camp: Campaign, summary: dict[str, Any], command: str) -> str:
+    """The result tables as markdown (what ``--readme`` puts into the README)."""
+    table, g = summary["table"], summary["goals"]
+    loads = [f"{p:g}" for p in camp.spec.payloads]
+    changes = [f"{a:g}->{b:g}" for a, b in camp.spec.load_changes]
+    s = camp.spec
+    lines = [
+        f"Measured with `{command}` ({len(camp.records)} runs: {len(s.payloads)} payloads x "
+        f"{len(s.seeds)} seeds x tasks {', '.join(s.tasks)}, plus the load changes on "
+        f"{CHANGE_TASK}; held-out payloads in *italics*). Mean absolute tracking error, deg, "
+        "mean over tasks and seeds; `F` = runs that failed (diverged / joint limit / error).",
+        "",
+        "| controller | " + " | ".join(f"*{x}*" if float(x) in HELD_OUT else x for x in loads)
+        + " | " + " | ".join(f"{c} kg" for c in changes) + " | F | step ms (median) |",
+        "|---" * (len(loads) + len(changes) + 3) + "|",
+    ]  # fmt: skip
+    for name in camp.controllers:
+        row = table[name]
+        cells = []
+        for load in loads + changes:
+            v = row.get(load)
+            txt = _fmt(v["mae_deg"]) if v else "-"
+            if v and v["failures"]:
+                txt += f" ({v['failures']}F)"
+            cells.append(txt)
+        fails = sum(v["failures"] for v in row.values())
+        steps = [v["step_ms_median"] for v in row.values() if v["step_ms_median"] is not None]
+        lines.append(
+            f"| {name} | " + " | ".join(cells) + f" | {fails} | "
+            f"{_fmt(float(np.median(steps)) if steps else None)} |"
+        )
+    if g:
+        lines += [
+            "",
+            "Goals for `ddmpc-online` (online data selection):",
+            "",
+            f"- stable in every cell: **{'yes' if g['stable_everywhere'] else 'no'}** "
+            f"({g['failures']} failed runs)",
+            f"- MAE within 10 % of the oracle (best single dataset) at every payload: "
+            f"**{'yes' if g['within_10pct_of_oracle'] else 'no'}** (worst ratio "
+            f"{_fmt(g['worst_ratio'], 2)})",
+            f"- grid-average MAE <= 0.25 deg: **{_fmt(g['grid_mean_mae_deg'])} deg**",
+            "- back under 0.5 deg within 2 s after a load change: "
+            + ", ".join(f"{k} kg: **{_fmt(v, 2)} s**" if v is not None else f"{k} kg: **not "
+                        "within 2 s**" for k, v in g["recovery_s_max"].items()),
+            f"- step (selection + QP) median: **{_fmt(g['step_ms_median'])} ms** (<= 0.25)",
+            "",
+            "| payload, kg | online | oracle | oracle dataset | ratio |",
+            "|---|---|---|---|---|",
+        ]  # fmt: skip
+        for load, v in g["per_load"].items():
+            lines.append(
+                f"| {load} | {_fmt(v['online_mae_deg'])} | {_fmt(v['oracle_mae_deg'])} | "
+                f"{v['oracle'] or '-'} | {_fmt(v['ratio'], 2)} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(camp: Campaign, command: str) -> dict[str, Path]:
+    """compare.json, compare.md, compare_heatmap.png and compare_load_change.png in ``out``."""
+    summary = summarize(camp)
+    out = camp.out
+    md = markdown(camp, summary, command)
+    files = {"json": out / "compare.json", "markdown": out / "compare.md"}
+    report = {
+        "command": command,
+        "spec": asdict(camp.spec),
+        "controllers": list(camp.controllers),
+        "pid": camp.pid,
+        "timing": camp.timing,
+        "summary": summary,
+        "cells": [{k: v for k, v in r.items() if k != "error_series_deg"} for r in camp.records],
+    }
+    write_atomic(files["json"], json.dumps(report, indent=1))
+    write_atomic(files["markdown"], md)
+    files["heatmap"] = plot_heatmap(camp, summary, out / "compare_heatmap.png")
+    files["load_change"] = plot_load_changes(camp, out / "compare_load_change.png")
+    return files
+
+
+def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
+    """Controller x payload heatmap of the MAE (log colour scale; x: a failed run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    table = summary["table"]
+    loads = [f"{p:g}" for p in camp.spec.payloads] + [
+        f"{a:g}->{b:g}" for a, b in camp.spec.load_changes
+    ]
+    mae = np.array(
+        [
+            [(table[n].get(x) or {}).get("mae_deg") or np.nan for x in loads]
+            for n in camp.controllers
+        ]
+    )
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers)))
+    finite = mae[np.isfinite(mae)]
+    norm = LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()) if finite.size else None
+    im = ax.imshow(mae, cmap="viridis_r", norm=norm, aspect="auto")
+    for i, n in enumerate(camp.controllers):
+        for j, x in enumerate(loads):
+            v = table[n].get(x) or {}
+            txt = "-" if not np.isfinite(mae[i, j]) else f"{mae[i, j]:.2f}"
+            if v.get("failures"):
+                txt += f"\n{v['failures']}x"
+            ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w")
+    ax.set_xticks(range(len(loads)), [f"{x}" for x in loads], rotation=45, ha="right")
+    ax.set_yticks(range(len(camp.controllers)), camp.controllers)
+    ax.set_xlabel("payload, kg (held out: 0.25, 0.75, 1.25, 1.75, 2.25)")
+    ax.set_title("mean absolute tracking error, deg (Nx: N failed runs)")
+    fig.colorbar(im, ax=ax, label="MAE, deg")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_load_changes(camp: Campaign, path: Path) -> Path:
+    """Largest joint error vs time around each load change, one panel per change."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    changes = camp.spec.load_changes
+    fig, axes = plt.subplots(1, max(len(changes), 1), figsize=(6.5 * max(len(changes), 1), 3.8))
+    axes = np.atleast_1d(axes)
+    for ax, (a, b) in zip(axes, changes, strict=False):
+        for name in camp.controllers:
+            rs = [r for r in camp.records if r["controller"] == name and r.get("change_to") == b
+                  and r["payload"] == a and "error_series_deg" in r]  # fmt: skip
+            if not rs or (name.startswith("ddmpc-") and name.endswith("kg")):
+                continue
+            err = np.array(rs[0]["error_series_deg"])
+            t = np.arange(len(err)) * rs[0]["dt"]
+            ax.semilogy(t, np.maximum(err, 1e-3), lw=1, label=name)
+        ax.axvline(CHANGE_TIME, color="k", ls=":", lw=1)
+        ax.axhline(RECOVERY_DEG, color="grey", ls="--", lw=0.8)
+        ax.set(
+            title=f"{CHANGE_TASK}: payload {a:g} -> {b:g} kg at t = {CHANGE_TIME:g} s "
+            f"(seed {camp.spec.seeds[0]})",
+            xlabel="t, s",
+            ylabel="largest joint error, deg",
+        )
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def with_options(spec: Spec, **changes: Any) -> Spec:
+    """``spec`` with the given (not None) fields replaced."""
+    return replace(spec, **{k: v for k, v in changes.items() if v is not None})
