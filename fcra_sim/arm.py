@@ -118,7 +118,8 @@ class Arm(ABC):
             u: [3n] motor angular velocities, rad/s.
 
         Returns:
-            [3n] the command actually sent, after clipping to [-u_max, u_max].
+            [3n] the command actually sent: clipped to [-u_max, u_max], then as the device
+            receives it (:meth:`quantise`).
 
         Raises:
             ValueError: wrong shape or a non-finite value; the motors are stopped first.
@@ -134,10 +135,15 @@ class Arm(ABC):
             self.stop()
             bad = np.flatnonzero(~np.isfinite(u)).tolist()
             raise ValueError(f"send_action: non-finite command at motors {bad}; motors stopped")
-        sent = np.clip(u, -self.u_max, self.u_max)
+        sent = self.quantise(np.clip(u, -self.u_max, self.u_max))
         self._write(sent)
         self._last_command = sent
         return sent
+
+    def quantise(self, u: np.ndarray) -> np.ndarray:
+        """[3n] the command ``u`` (rad/s, within the limits) as the device receives it, e.g.
+        rounded to the drives' velocity unit; ``u`` itself here (the twin)."""
+        return u
 
     def stop(self) -> None:
         """Command zero velocity to every motor now."""

@@ -62,8 +62,9 @@ class ArmContract:
     def test_send_action_clips_to_limits(self, arm: Arm):
         u = np.tile([10.0, -10.0, 0.5], arm.n_motors // 3) * arm.u_max
         sent = arm.send_action(u)
-        expected = np.clip(u, -arm.u_max, arm.u_max)
+        expected = arm.quantise(np.clip(u, -arm.u_max, arm.u_max))
         np.testing.assert_array_equal(sent, expected)
+        assert np.all(np.abs(sent) <= arm.u_max)
         np.testing.assert_array_equal(arm.last_command, expected)
 
     @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

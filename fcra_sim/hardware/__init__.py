@@ -1,6 +1,7 @@
 """The real arm's hardware side: its config file, and the twin answering on the CAN bus.
 
-``load_hw_config`` reads a hardware TOML (:mod:`fcra_sim.hardware.hw_config`);
+``load_hw_config`` reads a hardware TOML (:mod:`fcra_sim.hardware.hw_config`); the
+object-dictionary entries by name are in :mod:`fcra_sim.hardware.od`;
 ``TwinOnBus`` serves the MuJoCo twin as the arm's CANopen nodes
 (:mod:`fcra_sim.hardware.twin_on_bus`); ``make_arm`` builds the arm a command asked for.
 """
@@ -30,6 +31,7 @@ def make_arm(
     payload: float | None = None,
     seed: int | None = None,
     dry_run: bool = False,
+    reset_faults: bool = False,
 ) -> Arm:
     """The arm a command asked for, unconnected.
 
@@ -43,15 +45,18 @@ def make_arm(
         payload: the twin's payload, kg (``"sim"``, or ``"can"`` on ``virtual``); on the real
             arm the payload is whatever hangs on it.
         seed: the twin's sensor-noise seed (as payload).
-        dry_run: ``"can"`` only: read the sensors, always send zero.
+        dry_run: ``"can"`` only: read the sensors, leave the drives disabled.
+        reset_faults: ``"can"`` only: reset drives found in FAULT at connect (reported).
 
     Raises:
         ValueError: an unknown kind or an option that does not apply to it.
         HwConfigError: a bad hardware config (the message names the file and the field).
     """
     if kind == "sim":
-        if config_path is not None or dry_run:
-            raise ValueError("make_arm: --config and --dry-run are for --arm can, not sim")
+        if config_path is not None or dry_run or reset_faults:
+            raise ValueError(
+                "make_arm: --config, --dry-run and --reset-faults are for --arm can, not sim"
+            )
         from fcra_sim.sim_arm import SimArm
 
         return SimArm(payload=payload, seed=seed)
@@ -60,10 +65,12 @@ def make_arm(
         if hw.bus.interface == "virtual":
             from fcra_sim.hardware.twin_on_bus import TwinCanArm
 
-            return TwinCanArm(hw, payload=payload, seed=seed, dry_run=dry_run)
+            return TwinCanArm(
+                hw, payload=payload, seed=seed, dry_run=dry_run, reset_faults=reset_faults
+            )
         from fcra_sim.can_arm import CanArm
 
-        return CanArm(hw, dry_run=dry_run)
+        return CanArm(hw, dry_run=dry_run, reset_faults=reset_faults)
     raise ValueError(f"make_arm: unknown arm kind {kind!r}; expected one of {ARM_KINDS}")
 
 

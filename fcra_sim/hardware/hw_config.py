@@ -77,9 +77,21 @@ class SafetyConfig:
     """Attributes:
     max_missed_deadlines: the watchdog stops the motors when the control loop misses this
         many SYNC deadlines in a row.
+    abort_connection_option: what a drive does alone when it loses the PC (its heartbeat
+        consumer times out), CiA 402 0x6007: 0 nothing, 1 fault, 2 disable voltage,
+        3 quick stop (negative: manufacturer specific). Written at connect.
+    quick_stop_option: how a drive quick-stops, CiA 402 0x605A: 2 on the quick-stop ramp
+        then disabled, 6 on the quick-stop ramp and stay in QUICK STOP ACTIVE, holding
+        (see docs/hardware.md for the others). Written at connect.
+    communication_error: the drive's NMT state after a communication error, CiA 301
+        0x1029:01: 0 pre-operational (no PDO acts until the PC starts it again), 1 no
+        change, 2 stopped. Written at connect.
     """
 
     max_missed_deadlines: int = 2
+    abort_connection_option: int = 3
+    quick_stop_option: int = 6
+    communication_error: int = 0
 
 
 @dataclass(frozen=True)
@@ -102,6 +114,13 @@ class DrivesConfig:
         max_angle: |motor angle| beyond this stops the arm, rad.
         zero_at_connect: motor angles read zero at connect (incremental encoders; the arm
             must be on its home pose), else ``offset`` is the zero.
+        acceleration: profile acceleration (0x6083), rad/s^2 of motor angle.
+        deceleration: profile deceleration (0x6084), rad/s^2: the ramp of a zero command.
+        quick_stop_deceleration: quick-stop deceleration (0x6085), rad/s^2: the ramp of a
+            quick stop (PC lost, disconnect). The drive's acceleration unit is taken as its
+            velocity unit per second (the CiA 402 default).
+        device_type, vendor_id, product_code: the identity every drive must report (0x1000,
+            0x1018:01, 0x1018:02); None: the EDS's (its 0x1000 default and [DeviceInfo]).
     """
 
     eds: Path = PACKAGE_DIR / "fcra_drive.eds"
@@ -114,6 +133,12 @@ class DrivesConfig:
     max_velocity: tuple[float, ...] = (200.0,) * 9
     max_angle: tuple[float, ...] = (94.0,) * 9
     zero_at_connect: bool = True
+    acceleration: tuple[float, ...] = (10000.0,) * 9
+    deceleration: tuple[float, ...] = (10000.0,) * 9
+    quick_stop_deceleration: tuple[float, ...] = (2000.0,) * 9
+    device_type: int | None = None
+    vendor_id: int | None = None
+    product_code: int | None = None
 
     @property
     def count(self) -> int:
@@ -127,6 +152,12 @@ class DrivesConfig:
             * _array(self.gear_ratio)
             / (2 * np.pi)
         )
+
+    def ramp_units(self, key: str) -> list[int]:
+        """[3n] ``acceleration``, ``deceleration`` or ``quick_stop_deceleration`` in drive
+        units (velocity units per second), as written to 0x6083 / 0x6084 / 0x6085."""
+        ramp = np.abs(self.velocity_units_per_rad_s()) * _array(getattr(self, key))
+        return [int(v) for v in np.round(ramp)]
 
     def velocity_units_per_rad_s(self) -> np.ndarray:
         """[3n] 0x60FF units per rad/s of motor velocity, signed by direction."""
@@ -150,6 +181,8 @@ class JointEncodersConfig:
         direction: +1 or -1 per joint angle beta_1..beta_2n.
         offset: counts on the straight home pose, per joint angle.
         max_angle: |joint angle| beyond this stops the arm, rad.
+        device_type, vendor_id, product_code: the identity the board must report (as for
+            the drives; None: the EDS's).
     """
 
     eds: Path = PACKAGE_DIR / "fcra_joint_encoder_board.eds"
@@ -158,6 +191,9 @@ class JointEncodersConfig:
     direction: tuple[int, ...] = (1,) * 6
     offset: tuple[int, ...] = (0,) * 6
     max_angle: float = 0.87
+    device_type: int | None = None
+    vendor_id: int | None = None
+    product_code: int | None = None
 
     @property
     def count(self) -> int:
@@ -210,10 +246,13 @@ _SECTIONS = {
 }
 _PER_MOTOR = (
     "counts_per_rev", "gear_ratio", "direction", "offset", "velocity_units_per_rev_s",
-    "max_velocity", "max_angle",
+    "max_velocity", "max_angle", "acceleration", "deceleration", "quick_stop_deceleration",
 )  # fmt: skip
 _INTS = {"bitrate", "pc_node_id", "max_missed_deadlines", "node_id", "counts_per_rev", "offset",
-         "direction"}  # fmt: skip
+         "direction", "abort_connection_option", "quick_stop_option",
+         "communication_error"}  # fmt: skip
+_IDENTITY = ("device_type", "vendor_id", "product_code")
+"""Optional UNSIGNED32 fields (absent: the EDS's value)."""
 
 
 def load_hw_config(path: str | Path | None = None) -> HwConfig:
@@ -282,6 +321,10 @@ def _section(cls: type, name: str, table: dict[str, Any], path: Path, err: _Erro
             kwargs[key] = dict(value) if isinstance(value, dict) else {}
         elif key == "eds":
             kwargs[key] = _eds_path(value, path, where, err)
+        elif key in _IDENTITY:
+            kwargs[key] = _scalar(value, int, True, where, err)
+            if not 0 <= kwargs[key] <= 0xFFFFFFFF:
+                err.add(f"{where}: must be an UNSIGNED32 (0..0xFFFFFFFF), got {value!r}")
         elif name == "drives" and key in _PER_MOTOR:
             kwargs[key] = _per_item(value, n_motors, key in _INTS, where, err)
         elif isinstance(default, tuple):
@@ -384,8 +427,17 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
         for i, v in enumerate(values):
             if v not in (1, -1):
                 err.add(f"{group}.direction[{i}]: must be +1 or -1, got {v}")
+    s = cfg.safety
+    for where, value, allowed in (
+        ("safety.abort_connection_option", s.abort_connection_option, range(-32768, 4)),
+        ("safety.quick_stop_option", s.quick_stop_option, range(-32768, 9)),
+        ("safety.communication_error", s.communication_error, range(3)),
+    ):  # fmt: skip
+        if value not in allowed:
+            err.add(f"{where}: must be in {allowed.start}..{allowed.stop - 1}, got {value}")
     for key in ("counts_per_rev", "gear_ratio", "velocity_units_per_rev_s", "max_velocity",
-                "max_angle"):  # fmt: skip
+                "max_angle", "acceleration", "deceleration",
+                "quick_stop_deceleration"):  # fmt: skip
         for i, v in enumerate(getattr(d, key)):
             if not v > 0:
                 err.add(f"drives.{key}[{i}]: must be positive, got {v}")
@@ -394,6 +446,11 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
         for i in np.flatnonzero(top >= 2**31):
             err.add(f"drives.max_velocity[{i}]: {d.max_velocity[i]} rad/s is {top[i]:.3g} "
                     "0x60FF units, beyond INTEGER32")  # fmt: skip
+        for key in ("acceleration", "deceleration", "quick_stop_deceleration"):
+            ramp = np.abs(d.velocity_units_per_rad_s()) * np.asarray(getattr(d, key))
+            for i in np.flatnonzero((np.round(ramp) < 1) | (ramp >= 2**32)):
+                err.add(f"drives.{key}[{i}]: {getattr(d, key)[i]} rad/s^2 is {ramp[i]:.3g} "
+                        "drive units/s, outside UNSIGNED32 1..2^32-1")  # fmt: skip
 
 
 def as_hw_config(config: HwConfig | str | Path | None) -> HwConfig:

@@ -8,8 +8,11 @@ board on a python-can bus, with the object dictionaries shipped in this package,
   OPERATIONAL; the PDO mappings the master writes by SDO take effect when a node starts.
 - Drives: the CiA 402 state machine on the controlword (0x6040 -> 0x6041), modes of
   operation (0x6060 -> 0x6061, profile velocity only), target velocity 0x60FF; the
-  statusword TPDO is event-driven; a heartbeat consumer (0x1016:01) that faults the drive
-  (EMCY 0x8130) when the PC goes silent.
+  statusword TPDO is event-driven; a heartbeat consumer (0x1016:01): when the PC goes
+  silent the drive sends EMCY 0x8130 and does what 0x6007 says (1 fault, 2 disable
+  voltage, 3 quick stop), and 0x1029:01 what its NMT state does. The twin's motors follow
+  their targets at once (the ramps 0x6083..0x6085 are stored, not modelled): a quick stop
+  or a fault holds the motor where it is.
 - Every SYNC: the twin advances one control period with the latest target velocities of the
   enabled drives (nothing moves while no drive is enabled), then answers with the
   synchronous TPDOs: 0x6064 / 0x606C of every drive, the 2n joint-angle counts (0x2000) and
@@ -34,46 +37,51 @@ from types import TracebackType
 
 import canopen
 import numpy as np
+from canopen.objectdictionary import ODVariable
 from canopen.pdo import PdoMap
 
 from fcra_sim.can_arm import NOTIFIER_CYCLE, CanArm
 from fcra_sim.config import ArmConfig
+from fcra_sim.hardware import od
 from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.hw_config import HwConfig, as_hw_config
 from fcra_sim.sim_arm import SimArm
 
 SYNC_COB_ID = 0x80
 NMT_OPERATIONAL = "OPERATIONAL"
-PROFILE_VELOCITY = 3
-EMCY_HEARTBEAT = 0x8130
-"""EMCY code of a drive whose heartbeat consumer timed out (CiA 301: life guard/heartbeat)."""
 
 # CiA 402 statusword of each state (bit 9 'remote' always set)
 STATUSWORD = {
-    "SWITCH ON DISABLED": 0x0240,
-    "READY TO SWITCH ON": 0x0221,
-    "SWITCHED ON": 0x0223,
-    "OPERATION ENABLED": 0x0237,
-    "QUICK STOP ACTIVE": 0x0217,
-    "FAULT": 0x0208,
+    od.SWITCH_ON_DISABLED: 0x0240,
+    od.READY_TO_SWITCH_ON: 0x0221,
+    od.SWITCHED_ON: 0x0223,
+    od.OPERATION_ENABLED: 0x0237,
+    od.QUICK_STOP_ACTIVE: 0x0217,
+    od.FAULT: 0x0208,
 }
+_ON_PC_LOST = {
+    od.ABORT_FAULT: od.FAULT,
+    od.ABORT_DISABLE_VOLTAGE: od.SWITCH_ON_DISABLED,
+    od.ABORT_QUICK_STOP: od.QUICK_STOP_ACTIVE,
+}
+"""The state 0x6007 sends an enabled drive to when its heartbeat consumer times out."""
 
 
 def next_402_state(state: str, controlword: int) -> str:
     """The CiA 402 state a drive in ``state`` goes to on ``controlword`` (fault reset aside)."""
-    if state == "FAULT":
+    if state == od.FAULT:
         return state
     if controlword & 0x82 == 0x00:  # disable voltage
-        return "SWITCH ON DISABLED"
+        return od.SWITCH_ON_DISABLED
     if controlword & 0x86 == 0x02:  # quick stop
-        return "QUICK STOP ACTIVE" if state == "OPERATION ENABLED" else "SWITCH ON DISABLED"
+        return od.QUICK_STOP_ACTIVE if state == od.OPERATION_ENABLED else od.SWITCH_ON_DISABLED
     if controlword & 0x87 == 0x06:  # shutdown
-        return "READY TO SWITCH ON" if state != "QUICK STOP ACTIVE" else state
+        return od.READY_TO_SWITCH_ON if state != od.QUICK_STOP_ACTIVE else state
     if controlword & 0x8F == 0x07:  # switch on / disable operation
-        return "SWITCHED ON" if state in ("READY TO SWITCH ON", "OPERATION ENABLED") else state
+        return od.SWITCHED_ON if state in (od.READY_TO_SWITCH_ON, od.OPERATION_ENABLED) else state
     if controlword & 0x8F == 0x0F:  # enable operation
-        if state in ("SWITCHED ON", "QUICK STOP ACTIVE"):
-            return "OPERATION ENABLED"
+        if state in (od.SWITCHED_ON, od.QUICK_STOP_ACTIVE):
+            return od.OPERATION_ENABLED
     return state
 
 
@@ -81,19 +89,20 @@ def next_402_state(state: str, controlword: int) -> str:
 class _Drive:
     node: canopen.LocalNode
     motor: int
-    state: str = "SWITCH ON DISABLED"
+    state: str = od.SWITCH_ON_DISABLED
     controlword: int = 0
     mode: int = 0
     target: int = 0
     sent_status: tuple[int, int] | None = None
+    pc_lost: bool = False
 
     @property
     def enabled(self) -> bool:
-        return self.state == "OPERATION ENABLED" and self.mode == PROFILE_VELOCITY
+        return self.state == od.OPERATION_ENABLED and self.mode == od.PROFILE_VELOCITY_MODE
 
     def power_on(self) -> None:
-        self.state, self.controlword, self.mode, self.target = "SWITCH ON DISABLED", 0, 0, 0
-        self.sent_status = None
+        self.state, self.controlword, self.mode, self.target = od.SWITCH_ON_DISABLED, 0, 0, 0
+        self.sent_status, self.pc_lost = None, False
 
 
 class TwinOnBus:
@@ -296,24 +305,32 @@ class TwinOnBus:
                 node.set_data(var.index, var.subindex, var.get_data())
             self._rx_time = None
 
-    def _on_write(self, node_id: int, *, index: int, subindex: int, od, data: bytes) -> None:
-        """Every OD write (SDO or RPDO) to node ``node_id`` passes here, before it is stored."""
-        if index == 0x1016 and subindex == 1:
+    def _on_write(
+        self, node_id: int, *, index: int, subindex: int, data: bytes, **written: ODVariable
+    ) -> None:
+        """Every OD write (SDO or RPDO) to node ``node_id`` passes here, before it is stored
+        (``written["od"]``: the entry written)."""
+        variable = written["od"]
+        drive = self._by_id.get(node_id)
+        if (index, subindex) == od.HEARTBEAT_CONSUMER_1[:2]:
             producer = (int.from_bytes(data, "little") >> 16) & 0x7F
             self._heartbeat_seen.pop(producer, None)  # monitoring starts at its next heartbeat
+            if drive is not None:
+                drive.pc_lost = False
             if producer:
                 self.network.subscribe(0x700 + producer, self._on_heartbeat)
             return
-        drive = self._by_id.get(node_id)
-        if drive is None or index not in (0x6040, 0x6060, 0x60FF):
+        if drive is None or index not in (
+            od.CONTROLWORD.index, od.MODES_OF_OPERATION.index, od.TARGET_VELOCITY.index
+        ):
             return
-        value = od.decode_raw(data)
-        if index == 0x6040:
+        value = variable.decode_raw(data)
+        if index == od.CONTROLWORD.index:
             self._on_controlword(drive, value)
-        elif index == 0x6060:
+        elif index == od.MODES_OF_OPERATION.index:
             drive.mode = value
-            display = value if value == PROFILE_VELOCITY else 0
-            drive.node.set_data(0x6061, 0, od.encode_raw(display))
+            display = value if value == od.PROFILE_VELOCITY_MODE else 0
+            drive.node.set_data(*od.MODES_OF_OPERATION_DISPLAY[:2], variable.encode_raw(display))
             self._publish_status(drive)
         else:
             drive.target = value if drive.enabled else 0
@@ -323,9 +340,11 @@ class TwinOnBus:
     def _on_controlword(self, drive: _Drive, controlword: int) -> None:
         rising = controlword & ~drive.controlword
         drive.controlword = controlword
-        if drive.state == "FAULT":
-            if rising & 0x80:  # fault reset
-                drive.state = "SWITCH ON DISABLED"
+        if drive.state == od.FAULT:
+            if rising & od.CW_FAULT_RESET:
+                drive.state = od.SWITCH_ON_DISABLED
+                drive.node.sdo[od.ERROR_CODE.index].raw = 0
+                drive.node.sdo[od.ERROR_REGISTER.index].raw = 0
                 drive.node.emcy.reset()
         else:
             drive.state = next_402_state(drive.state, controlword)
@@ -350,8 +369,8 @@ class TwinOnBus:
             position = self._drive_offset + np.round(motors * self._drive_counts)
             speed = np.round(velocity * self._drive_velocity)
             for d in self.drives:
-                d.node.sdo[0x6064].raw = int(position[d.motor])
-                d.node.sdo[0x606C].raw = int(speed[d.motor])
+                d.node.sdo[od.POSITION_ACTUAL.index].raw = int(position[d.motor])
+                d.node.sdo[od.VELOCITY_ACTUAL.index].raw = int(speed[d.motor])
             joints = self._joint_offset + np.round(obs.joint_angles * self._joint_counts)
             for k, counts in enumerate(joints, start=1):
                 self.board.sdo[0x2000][k].raw = int(counts)
@@ -374,33 +393,54 @@ class TwinOnBus:
     def _publish_status(self, drive: _Drive, force: bool = False) -> None:
         node = drive.node
         status = STATUSWORD[drive.state]
-        node.sdo[0x6041].raw = status
-        current = (status, node.sdo[0x6061].raw)
+        node.sdo[od.STATUSWORD.index].raw = status
+        current = (status, node.sdo[od.MODES_OF_OPERATION_DISPLAY.index].raw)
         if (force or current != drive.sent_status) and node.nmt.state == NMT_OPERATIONAL:
             drive.sent_status = current
             self._transmit(node, synchronous=False)
 
-    def _raise_fault(self, node_id: int, code: int) -> None:
+    def _raise_fault(self, node_id: int, code: int, register: int = 0x01) -> None:
         node = self.network[node_id]
-        node.emcy.send(code, register=0x01)
+        node.sdo[od.ERROR_REGISTER.index].raw = register
+        node.emcy.send(code, register=register)
         drive = self._by_id.get(node_id)
-        if drive is not None and drive.state != "FAULT":
-            drive.state = "FAULT"
+        if drive is not None and drive.state != od.FAULT:
+            drive.state = od.FAULT
             drive.target = 0
-            node.sdo[0x603F].raw = code
+            node.sdo[od.ERROR_CODE.index].raw = code
             self._publish_status(drive)
 
+    def _lose_pc(self, drive: _Drive) -> None:
+        """The heartbeat consumer timed out: EMCY 0x8130, then 0x6007 and 0x1029:01."""
+        drive.pc_lost = True
+        node = drive.node
+        register = 0x11  # generic, communication
+        option = node.sdo[od.ABORT_CONNECTION_OPTION.index].raw
+        state = _ON_PC_LOST.get(option) if drive.state == od.OPERATION_ENABLED else None
+        if state == od.FAULT:
+            self._raise_fault(node.id, od.EMCY_HEARTBEAT, register)
+        else:
+            node.sdo[od.ERROR_REGISTER.index].raw = register
+            node.emcy.send(od.EMCY_HEARTBEAT, register=register)
+            if state is not None:
+                drive.state, drive.target = state, 0
+                self._publish_status(drive)
+        behaviour = node.sdo[od.COMMUNICATION_ERROR.index][od.COMMUNICATION_ERROR.subindex].raw
+        if behaviour != od.COMM_ERROR_NO_CHANGE and node.nmt.state == NMT_OPERATIONAL:
+            node.nmt.state = "PRE-OPERATIONAL" if behaviour == 0 else "STOPPED"
+            self._operational.discard(node.id)
+
     def _watch_heartbeats(self) -> None:
-        """The drives' heartbeat consumers: fault a drive whose producer went silent."""
+        """The drives' heartbeat consumers (0x1016:01): act when the producer went silent."""
         while not self._stop_monitor.wait(0.005):
             now = time.monotonic()
             with self._lock:
                 for d in self.drives:
-                    setting = d.node.sdo[0x1016][1].raw
+                    setting = d.node.sdo[od.HEARTBEAT_CONSUMER_1.index][1].raw
                     producer, limit = (setting >> 16) & 0x7F, (setting & 0xFFFF) / 1000
                     seen = self._heartbeat_seen.get(producer)
-                    if limit and seen is not None and now - seen > limit and d.state != "FAULT":
-                        self._raise_fault(d.node.id, EMCY_HEARTBEAT)
+                    if limit and seen is not None and now - seen > limit and not d.pc_lost:
+                        self._lose_pc(d)
 
 
 class TwinCanArm(CanArm):
@@ -419,8 +459,9 @@ class TwinCanArm(CanArm):
         seed: int | None = None,
         cfg: ArmConfig | None = None,
         dry_run: bool = False,
+        reset_faults: bool = False,
     ):
-        super().__init__(hw_config, dry_run=dry_run)
+        super().__init__(hw_config, dry_run=dry_run, reset_faults=reset_faults)
         self.twin = TwinOnBus(self.hw, payload=payload, seed=seed, cfg=cfg)
 
     def _connect(self) -> None:
