@@ -4,12 +4,20 @@ The defaults describe a 3-segment arm of the paper's size (reach about 0.42 m st
 +x, the paper's workspace points E_s = (340, 150, -40) mm and E_e = (360, 20, -90) mm inside
 it) with 1 mm polymer-sheathed cables (EA 25 kN: a flexible arm that sags about 2 deg at joint 1
 under 2.5 kg), 2 mm-lead leadscrews and small BLDC motors. All values SI.
+
+An arm file is TOML with one ``[arm]`` table of these fields (any subset; the rest keep their
+defaults): :meth:`ArmConfig.from_toml` reads it, :meth:`ArmConfig.to_toml` writes it, and
+every command that builds a twin takes it as ``--arm-config FILE``
+(:func:`add_arm_config_argument`, :func:`arm_config_from_args`).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,16 +39,34 @@ class ArmConfig:
         joint_range: symmetric range of every hinge, rad.
         base_length: length of the cable run from the leadscrew slider to the base disc, m.
 
-    Cables (one tension-only spring per cable, MuJoCo spatial tendon with a spring dead band):
+    Cables (one tension-only spring per cable, MuJoCo spatial tendon with a spring dead band:
+    a slack cable transmits nothing until it is taken up again):
         cable_ea: axial stiffness EA, N; a cable of length L has stiffness EA / L.
         cable_damping: cable damping, N s/m.
-        cable_friction: dry friction of a cable sliding through the guide holes at one joint,
-            N; lumped on the hinges it crosses (see fcra_sim.model).
         cable_pretension: tension of every cable on the home pose with no payload, N.
+        guide_friction: capstan friction coefficient mu of a cable in the guide holes.
+        guide_wrap: wrap angle of a cable through the two guide holes of a straight joint, rad
+            (hole clearance and edge radius); the joint's bend angle adds to it. A cable of
+            tension T crossing a joint bent by phi loses ``T (1 - exp(-mu (guide_wrap + phi)))``
+            to friction there (capstan law, see :func:`fcra_sim.model.guide_friction_torque`).
+
+    Cable creep (viscoelastic lengthening of the unstretched cable under tension, strain
+    relative to the unstretched length, driven by the elastic strain ``T / EA``; see
+    :class:`fcra_sim.sim_arm.CableCreep`):
+        creep_recoverable: recoverable (delayed-elastic) creep strain at equilibrium, as a
+            fraction of the elastic strain (Kelvin-Voigt element; 0 turns it off).
+        creep_recoverable_time: its time constant, s (it also recovers with it when unloaded).
+        creep_permanent_rate: permanent creep strain rate per unit elastic strain at zero
+            permanent creep, 1/s (bedding-in of the strands and sheath; 0 turns it off).
+        creep_permanent_max: permanent creep strain the cable settles to (the rate falls
+            linearly to zero there).
 
     Joints:
         joint_damping: viscous damping of each hinge, N m s/rad.
         joint_friction: dry friction of each hinge pin, N m (cable friction comes on top).
+        joint_armature: rotational inertia added to each hinge, kg m^2 (cross piece, bearings
+            and guide discs of the universal joint; it also keeps the stiff, light mode of the
+            distal links stable at the physics timestep).
 
     Drives (motor -> leadscrew -> slider -> cable):
         leadscrew_lead: slider travel per motor revolution, m.
@@ -49,7 +75,9 @@ class ArmConfig:
         motor_inertia: rotor plus screw inertia, kg m^2 (reflected to the slider as armature).
         motor_kp: stiffness of the drive's position loop on the integrated velocity command,
             N m/rad (motor side).
-        slider_range: slider travel either side of home, m.
+        slider_range: slider travel either side of home, m (covers the joint range, the
+            pretension and load stretch and the creep, so a joint reaches its stop before
+            its sliders reach their ends).
 
     Payload:
         payload: end-effector payload, kg (0 to payload_max).
@@ -79,18 +107,25 @@ class ArmConfig:
 
     cable_ea: float = 2.5e4
     cable_damping: float = 40.0
-    cable_friction: float = 2.0
     cable_pretension: float = 120.0
+    guide_friction: float = 0.15
+    guide_wrap: float = 0.1
+
+    creep_recoverable: float = 0.1
+    creep_recoverable_time: float = 20.0
+    creep_permanent_rate: float = 1.0e-4
+    creep_permanent_max: float = 2.0e-3
 
     joint_damping: float = 0.05
     joint_friction: float = 0.05
+    joint_armature: float = 1.0e-3
 
     leadscrew_lead: float = 0.002
     motor_max_velocity: float = 200.0
     motor_max_torque: float = 0.35
     motor_inertia: float = 2.0e-6
     motor_kp: float = 0.08
-    slider_range: float = 0.03
+    slider_range: float = 0.035
 
     payload: float = 0.0
     payload_max: float = 2.5
@@ -101,7 +136,7 @@ class ArmConfig:
     motor_encoder_counts: int = 4096
     latency: float = 0.004
 
-    timestep: float = 0.004
+    timestep: float = 0.002
     control_dt: float = 0.02
     gravity: float = 9.81
 
@@ -114,12 +149,14 @@ class ArmConfig:
             "disc_offset", "cable_radius", "joint_range", "base_length", "cable_ea",
             "leadscrew_lead", "motor_max_velocity", "motor_max_torque", "motor_inertia",
             "motor_kp", "slider_range", "payload_max", "timestep", "control_dt",
+            "creep_recoverable_time", "creep_permanent_max",
         ):  # fmt: skip
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be positive, got {getattr(self, name)}")
         for name in (
-            "cable_damping", "cable_friction", "cable_pretension", "joint_damping",
-            "joint_friction", "joint_encoder_noise", "motor_encoder_noise", "latency",
+            "cable_damping", "cable_pretension", "guide_friction", "guide_wrap",
+            "creep_recoverable", "creep_permanent_rate", "joint_damping", "joint_friction",
+            "joint_armature", "joint_encoder_noise", "motor_encoder_noise", "latency",
             "joint_encoder_bits", "motor_encoder_counts", "payload",
         ):  # fmt: skip
             if getattr(self, name) < 0:
@@ -141,10 +178,12 @@ class ArmConfig:
 
     @classmethod
     def ideal(cls, **overrides: Any) -> ArmConfig:
-        """The same arm with no friction, sensor noise, quantization or command latency."""
+        """The same arm with no friction, creep, sensor noise, quantization or latency."""
         values: dict[str, Any] = dict(
-            cable_friction=0.0,
+            guide_friction=0.0,
             joint_friction=0.0,
+            creep_recoverable=0.0,
+            creep_permanent_rate=0.0,
             joint_encoder_noise=0.0,
             joint_encoder_bits=0,
             motor_encoder_noise=0.0,
@@ -192,10 +231,73 @@ class ArmConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ArmConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
+    def from_dict(cls, d: dict[str, Any], source: str = "ArmConfig") -> ArmConfig:
+        """Inverse of :meth:`to_dict` (any subset of the fields; the rest keep their defaults).
+
+        Unknown keys and values of the wrong type are errors naming ``source``, the field and
+        the value.
+        """
+        kinds = {f.name: f.type for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(kinds))
         if unknown:
-            raise ValueError(f"ArmConfig: unknown fields {unknown}")
-        return cls(**d)
+            raise ValueError(f"{source}: unknown fields {unknown} (known: {sorted(kinds)})")
+        for name, value in d.items():
+            integral = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+            number = integral or isinstance(value, (float, np.floating))
+            if not (integral if kinds[name] == "int" else number):
+                expected = "an integer" if kinds[name] == "int" else "a number"
+                raise ValueError(f"{source}: field {name!r} must be {expected}, got {value!r}")
+        try:
+            return cls(**d)
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from None
+
+    def to_toml(self, path: Path | str, comment: str = "") -> Path:
+        """Write every field as the ``[arm]`` table of a TOML arm file (``comment`` lines on
+        top); returns the path."""
+        import tomli_w
+
+        path = Path(path)
+        head = "".join(f"# {line}\n" for line in comment.splitlines())
+        path.write_text(head + tomli_w.dumps({"arm": self.to_dict()}))
+        return path
+
+    @classmethod
+    def from_toml(cls, path: Path | str, **overrides: Any) -> ArmConfig:
+        """Read the ``[arm]`` table of a TOML arm file (any subset of the fields), then apply
+        ``overrides``. Errors name the file, the field and the value."""
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"{path}: arm file not found") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{path}: not valid TOML ({err})") from None
+        extra = sorted(set(doc) - {"arm"})
+        if "arm" not in doc or not isinstance(doc["arm"], dict) or extra:
+            raise ValueError(
+                f"{path}: an arm file holds one [arm] table of ArmConfig fields "
+                f"(found top-level keys {sorted(doc)})"
+            )
+        return cls.from_dict({**doc["arm"], **overrides}, source=f"{path} [arm]")
+
+
+def add_arm_config_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--arm-config FILE`` (a TOML arm file, e.g. from ``fcra calibrate``) to a command
+    that builds a twin."""
+    parser.add_argument(
+        "--arm-config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML arm file for the twin (e.g. from `fcra calibrate`; default: ArmConfig())",
+    )
+
+
+def arm_config_from_args(args: argparse.Namespace, **overrides: Any) -> ArmConfig:
+    """The twin's :class:`ArmConfig` from ``args.arm_config`` (defaults when it is None),
+    with ``overrides`` applied."""
+    path = getattr(args, "arm_config", None)
+    if path is None:
+        return ArmConfig(**overrides)
+    return ArmConfig.from_toml(path, **overrides)

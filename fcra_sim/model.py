@@ -16,12 +16,21 @@ Structure (base frame: x along the straight arm, z up):
   length (a spring dead band from 0 to the rest length), set so that each cable carries
   ``cable_pretension`` on the straight pose. Coupling between joints comes from this routing:
   bending joint j changes the length of every cable crossing it.
-  Guide-hole friction: a cable crossing joint j slides through the guide holes on either side
-  of it as the joint bends, so its dry friction ``cable_friction`` at lever arm
-  ``disc_radius`` opposes that joint's rotation. It is lumped on the hinges: hinge dry
-  friction is ``joint_friction + cable_friction * disc_radius * (cables crossing the joint)``.
-  Proximal joints, crossed by more cables, have more friction; this is the hysteresis between
-  motor and joint angles. The friction constraint is made stiff (time constant two timesteps,
+  Guide-hole friction (capstan law): a cable crossing joint j slides through the two guide
+  holes on either side of it as the joint bends. Around the holes it wraps by
+  ``phi = guide_wrap + bend_j`` (the clearance wrap of a straight joint plus the joint's bend
+  angle), so by the capstan equation the tensions on its two sides differ by a factor
+  ``exp(mu phi)`` and the hole takes ``T (1 - exp(-mu phi))`` of a cable of tension ``T``
+  (mu = ``guide_friction``; the spacer-disk model ``T_i = T_(i-1) exp(-mu phi_i)`` of tendon
+  robots). That force at lever arm ``disc_radius`` opposes the joint's rotation; it is lumped
+  on the joint's two hinges as dry friction (:func:`guide_friction_torque`), on top of the pin
+  friction ``joint_friction``. MuJoCo has no tension-dependent friction for spatial tendons,
+  so :class:`fcra_sim.sim_arm.SimArm` recomputes the hinges' ``frictionloss`` from the
+  measured cable tensions and joint bends before every ``mj_step`` call (twice per control
+  period); the MJCF holds the value at pretension on the straight pose. Friction therefore
+  grows with pretension, payload (the load-bearing cables pull harder) and posture, and
+  proximal joints, crossed by more cables, have more; this is the hysteresis between motor
+  and joint angles. The friction constraint is made stiff (time constant two timesteps,
   impedance 0.99-0.999) so a loaded joint sticks instead of creeping as MuJoCo's default soft
   dry friction would.
 * Motor i is two actuators on slider i sharing the command (motor velocity, rad/s), with gear
@@ -30,7 +39,10 @@ Structure (base frame: x along the straight arm, z up):
   chosen for a well-damped drive). Together they are a PI velocity drive that holds position
   at zero command. Each loop may use half of ``motor_max_torque``, so together they never
   exceed it: a cable pulling harder than ``2 pi motor_max_torque / lead`` stalls the motor.
-  Joint limits are stiff (time constant two timesteps), like hard stops.
+  Joint limits are hard stops: time constant two timesteps and impedance 0.99-0.999 (with
+  MuJoCo's default 0.9-0.95 a light distal link pressed by a cable sinks several degrees into
+  its stop). The hinges carry ``joint_armature``; with it and the 2 ms timestep no bounded
+  command diverges the simulation (``fcra_sim.stress``, ``benchmarks/bench_soak.py``).
 
 Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm axis, so the
 3n holes of a disc are evenly spaced and each joint's three cables are 120 degrees apart.
@@ -78,11 +90,36 @@ def cable_rest_lengths(cfg: ArmConfig) -> np.ndarray:
     return cable_home_lengths(cfg) - cfg.cable_pretension / cable_stiffness(cfg)
 
 
+def crossing_matrix(cfg: ArmConfig) -> np.ndarray:
+    """[n, 3n] 1 where cable i crosses joint k (cables 3k.. of joints k and beyond), else 0."""
+    k = np.arange(cfg.n_segments)[:, None]
+    i = np.arange(3 * cfg.n_segments)[None, :]
+    return (i >= 3 * k).astype(float)
+
+
+def guide_friction_torque(
+    cfg: ArmConfig, tensions: np.ndarray, bends: np.ndarray, crossing: np.ndarray | None = None
+) -> np.ndarray:
+    """[n] dry friction of each joint's hinges, N m, from the capstan law.
+
+    ``joint_friction + disc_radius * sum_i T_i (1 - exp(-mu (guide_wrap + bend_k)))`` over the
+    cables i crossing joint k.
+
+    Args:
+        cfg: the arm (``guide_friction`` mu, ``guide_wrap``, ``disc_radius``).
+        tensions: [3n] cable tensions, N.
+        bends: [n] bend angle of each joint (the angle between its two links), rad.
+        crossing: [n, 3n] :func:`crossing_matrix` (computed when None).
+    """
+    crossing = crossing_matrix(cfg) if crossing is None else crossing
+    loss = 1.0 - np.exp(-cfg.guide_friction * (cfg.guide_wrap + np.abs(bends)))
+    return cfg.joint_friction + cfg.disc_radius * loss * (crossing @ tensions)
+
+
 def hinge_friction(cfg: ArmConfig) -> np.ndarray:
-    """[n] dry friction of each joint's hinges, N m: pin friction plus the guide-hole friction
-    of the 3 (n - k) cables crossing joint k."""
-    crossing = 3 * (cfg.n_segments - np.arange(cfg.n_segments))
-    return cfg.joint_friction + cfg.cable_friction * cfg.disc_radius * crossing
+    """[n] the hinges' dry friction at pretension on the straight pose, N m (the MJCF value)."""
+    tensions = np.full(3 * cfg.n_segments, cfg.cable_pretension)
+    return guide_friction_torque(cfg, tensions, np.zeros(cfg.n_segments))
 
 
 def motor_kv(cfg: ArmConfig) -> float:
@@ -124,7 +161,7 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         "  <default>",
         f'    <joint damping="{_f(cfg.joint_damping)}" range="{_f(-rng)} {_f(rng)}" '
         f'solreffriction="{_f(2 * cfg.timestep)} 1" solimpfriction="0.99 0.999 0.001" '
-        f'solreflimit="{_f(2 * cfg.timestep)} 1"/>',
+        f'solreflimit="{_f(2 * cfg.timestep)} 1" solimplimit="0.99 0.999 0.001"/>',
         '    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>',
         '    <site size="0.002" rgba="0.9 0.3 0.1 1"/>',
         "  </default>",
@@ -155,9 +192,9 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
         lines += [
             f'{indent}<body name="seg{k}" pos="{pos}">',
             f'{indent}  <joint name="j{k}a" type="hinge" axis="0 0 1" '
-            f'frictionloss="{_f(friction[k])}"/>',
+            f'frictionloss="{_f(friction[k])}" armature="{_f(cfg.joint_armature)}"/>',
             f'{indent}  <joint name="j{k}b" type="hinge" axis="0 1 0" '
-            f'frictionloss="{_f(friction[k])}"/>',
+            f'frictionloss="{_f(friction[k])}" armature="{_f(cfg.joint_armature)}"/>',
             f'{indent}  <inertial pos="{_f(L / 2)} 0 0" mass="{_f(cfg.link_mass)}" '
             f'diaginertia="{_vec(link_inertia)}"/>',
             f'{indent}  <geom name="link{k}" type="capsule" fromto="{_f(d)} 0 0 '

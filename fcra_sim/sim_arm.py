@@ -2,9 +2,12 @@
 
 Each :meth:`SimArm.send_action` advances one control period (``cfg.control_dt``): the
 previous command stays on the drives for ``cfg.latency`` seconds, then the new one acts for
-the rest of the period (one ``mj_step`` call with ``nstep``, no Python per physics step).
-Observations carry the encoder models of the config: Gaussian noise, then quantization to
-the encoder resolution.
+the rest of the period (one ``mj_step`` call with ``nstep`` each, no Python per physics step).
+Before each of the two calls the hinges' guide-hole friction is recomputed from the cable
+tensions and joint bends (capstan law, :func:`fcra_sim.model.guide_friction_torque`); after
+the period the cables creep (:class:`CableCreep`), which lengthens their unstretched lengths
+(the upper end of each tendon's spring dead band). Observations carry the encoder models of
+the config: Gaussian noise, then quantization to the encoder resolution.
 """
 
 from __future__ import annotations
@@ -14,7 +17,14 @@ import numpy as np
 
 from fcra_sim.arm import Arm, ArmError, Observation
 from fcra_sim.config import ArmConfig
-from fcra_sim.model import build_model, cable_rest_lengths, cable_stiffness, set_payload
+from fcra_sim.model import (
+    build_model,
+    cable_rest_lengths,
+    cable_stiffness,
+    crossing_matrix,
+    guide_friction_torque,
+    set_payload,
+)
 
 SETTLE_TIME = 3.0
 """Seconds of zero command simulated by :meth:`SimArm.reset` before time restarts at 0."""
@@ -25,6 +35,63 @@ def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
     if resolution <= 0:
         return x
     return np.round(x / resolution) * resolution
+
+
+class CableCreep:
+    """Viscoelastic creep of the cables: a recoverable and a permanent strain per cable.
+
+    Both are driven by the cable's elastic strain ``e = T / EA`` (zero when slack) and
+    lengthen its unstretched length by the factor ``1 + e_r + e_p``:
+
+    * recoverable (Kelvin-Voigt element, delayed elasticity of the polymer sheath and the
+      strand contacts): ``de_r/dt = (c_r e - e_r) / tau_r``, so under a steady tension it
+      settles at ``c_r`` times the elastic strain and recovers with the same time constant
+      when unloaded (``c_r = creep_recoverable``, ``tau_r = creep_recoverable_time``);
+    * permanent (bedding-in of the strands, as in the constructional stretch of wire rope):
+      ``de_p/dt = k_p e (1 - e_p / e_max)``, never recovered, fastest on a new cable and
+      settling at ``e_max`` (``k_p = creep_permanent_rate``, ``e_max = creep_permanent_max``).
+
+    Default reasoning: 1 mm polymer-sheathed cable at 120 N has ``e = 0.5 %``; 10 % of it as
+    delayed elasticity over 20 s and a permanent stretch of 0.2 % (a quarter of the 0.5-1 %
+    constructional stretch quoted for new wire rope, the cables being pre-stretched at
+    assembly) reached over hours make a pretensioned cable lose roughly 10 N in the first ten
+    minutes, the slow slackening the paper blames for its repeatability error. Both update
+    exactly for a tension held over the step (exponential solutions), once per control period.
+
+    Attributes:
+        recoverable, permanent: [3n] strains (dimensionless).
+    """
+
+    def __init__(self, cfg: ArmConfig):
+        self.cfg = cfg
+        self.recoverable = np.zeros(3 * cfg.n_segments)
+        self.permanent = np.zeros(3 * cfg.n_segments)
+
+    @property
+    def active(self) -> bool:
+        return self.cfg.creep_recoverable > 0 or self.cfg.creep_permanent_rate > 0
+
+    @property
+    def strain(self) -> np.ndarray:
+        """[3n] total creep strain."""
+        return self.recoverable + self.permanent
+
+    def reset(self) -> None:
+        """New cables: no creep."""
+        self.recoverable[:] = 0.0
+        self.permanent[:] = 0.0
+
+    def step(self, tensions: np.ndarray, dt: float) -> None:
+        """Advance by ``dt`` s under the [3n] ``tensions`` (N), held over the step."""
+        cfg = self.cfg
+        elastic = np.maximum(tensions, 0.0) / cfg.cable_ea
+        target = cfg.creep_recoverable * elastic
+        self.recoverable = target + (self.recoverable - target) * np.exp(
+            -dt / cfg.creep_recoverable_time
+        )
+        e_max = cfg.creep_permanent_max
+        decay = np.exp(-cfg.creep_permanent_rate * elastic * dt / e_max)
+        self.permanent = e_max - (e_max - self.permanent) * decay
 
 
 class SimArm(Arm):
@@ -52,12 +119,20 @@ class SimArm(Arm):
         self._hinge_adr = np.array(
             [m.joint(f"j{k}{c}").qposadr[0] for k in range(self.cfg.n_segments) for c in "ab"]
         )
+        self._hinge_dof = np.array(
+            [m.joint(f"j{k}{c}").dofadr[0] for k in range(self.cfg.n_segments) for c in "ab"]
+        )
         self._slider_adr = np.array([m.joint(f"s{i}").qposadr[0] for i in range(self.n_motors)])
         self._ee_site = m.site("ee").id
         # view of ctrl: [motor, (position loop, velocity loop)]
         self._ctrl = self.data.ctrl.reshape(self.n_motors, 2)
-        self._rest = cable_rest_lengths(self.cfg)
+        self._rest0 = cable_rest_lengths(self.cfg)
+        self._rest = self._rest0.copy()
         self._stiffness = cable_stiffness(self.cfg)
+        self._crossing = crossing_matrix(self.cfg)
+        self._capstan = self.cfg.guide_friction > 0
+        self._friction0 = m.dof_frictionloss[self._hinge_dof].copy()
+        self.creep = CableCreep(self.cfg)
         self._joint_res = (
             2 * np.pi / 2**self.cfg.joint_encoder_bits if self.cfg.joint_encoder_bits else 0.0
         )
@@ -99,8 +174,10 @@ class SimArm(Arm):
         m, d = self.model, self.data
         start = d.time
         if self._lead_steps:
+            self._update_friction()
             mujoco.mj_step(m, d, nstep=self._lead_steps)
         self._ctrl[:] = u[:, None]
+        self._update_friction()
         mujoco.mj_step(m, d, nstep=self._rest_steps)
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             self._ctrl[:] = 0.0
@@ -108,6 +185,22 @@ class SimArm(Arm):
                 f"simulation diverged in the period starting at t = {start:.3f} s (MuJoCo: "
                 "bad acceleration, state reset by MuJoCo); reset() the arm"
             )
+        if self.creep.active:
+            self.creep.step(self.cable_tensions(), self.cfg.control_dt)
+            self._set_rest_lengths(self._rest0 * (1.0 + self.creep.strain))
+
+    def _update_friction(self) -> None:
+        """Capstan guide-hole friction of the hinges from the current tensions and bends."""
+        if not self._capstan:
+            return
+        beta = self.data.qpos[self._hinge_adr]
+        bends = np.arccos(np.clip(np.cos(beta[0::2]) * np.cos(beta[1::2]), -1.0, 1.0))
+        torque = guide_friction_torque(self.cfg, self.cable_tensions(), bends, self._crossing)
+        self.model.dof_frictionloss[self._hinge_dof] = np.repeat(torque, 2)
+
+    def _set_rest_lengths(self, rest: np.ndarray) -> None:
+        self._rest = rest
+        self.model.tendon_lengthspring[:, 1] = rest
 
     def _write_stop(self) -> None:
         self._ctrl[:] = 0.0
@@ -130,6 +223,9 @@ class SimArm(Arm):
     ) -> Observation:
         """Straight home pose with the sliders at zero, settled under gravity; time restarts at 0.
 
+        The cables are re-tensioned: their creep is cleared, as when a real arm's cables are
+        tensioned before an experiment.
+
         Args:
             payload: new payload, kg (the current one when None).
             seed: reseeds the sensor noise when given.
@@ -141,6 +237,9 @@ class SimArm(Arm):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         m, d = self.model, self.data
+        self.creep.reset()
+        self._set_rest_lengths(self._rest0.copy())
+        m.dof_frictionloss[self._hinge_dof] = self._friction0
         mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters
         if settle:
             state = self._settled.get(self._payload)
@@ -168,6 +267,11 @@ class SimArm(Arm):
         real arm's are zeroed after tensioning.
         """
         return (self.data.qpos[self._slider_adr] - self._slider_zero) * self.cfg.screw_gear
+
+    def slider_positions(self) -> np.ndarray:
+        """[3n] leadscrew slider positions from the middle of their travel, m (the travel is
+        ``+-cfg.slider_range``; home is near, not at, zero once the cables have settled)."""
+        return self.data.qpos[self._slider_adr].copy()
 
     def joint_velocities(self) -> np.ndarray:
         """[2n] hinge angular velocities, rad/s."""

@@ -1,4 +1,5 @@
-"""Plausibility measurements of the twin: reach, holding, payload effect, hysteresis, coupling.
+"""Plausibility measurements of the twin: reach, holding, payload effect, hysteresis (and its
+growth with pretension and payload), coupling, creep.
 
 Each function runs the real twin and returns plain numbers (degrees, millimetres, newtons,
 seconds, as the names say) plus the time series behind them, so tests assert the numbers and
@@ -163,6 +164,62 @@ def hysteresis(
     return Measurement(numbers, {"theta": th, "beta_deg": b})
 
 
+def friction_sweep(
+    cfg: ArmConfig | None = None,
+    pretensions: tuple[float, ...] = (80.0, 120.0, 200.0),
+    payloads: tuple[float, ...] = (0.0, 1.0, 2.5),
+) -> Measurement:
+    """Hysteresis loop width (:func:`hysteresis`) against pretension (at 0 kg) and against
+    payload (at ``cfg``'s pretension), deg: the capstan friction grows with the tensions."""
+    cfg = cfg or ArmConfig()
+    by_pretension = [
+        hysteresis(cfg.replace(cable_pretension=t, payload=0.0)).numbers["loop_width_deg"]
+        for t in pretensions
+    ]
+    by_payload = [hysteresis(cfg.replace(payload=p)).numbers["loop_width_deg"] for p in payloads]
+    numbers = {
+        "pretension_n": list(pretensions),
+        "width_by_pretension_deg": by_pretension,
+        "payload_kg": list(payloads),
+        "width_by_payload_deg": by_payload,
+    }
+    return Measurement(numbers)
+
+
+def creep(
+    cfg: ArmConfig | None = None, payload: float = 2.5, duration: float = 600.0
+) -> Measurement:
+    """Hold the home pose at zero motor velocity with ``payload`` (kg) for ``duration`` s:
+    cable tensions and joint sag as the cables creep.
+
+    Numbers: ``tension_loss_n`` [3n] (first minus last tension of each cable), ``sag_change_deg``
+    (largest change of a joint angle), ``creep_strain`` [3n] at the end, ``min_tension_n``.
+    """
+    cfg = cfg or ArmConfig()
+    with SimArm(cfg.replace(joint_encoder_noise=0.0), payload=payload, seed=0) as arm:
+        every = round(1.0 / arm.dt)
+        samples = round(duration / arm.dt) // every
+        tension = np.empty((samples + 1, arm.n_motors))
+        beta = np.empty((samples + 1, arm.n_joints))
+        tension[0], beta[0] = arm.cable_tensions(), arm.true_joint_angles()
+        zero = np.zeros(arm.n_motors)
+        for t in range(samples):
+            for _ in range(every):
+                arm.send_action(zero)
+            tension[t + 1], beta[t + 1] = arm.cable_tensions(), arm.true_joint_angles()
+        strain = arm.creep.strain.copy()
+    numbers = {
+        "payload_kg": payload,
+        "duration_s": duration,
+        "tension_loss_n": (tension[0] - tension[-1]).round(2).tolist(),
+        "sag_change_deg": float(np.rad2deg(np.abs(beta[-1] - beta[0]).max())),
+        "creep_strain": strain.round(6).tolist(),
+        "min_tension_n": float(tension.min()),
+    }
+    series = {"time": np.arange(samples + 1) * every * arm.dt, "tension": tension, "beta": beta}
+    return Measurement(numbers, series)
+
+
 def _value_at_zero(x: np.ndarray, y: np.ndarray) -> float:
     """y where x crosses 0 (linear interpolation between the two nearest samples)."""
     i = np.argsort(np.abs(x))[:2]
@@ -211,12 +268,14 @@ def run_report(out: Path, cfg: ArmConfig | None = None) -> dict:
         "payload_effect": payload_effect(cfg),
         "hysteresis": hysteresis(cfg),
         "hysteresis_ideal": hysteresis(ArmConfig.ideal(n_segments=cfg.n_segments)),
+        "friction_sweep": friction_sweep(cfg),
         "coupling": coupling(cfg),
+        "creep": creep(cfg),
     }
     numbers = {name: m.numbers for name, m in results.items()}
     (out / "twin_report.json").write_text(json.dumps(numbers, indent=2))
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig, axes = plt.subplots(2, 3, figsize=(16, 8))
     ax = axes[0, 0]
     for payload, s in results["holding"].series.items():
         ax.plot(s["time"], np.rad2deg(s["beta"][:, 1]), label=f"{payload} kg")
@@ -247,6 +306,28 @@ def run_report(out: Path, cfg: ArmConfig | None = None) -> dict:
         ylabel="joint angle [deg]",
     )
     ax.legend(fontsize=7)
+    ax = axes[0, 2]
+    f = results["friction_sweep"].numbers
+    ax.plot(f["pretension_n"], f["width_by_pretension_deg"], "o-", label="vs pretension (0 kg)")
+    ax.set(
+        title="Hysteresis width (capstan friction)",
+        xlabel="pretension [N]",
+        ylabel="loop width [deg]",
+    )
+    top = ax.twiny()
+    top.plot(f["payload_kg"], f["width_by_payload_deg"], "s--", color="C1")
+    top.set_xlabel("payload [kg] (squares, at the default pretension)")
+    ax.legend(fontsize=7)
+    ax = axes[1, 2]
+    s = results["creep"].series
+    for i in range(cfg.n_motors):
+        ax.plot(s["time"] / 60, s["tension"][:, i], lw=1, label=f"cable {i + 1}")
+    ax.set(
+        title=f"Holding {results['creep'].numbers['payload_kg']:g} kg: cables creep",
+        xlabel="t [min]",
+        ylabel="tension [N]",
+    )
+    ax.legend(fontsize=6, ncol=3)
     ax = axes[1, 1]
     s = results["coupling"].series
     for j in range(cfg.n_joints):

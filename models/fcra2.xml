@@ -1,6 +1,6 @@
 <mujoco model="fcra2">
   <compiler angle="degree" autolimits="true"/>
-  <option timestep="0.004" integrator="implicitfast" gravity="0 0 -9.81">
+  <option timestep="0.002" integrator="implicitfast" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <visual><global offwidth="1280" offheight="960"/></visual>
@@ -8,7 +8,7 @@
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.05 0.05 0.08" width="64" height="64"/>
   </asset>
   <default>
-    <joint damping="0.05" range="-50 50" solreffriction="0.008 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.008 1"/>
+    <joint damping="0.05" range="-50 50" solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001"/>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
     <site size="0.002" rgba="0.9 0.3 0.1 1"/>
   </default>
@@ -24,38 +24,38 @@
     <site name="base_hole4" pos="-0.012 -0.032 3.91887e-18"/>
     <site name="base_hole5" pos="-0.012 0.016 -0.0277128"/>
     <body name="slider0" pos="-0.312 0.032 0">
-      <joint name="s0" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s0" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site0"/>
     </body>
     <body name="slider1" pos="-0.312 -0.016 0.0277128">
-      <joint name="s1" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s1" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site1"/>
     </body>
     <body name="slider2" pos="-0.312 -0.016 -0.0277128">
-      <joint name="s2" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s2" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site2"/>
     </body>
     <body name="slider3" pos="-0.312 0.016 0.0277128">
-      <joint name="s3" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s3" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site3"/>
     </body>
     <body name="slider4" pos="-0.312 -0.032 3.91887e-18">
-      <joint name="s4" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s4" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site4"/>
     </body>
     <body name="slider5" pos="-0.312 0.016 -0.0277128">
-      <joint name="s5" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.03 0.03"/>
+      <joint name="s5" type="slide" axis="-1 0 0" armature="19.7392" damping="0" frictionloss="0" range="-0.035 0.035"/>
       <geom type="box" size="0.006 0.004 0.004" mass="0.05" rgba="0.2 0.5 0.8 1"/>
       <site name="slider_site5"/>
     </body>
     <body name="seg0" pos="0 0 0">
-      <joint name="j0a" type="hinge" axis="0 0 1" frictionloss="0.434"/>
-      <joint name="j0b" type="hinge" axis="0 1 0" frictionloss="0.434"/>
+      <joint name="j0a" type="hinge" axis="0 0 1" frictionloss="0.393021" armature="0.001"/>
+      <joint name="j0b" type="hinge" axis="0 1 0" frictionloss="0.393021" armature="0.001"/>
       <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
       <geom name="link0" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
       <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -70,8 +70,8 @@
       <site name="hole_d0_4" pos="0.113 -0.032 3.91887e-18"/>
       <site name="hole_d0_5" pos="0.113 0.016 -0.0277128"/>
       <body name="seg1" pos="0.125 0 0">
-        <joint name="j1a" type="hinge" axis="0 0 1" frictionloss="0.242"/>
-        <joint name="j1b" type="hinge" axis="0 1 0" frictionloss="0.242"/>
+        <joint name="j1a" type="hinge" axis="0 0 1" frictionloss="0.22151" armature="0.001"/>
+        <joint name="j1b" type="hinge" axis="0 1 0" frictionloss="0.22151" armature="0.001"/>
         <inertial pos="0.0625 0 0" mass="0.3" diaginertia="0.0001452 0.000463225 0.000463225"/>
         <geom name="link1" type="capsule" fromto="0.012 0 0 0.113 0 0" size="0.022" mass="0"/>
         <geom type="cylinder" size="0.0416 0.003" pos="0.012 0 0" euler="0 90 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -126,17 +126,17 @@
     </spatial>
   </tendon>
   <actuator>
-    <intvelocity name="m0" joint="s0" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m0" joint="s0" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v0" joint="s0" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
-    <intvelocity name="m1" joint="s1" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m1" joint="s1" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v1" joint="s1" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
-    <intvelocity name="m2" joint="s2" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m2" joint="s2" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v2" joint="s2" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
-    <intvelocity name="m3" joint="s3" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m3" joint="s3" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v3" joint="s3" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
-    <intvelocity name="m4" joint="s4" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m4" joint="s4" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v4" joint="s4" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
-    <intvelocity name="m5" joint="s5" gear="3141.59" kp="0.08" actrange="-94.2478 94.2478" forcerange="-0.175 0.175"/>
+    <intvelocity name="m5" joint="s5" gear="3141.59" kp="0.08" actrange="-109.956 109.956" forcerange="-0.175 0.175"/>
     <velocity name="v5" joint="s5" gear="3141.59" kv="0.00056" forcerange="-0.175 0.175"/>
   </actuator>
 </mujoco>

@@ -1,12 +1,14 @@
-"""The twin's plausibility, measured (issue 2): reach, holding, payload, hysteresis, coupling."""
+"""The twin's plausibility, measured (issues 2, 10): reach, holding, payload, hysteresis,
+capstan friction, creep, coupling."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fcra_sim import ArmConfig
+from fcra_sim import ArmConfig, SimArm
 from fcra_sim import twin_report as tr
+from fcra_sim.model import guide_friction_torque
 
 
 def test_paper_workspace_points_are_reachable():
@@ -39,6 +41,49 @@ def test_payload_changes_the_response():
 def test_friction_gives_hysteresis_and_ideal_does_not():
     assert tr.hysteresis().numbers["loop_width_deg"] >= 0.3
     assert tr.hysteresis(ArmConfig.ideal()).numbers["loop_width_deg"] < 0.05
+
+
+def test_capstan_friction_widens_the_loop_with_pretension_and_payload():
+    f = tr.friction_sweep(pretensions=(80.0, 200.0), payloads=(2.5,)).numbers
+    low, high = f["width_by_pretension_deg"]
+    assert high > 1.5 * low  # friction proportional to tension: about 200 / 80
+    default = tr.hysteresis().numbers["loop_width_deg"]
+    assert f["width_by_payload_deg"][0] > default
+
+
+def test_guide_friction_follows_the_capstan_law():
+    cfg = ArmConfig()
+    tensions = np.full(9, 100.0)
+    straight = guide_friction_torque(cfg, tensions, np.zeros(3))
+    bent = guide_friction_torque(cfg, tensions, np.array([0.5, 0.0, 0.0]))
+    lost = 100.0 * (1 - np.exp(-cfg.guide_friction * (cfg.guide_wrap + 0.5)))
+    assert bent[0] == pytest.approx(cfg.joint_friction + cfg.disc_radius * 9 * lost)
+    assert bent[0] > straight[0] and bent[1] == straight[1]
+    np.testing.assert_allclose(
+        guide_friction_torque(cfg, 2 * tensions, np.zeros(3)) - cfg.joint_friction,
+        2 * (straight - cfg.joint_friction),
+    )
+
+
+def test_cables_creep_under_load_and_recover_only_the_recoverable_part():
+    cfg = ArmConfig(creep_recoverable_time=5.0, creep_permanent_rate=1e-3)
+    with SimArm(cfg.replace(joint_encoder_noise=0.0), payload=2.5, seed=0) as arm:
+        t0 = arm.cable_tensions()
+        for _ in range(500):  # 10 s holding 2.5 kg
+            arm.send_action(np.zeros(9))
+        loaded = arm.creep.recoverable.copy(), arm.creep.permanent.copy()
+        assert np.all(loaded[0] > 0) and np.all(loaded[1] > 0)
+        assert np.all(arm.cable_tensions() < t0)  # longer cables, less pretension
+        creep = arm.creep
+        creep.step(np.zeros(9), 60.0)  # unloaded for a minute
+        assert np.all(creep.recoverable < 0.01 * loaded[0])
+        np.testing.assert_array_equal(creep.permanent, loaded[1])
+        arm.reset()  # re-tensioned
+        assert np.all(arm.creep.strain == 0.0)
+    with SimArm(ArmConfig.ideal(), payload=2.5) as arm:
+        for _ in range(50):
+            arm.send_action(np.zeros(9))
+        assert not arm.creep.active and np.all(arm.creep.strain == 0.0)
 
 
 def test_moving_joint_one_moves_the_distal_joints():

@@ -38,8 +38,28 @@ def run(args: argparse.Namespace) -> int:
         f"hysteresis loop width: {numbers['hysteresis']['loop_width_deg']:.2f} deg "
         f"(ideal: {numbers['hysteresis_ideal']['loop_width_deg']:.4f} deg)"
     )
+    f = numbers["friction_sweep"]
+    print(
+        "hysteresis width vs pretension "
+        + ", ".join(
+            f"{t:g} N: {w:.2f}"
+            for t, w in zip(f["pretension_n"], f["width_by_pretension_deg"], strict=True)
+        )
+        + " deg; vs payload "
+        + ", ".join(
+            f"{p:g} kg: {w:.2f}"
+            for p, w in zip(f["payload_kg"], f["width_by_payload_deg"], strict=True)
+        )
+        + " deg"
+    )
     print(
         f"coupling, max change per joint [deg]: {numbers['coupling']['per_joint_max_change_deg']}"
+    )
+    c = numbers["creep"]
+    print(
+        f"creep, {c['duration_s']:g} s holding {c['payload_kg']:g} kg: tension loss "
+        f"{min(c['tension_loss_n']):.1f} to {max(c['tension_loss_n']):.1f} N, sag change "
+        f"{c['sag_change_deg']:.3f} deg"
     )
     print(f"wrote {args.out / 'twin_report.json'} and {args.out / 'twin_report.png'}")
     return 0
