@@ -107,16 +107,15 @@ class GainSchedule:
         """Gains at ``payload`` (kg), interpolated per gain and joint."""
         if not np.isfinite(payload):
             raise ValueError(f"GainSchedule.at: payload must be finite, got {payload!r}")
-        values = {
-            k: np.array([np.asarray(getattr(g, k), dtype=float) for g in self.gains])
-            for k in ("kp", "ki", "kd")
-        }
         p = np.asarray(self.payloads, dtype=float)
         out = {}
-        for k, v in values.items():  # v: [K] or [K, c]
-            cols = v.reshape(len(p), -1)
-            interp = [float(np.interp(payload, p, cols[:, j])) for j in range(cols.shape[1])]
-            out[k] = interp[0] if v.ndim == 1 else interp
+        for k in ("kp", "ki", "kd"):
+            per = [np.atleast_1d(np.asarray(getattr(g, k), dtype=float)) for g in self.gains]
+            width = max(len(v) for v in per)
+            cols = np.array([np.broadcast_to(v, (width,)) for v in per])  # [K, 1 or c]
+            interp = [float(np.interp(payload, p, cols[:, j])) for j in range(width)]
+            scalar = all(np.ndim(getattr(g, k)) == 0 for g in self.gains)
+            out[k] = interp[0] if scalar else interp
         return PIDGains(**out)
 
     def to_dict(self) -> dict:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.pid import PID, PIDGains, identify_joint_to_motor_map
+from controllers.pid import PID, GainSchedule, PIDGains, identify_joint_to_motor_map
 
 DT = 0.02
 RNG = np.random.default_rng(0)
@@ -165,3 +165,105 @@ def test_map_identification_rejects_bad_data() -> None:
         identify_joint_to_motor_map(np.zeros((10, 2)), np.zeros((9, 3)))
     with pytest.raises(ValueError, match="span 1 of 2 joint directions"):
         identify_joint_to_motor_map(np.c_[np.arange(10.0), np.zeros(10)], np.zeros((10, 3)))
+
+
+# -- gain schedule, bumpless gain changes ------------------------------------------------------
+def test_gain_schedule_interpolates_and_holds_the_ends() -> None:
+    sched = GainSchedule((0.0, 2.0), (PIDGains(2.0, 1.0, 0.0), PIDGains(6.0, [3.0, 5.0], 0.2)))
+    g = sched.at(0.5)
+    assert g.kp == pytest.approx(3.0) and g.kd == pytest.approx(0.05)
+    assert np.allclose(g.ki, [1.5, 2.0])  # a per-joint gain interpolates per joint
+    assert sched.at(-1.0).kp == 2.0 and sched.at(9.0).kp == 6.0
+    assert GainSchedule.from_dict(sched.to_dict()).at(0.5) == g
+    with pytest.raises(ValueError, match="increasing"):
+        GainSchedule((1.0, 1.0), (GAINS, GAINS))
+    with pytest.raises(ValueError, match=r"schedule\[0\] lacks kd"):
+        GainSchedule.from_dict({"schedule": [{"payload": 0, "kp": 1, "ki": 1}]}, "f.json")
+
+
+def test_set_gains_is_bumpless_and_takes_effect() -> None:
+    ref = np.array([0.2, -0.1])
+    a, b = (PID(GAINS, M, DT, u_min=-3.0, u_max=3.0) for _ in range(2))
+    for pid in (a, b):
+        _run(pid, ref, 400, disturbance=np.array([-0.05, 0.03]), lag=0.05)
+    new = PIDGains(kp=9.0, ki=0.1, kd=GAINS.kd)
+    b.set_gains(new)
+    # At the setpoint the new kp and ki add nothing: the stored integral carries on.
+    np.testing.assert_allclose(b.step(ref, ref), a.step(ref, ref), atol=1e-12)
+    assert b.gains == PIDGains([9.0, 9.0], [0.1, 0.1], [GAINS.kd] * 2)
+    b.reset()
+    e = np.array([0.01, 0.0])
+    np.testing.assert_allclose(b.step(ref - e, ref), M @ (9.0 * e))
+
+
+# -- the tuner's stability check and validation (synthetic runs) -------------------------------
+def _result(err_deg: np.ndarray, y_scale: float = 0.0):
+    from fcra_sim.closed_loop import RunResult
+
+    T = len(err_deg)
+    y_ref = np.zeros((T, 6))
+    y = y_ref + np.deg2rad(err_deg)[:, None] * np.ones(6) + y_scale
+    return RunResult(np.arange(T) * DT, y, np.zeros((T, 9)), y_ref, y_ref, np.zeros((T - 1, 9)),
+                     np.zeros((T - 1, 9)), np.zeros(T - 1), ["ok"] * (T - 1),
+                     np.full(T - 1, -1), None, None)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("err", "reason"),
+    [
+        (0.3 * np.exp(-np.arange(300) / 20.0), None),  # decays
+        (np.full(300, 0.8), None),  # a steady offset (friction), not unstable
+        (0.01 * np.exp(np.arange(300) / 80.0), "growing"),
+        (np.sin(np.arange(300) * 2 * np.pi * DT) * 0.9, "rings"),  # 1 Hz, 1.8 deg p-p
+        (np.sin(np.arange(300) * 2 * np.pi * DT) * 0.3, None),  # small hunting
+        (np.full(300, 3.0), "not settled"),
+    ],
+)
+def test_stability_check(err, reason) -> None:
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.experiments.pid_tuning import check_run
+
+    assert check_run(_result(err), ArmConfig()) == reason
+
+
+def test_stability_check_catches_the_joint_stop() -> None:
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.experiments.pid_tuning import check_run
+
+    cfg = ArmConfig()
+    assert check_run(_result(np.zeros(300), 0.98 * cfg.joint_range), cfg) == "joint limit"
+
+
+def _fake_mapper(unstable_kp: float):
+    """Runs no twin: MAE falls with kp, and kp above ``unstable_kp`` rings."""
+
+    def mapper(fn, jobs):
+        return [(1.0 / j.gains[0], "rings" if j.gains[0] > unstable_kp else None) for j in jobs]
+
+    return mapper
+
+
+def test_tuner_ships_only_gains_stable_with_margin(monkeypatch) -> None:
+    from fcra_sim.experiments import pid_tuning as pt
+
+    ds = _dataset()
+    # grid kp: 2, 6, 18; 18 rings; 6 rings at 1.25 x 6 = 7.5 > 7 -> only kp = 2 is safe
+    res = pt.tune_pid(ds, max_evaluations=12, payloads=(0.0, 2.5), seeds=(0, 1),
+                      margin=1.25, mapper=_fake_mapper(7.0))  # fmt: skip
+    assert float(res.gains.kp) == 2.0 and res.score_deg == pytest.approx(0.5)
+    assert res.payloads == (0.0, 2.5) and res.seeds == (0, 1)
+    res = pt.tune_pid(ds, max_evaluations=12, margin=1.0, mapper=_fake_mapper(7.0))
+    assert float(res.gains.kp) == 6.0
+    with pytest.raises(pt.TuningError, match="no PID gains"):
+        pt.tune_pid(ds, max_evaluations=12, mapper=_fake_mapper(1.0))
+
+
+def _dataset():
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.datasets import Dataset
+
+    rng = np.random.default_rng(4)
+    beta6 = np.cumsum(0.01 * rng.standard_normal((300, 6)), axis=0)
+    theta9 = beta6 @ rng.standard_normal((6, 9))
+    return Dataset(np.zeros((300, 9)), beta6, theta9, np.arange(300) * DT, 1.0, DT,
+                   {"arm_config": ArmConfig().to_dict()})  # fmt: skip

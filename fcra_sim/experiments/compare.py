@@ -616,9 +616,10 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def markdown(camp: Campaign, summary: dict[str, Any], command: str) -> str:
-    """The result tables as markdown (what ``--readme`` puts into the README)."""
-    table, g = summary["table"], summary["goals"]
+def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool = True) -> str:
+    """The result tables as markdown (what ``--readme`` puts into the README); ``goals``
+    adds the goals of ``ddmpc-online`` and its per-payload comparison with the oracle."""
+    table, g = summary["table"], summary["goals"] if goals else {}
     loads = [f"{p:g}" for p in camp.spec.payloads]
     changes = [f"{a:g}->{b:g}" for a, b in camp.spec.load_changes]
     s = camp.spec
@@ -678,8 +679,17 @@ def write_outputs(camp: Campaign, command: str) -> dict[str, Path]:
     """compare.json, compare.md, compare_heatmap.png and compare_load_change.png in ``out``."""
     summary = summarize(camp)
     out = camp.out
-    md = markdown(camp, summary, command)
     files = {"json": out / "compare.json", "markdown": out / "compare.md"}
+    write_atomic(files["json"], report_json(camp, summary, command))
+    write_atomic(files["markdown"], markdown(camp, summary, command))
+    files["heatmap"] = plot_heatmap(camp, summary, out / "compare_heatmap.png")
+    files["load_change"] = plot_load_changes(camp, out / "compare_load_change.png")
+    return files
+
+
+def report_json(camp: Campaign, summary: dict[str, Any], command: str) -> str:
+    """The campaign as JSON: command, spec, PID files, timing, summary and every cell (without
+    the load changes' error series, which stay in the cell files)."""
     report = {
         "command": command,
         "spec": asdict(camp.spec),
@@ -689,11 +699,7 @@ def write_outputs(camp: Campaign, command: str) -> dict[str, Path]:
         "summary": summary,
         "cells": [{k: v for k, v in r.items() if k != "error_series_deg"} for r in camp.records],
     }
-    write_atomic(files["json"], json.dumps(report, indent=1))
-    write_atomic(files["markdown"], md)
-    files["heatmap"] = plot_heatmap(camp, summary, out / "compare_heatmap.png")
-    files["load_change"] = plot_load_changes(camp, out / "compare_load_change.png")
-    return files
+    return json.dumps(report, indent=1)
 
 
 def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:

@@ -1,0 +1,110 @@
+"""The compare campaign on a tiny grid: structure, failures counted (not raised), resuming."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fcra_sim import datasets
+from fcra_sim.collect import collect_payloads
+from fcra_sim.commands.compare import README_BEGIN, README_END, replace_block
+from fcra_sim.experiments import compare as cp
+
+SPEC = cp.Spec(
+    payloads=(1.0,),
+    seeds=(0,),
+    tasks=("five",),
+    load_changes=((0.0, 2.0),),
+    controllers=("ddmpc-online", "ddmpc-0kg"),
+    controllers_pid=("pid-nominal",),
+    pid_evaluations=1,  # one grid candidate (kp = 2): too sluggish, so no stable gains
+)
+SERIAL = {"workers": 1}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("data")
+    collect_payloads((0.0, 2.0), 2500, folder, jobs=1, show_progress=False, log=lambda _: None)
+    return datasets.load_all(folder)
+
+
+@pytest.fixture(scope="module")
+def campaign(data, tmp_path_factory):
+    return cp.compare(SPEC, data, tmp_path_factory.mktemp("cmp"), backend=SERIAL, progress=False)
+
+
+def test_cells_cover_the_grid_with_metrics_and_choices(campaign):
+    assert campaign.controllers == ("ddmpc-online", "ddmpc-0kg", "pid-nominal")
+    keys = {(r["controller"], r["load"]) for r in campaign.records}
+    assert keys == {(c, load) for c in campaign.controllers for load in ("1", "0->2")}
+    for r in campaign.records:
+        if r["controller"].startswith("ddmpc"):
+            assert r["failure"] is None, r
+            assert 0 <= r["mae_deg"] <= r["max_error_deg"] and r["step_ms_median"] > 0
+            assert r["step_ms_p99"] >= r["step_ms_median"]
+    online = [r for r in campaign.records if r["controller"] == "ddmpc-online"]
+    for r in online:  # the selection ran during the task and its choices are recorded
+        assert len(r["choices"]) <= 2 and sum(r["choices"]) == 1000
+    change = next(r for r in online if r["change_to"] == 2.0)
+    assert len(change["error_series_deg"]) == 1001
+    assert change["recovery_s"] is None or 0.0 <= change["recovery_s"] < cp.DWELL
+
+
+def test_failures_are_counted_not_raised(campaign, data, tmp_path):
+    pid = [r for r in campaign.records if r["controller"] == "pid-nominal"]
+    assert [r["failure"] for r in pid] == ["no stable gains"] * 2
+    assert campaign.pid["pid-nominal"]["error"].startswith("no PID gains")
+    summary = cp.summarize(campaign)
+    assert summary["table"]["pid-nominal"]["1"]["failures"] == 1
+    assert summary["table"]["pid-nominal"]["1"]["mae_deg"] is None
+    # a controller that cannot be built (too little data) fails its cells, the rest runs
+    short = [d[:40] if d.payload == 0.0 else d for d in data]
+    spec = cp.Spec(payloads=(1.0,), seeds=(0,), tasks=("five",), load_changes=(),
+                   controllers=("ddmpc-0kg",), controllers_pid=())  # fmt: skip
+    camp = cp.compare(spec, short, tmp_path, backend=SERIAL, progress=False)
+    (record,) = camp.records
+    assert record["failure"] == "error: build" and "mae_deg" not in record
+
+
+def test_outputs_and_markdown(campaign, tmp_path):
+    files = cp.write_outputs(campaign, "fcra compare --test")
+    for f in files.values():
+        assert f.exists() and f.stat().st_size > 0
+    report = json.loads(files["json"].read_text())
+    assert len(report["cells"]) == len(campaign.records)
+    md = files["markdown"].read_text()
+    assert "fcra compare --test" in md and "| ddmpc-online |" in md and "(1F)" in md
+    goals = report["summary"]["goals"]
+    assert goals["per_load"]["1"]["oracle"] == "ddmpc-0kg"
+    assert np.isclose(
+        goals["per_load"]["1"]["ratio"],
+        goals["per_load"]["1"]["online_mae_deg"] / goals["per_load"]["1"]["oracle_mae_deg"],
+    )
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n{README_BEGIN}\nold\n{README_END}\ntail\n")
+    replace_block(readme, README_BEGIN, README_END, md)
+    text = readme.read_text()
+    assert "old" not in text and md in text and text.endswith(f"{README_END}\ntail\n")
+
+
+def test_resume_reuses_finished_cells(campaign, data):
+    again = cp.compare(SPEC, data, campaign.out, backend=SERIAL, progress=False)
+    assert again.timing["cells_run"] == 0
+    assert [r["key"] for r in again.records] == [r["key"] for r in campaign.records]
+    # a lost cell, a half-written one and one made with other settings are run again
+    cells = campaign.out / "cells"
+    (cells / "ddmpc-0kg__five__1kg__s0.json").unlink()
+    (cells / "ddmpc-online__five__1kg__s0.json").write_text("{")
+    stale = cells / "ddmpc-0kg__five__0-to-2kg__s0.json"
+    stale.write_text(json.dumps(json.loads(stale.read_text()) | {"fingerprint": "old"}))
+    third = cp.compare(SPEC, data, campaign.out, backend=SERIAL, progress=False)
+    assert third.timing["cells_run"] == 3
+    assert not list(cells.glob(".*"))  # no temporary files left behind
+
+
+def test_unknown_controller_is_named():
+    with pytest.raises(ValueError, match="unknown controller 'mpc'"):
+        cp.controller_names(cp.Spec(controllers=("mpc",)), [])
