@@ -12,6 +12,23 @@ where ``R_Z``, ``R_Yf`` are ``R``'s columns of ``[U_p; Y_p; U_f]`` and ``Y_f``. 
 pseudo-inverse of the ``[*, N]`` matrix nor ``K`` is ever formed, and the cost is one QR of
 ``[N, L(m+c)]`` (blockwise) plus an SVD of a ``[L(m+c), (m+c) n_ini + m l]`` matrix.
 
+Velocity form (``paper=False``, the default): the same predictor fitted on the pairs
+``(u_t, dy_t)`` with ``dy_t = y_t - y_{t-1}`` (the change of the output over each input's
+step) predicts the changes, and the outputs are their running sum from the last measurement::
+
+    dy = G [u_ini; dy_ini; u],        y_k = y_0 + dy_1 + ... + dy_k
+
+so the past window is ``n_ini + 1`` outputs (``n_past``). For an LTI system ``dy`` is another
+LTI output of the same state, so the prediction is exact on noise-free data like eq. (12).
+What changes is the structure on a plant whose outputs hold still at zero input (the arm:
+motor velocities in, joint angles out): with ``u_ini = 0`` and ``dy_ini = 0`` the predicted
+outputs are exactly ``y_0`` whatever the data, so the MPC at rest is in equilibrium only at
+``y_0 = y_tar`` (zero input target): constant output offsets, and gains or sag that differ
+between the data and the plant, leave no steady-state error. Eq. (12) fits the output *level*
+too; on data whose level-dependent part no linear map explains (gravity sag under a payload)
+its free response drifts, the MPC holds a command against a drift that does not happen, and
+an offset stays (see ``tests/test_ddmpc.py``). ``paper=True`` is eq. (12) as written.
+
 Noisy data (``regularization``):
 
 * ``None``: exact pseudo-inverse, singular values below ``s_max * max(rows, columns) * eps``
@@ -49,6 +66,9 @@ OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` 
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
 with badly scaled weights (Q = 1e4 against R = 70).
 
+Weights are an :class:`~controllers.weights.MPCWeights` in SI units; the default is the
+paper's numbers (stated with the joint angles in degrees) converted to radians.
+
 Units follow the data: for the FCRA, u are motor velocities [rad/s] and y joint angles [rad].
 The pairs ``(u_t, y_t)`` are used as given: the predicted ``y_1`` is whatever output the data
 pairs with ``u_1`` (on the arm, build the data from the outputs measured after each input).
@@ -58,7 +78,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import osqp
@@ -66,61 +85,32 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from controllers.hankel import check_persistently_exciting, hankel_r_factor
+from controllers.mpc_base import (
+    DEFAULT_OSQP,
+    USABLE_STATUSES,
+    HankelMPCBase,
+    MPCResult,
+    bound_pair,
+    difference,
+    segments,
+    window_rows,
+)
+from controllers.weights import MPCWeights
 
-__all__ = ["DDMPC", "MPCResult", "predictor_from_factor"]
-
-#: OSQP statuses whose solution is used; any other status gives the safe command.
-_USABLE_STATUSES = frozenset({"solved", "solved inaccurate"})
-
-_DEFAULT_OSQP = {
-    "verbose": False,
-    "eps_abs": 1e-4,
-    "eps_rel": 1e-4,
-    "check_termination": 5,
-    "max_iter": 4000,
-    "polishing": False,
-    "warm_starting": True,
-}
-
-
-@dataclass(frozen=True)
-class MPCResult:
-    """One DDMPC solve.
-
-    Attributes:
-        u: planned inputs [horizon, m] (``u[0]`` is the command to apply), inside the box.
-        y: predicted outputs [horizon, c] for ``u``.
-        status: OSQP status string ("solved", ...); ``u`` is the safe command (zero
-            velocity clipped to the box) unless it is "solved" or "solved inaccurate".
-        solve_time: wall time of the whole ``solve`` call [s].
-        slack_active: whether an output or output-rate bound was relaxed by more than
-            ``slack_tol`` (the prediction leaves the soft bounds).
-        slack_max: largest slack [units of y].
-        cost: value of eq. (14) (without slack penalties) at ``u``, ``y``.
-        iterations: OSQP iterations.
-    """
-
-    u: np.ndarray
-    y: np.ndarray
-    status: str
-    solve_time: float
-    slack_active: bool
-    slack_max: float
-    cost: float
-    iterations: int
-
-    @property
-    def command(self) -> np.ndarray:
-        """The input to apply now, ``u[0]`` [m]."""
-        return self.u[0]
-
-    @property
-    def ok(self) -> bool:
-        """Whether the optimizer's solution is used (not the safe fallback)."""
-        return self.status in _USABLE_STATUSES
-
+__all__ = ["DDMPC", "MPCResult", "model_segments", "predictor_from_factor"]
 
 Regularization = tuple[str, float] | None
+
+
+def model_segments(
+    pairs: Sequence[tuple[np.ndarray, np.ndarray]], paper: bool
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The data the predictor is fitted on: the pairs ``(u, y)`` as given (``paper``), or
+    ``(u[1:], y[1:] - y[:-1])`` (the velocity form: each input with the output's change over
+    that step)."""
+    if paper:
+        return list(pairs)
+    return [(u[1:], np.diff(y, axis=0)) for u, y in pairs]
 
 
 def predictor_from_factor(
@@ -177,85 +167,7 @@ def _inverse_gains(s: np.ndarray, regularization: Regularization, size: int) -> 
     raise ValueError(f"regularization must be None, ('rank', k) or ('ridge', lam), got {kind!r}")
 
 
-def _segments(u_data, y_data) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Normalize (u, y) arrays, a list of (u, y) segments, or lists of u's and of y's."""
-    if y_data is None:
-        if not isinstance(u_data, Sequence) or len(u_data) == 0:
-            raise ValueError("pass u_data [N, m] and y_data [N, c], or a list of (u, y) segments")
-        pairs = list(u_data)
-        if not all(isinstance(p, Sequence) and len(p) == 2 for p in pairs):
-            raise ValueError("u_data without y_data must be a list of (u, y) pairs")
-    elif isinstance(u_data, list | tuple) and isinstance(y_data, list | tuple):
-        if len(u_data) != len(y_data):
-            raise ValueError(f"{len(u_data)} input segments but {len(y_data)} output segments")
-        pairs = list(zip(u_data, y_data, strict=True))
-    else:
-        pairs = [(u_data, y_data)]
-    return [(np.asarray(u, float), np.asarray(y, float)) for u, y in pairs]
-
-
-def _weight(W, n: int, name: str) -> np.ndarray:
-    """Scalar, vector (diagonal) or matrix weight as a symmetric PSD matrix [n, n]."""
-    arr = np.asarray(W, dtype=float)
-    if arr.ndim == 0:
-        arr = arr * np.eye(n)
-    elif arr.ndim == 1:
-        if arr.shape != (n,):
-            raise ValueError(f"weight {name} as a vector must have {n} entries, got {arr.shape}")
-        arr = np.diag(arr)
-    elif arr.shape != (n, n):
-        raise ValueError(f"weight {name} must be a scalar, [{n}] or [{n}, {n}], got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"weight {name} contains NaN or inf")
-    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
-        raise ValueError(f"weight {name} must be symmetric")
-    if np.linalg.eigvalsh(arr).min() < -1e-10 * max(1.0, np.abs(arr).max()):
-        raise ValueError(f"weight {name} must be positive semidefinite")
-    return arr
-
-
-def _bound_pair(lo, hi, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds [n]; None is unbounded, a scalar applies to every channel."""
-    out = []
-    for value, default, side in ((lo, -np.inf, "min"), (hi, np.inf, "max")):
-        if value is None:
-            out.append(np.full(n, default))
-            continue
-        arr = (
-            np.broadcast_to(np.asarray(value, dtype=float), (n,))
-            if np.ndim(value) == 0
-            else np.asarray(value, dtype=float)
-        )
-        if arr.shape != (n,):
-            raise ValueError(f"{name}_{side} must be a scalar or [{n}], got shape {arr.shape}")
-        if np.any(np.isnan(arr)):
-            raise ValueError(f"{name}_{side} contains NaN")
-        out.append(arr.astype(float))
-    if np.any(out[0] > out[1]):
-        j = int(np.argmax(out[0] > out[1]))
-        raise ValueError(f"{name}_min > {name}_max at channel {j}: {out[0][j]} > {out[1][j]}")
-    return out[0], out[1]
-
-
-def _rows(x, rows: int, cols: int, name: str, hold: bool = False) -> np.ndarray:
-    """Check ``x`` is [rows, cols] (or [cols] when ``hold``: repeated over rows) and finite."""
-    arr = np.asarray(x, dtype=float)
-    if hold and arr.shape == (cols,):
-        arr = np.broadcast_to(arr, (rows, cols))
-    elif arr.shape != (rows, cols):
-        want = f"[{cols}] or [{rows}, {cols}]" if hold else f"[{rows}, {cols}]"
-        raise ValueError(f"{name} must be shaped {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return arr
-
-
-def _difference(n_steps: int, width: int) -> np.ndarray:
-    """D [n_steps*width, n_steps*width] with (D x)_k = x_k - x_{k-1}, x_0 taken as 0."""
-    return np.eye(n_steps * width) - np.eye(n_steps * width, k=-width)
-
-
-class DDMPC:
+class DDMPC(HankelMPCBase):
     """Data-driven MPC on one dataset (or several experiments pooled into one Hankel matrix).
 
     Args:
@@ -265,8 +177,13 @@ class DDMPC:
         y_data: outputs [N, c] (joint angles, rad) sampled with ``u_data``.
         n_ini: past samples that fix the initial condition.
         horizon: prediction horizon l.
-        Q, R, S, F, P: weights of eq. (14) (scalar, vector = diagonal, or matrix); the
-            defaults are the paper's (Q = 1e4, R = 70, S = 0.01, F = 0.01, P = 0.1).
+        paper: True: the paper's predictor on ``(u, y)`` (eq. 12); False (default): the
+            velocity form on ``(u, dy)`` (offset-free; see the module docstring). The past
+            window is ``n_past`` = ``n_ini`` samples (paper) or ``n_ini + 1``.
+        weights: the weights of eq. (14) in SI units; None is :meth:`MPCWeights.paper`
+            (the paper's numbers with the outputs read in degrees, converted to rad).
+        Q, R, S, F, P: single terms replacing those of ``weights`` (scalar, vector =
+            diagonal, or matrix; SI); None keeps ``weights``' term.
         u_min, u_max: hard input box [m] or scalar (None = unbounded).
         y_min, y_max: soft output box [c] or scalar.
         dy_min, dy_max: soft bounds on ``y_k - y_{k-1}`` per step [c] or scalar.
@@ -288,11 +205,13 @@ class DDMPC:
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        Q=1e4,
-        R=70.0,
-        S=0.01,
-        F=0.01,
-        P=0.1,
+        paper: bool = False,
+        weights: MPCWeights | None = None,
+        Q=None,
+        R=None,
+        S=None,
+        F=None,
+        P=None,
         u_min=None,
         u_max=None,
         y_min=None,
@@ -305,13 +224,12 @@ class DDMPC:
         slack_tol: float = 1e-4,
         osqp_settings: dict | None = None,
     ) -> None:
-        _check_horizons(n_ini, horizon)
-        segments = _segments(u_data, y_data)
+        segs = model_segments(segments(u_data, y_data), paper)
         L = n_ini + horizon
-        factor = hankel_r_factor(segments, L)
-        m, c = segments[0][0].shape[1], segments[0][1].shape[1]
-        n_columns = sum(u.shape[0] - L + 1 for u, _ in segments)
-        _check_excitation(segments, factor[:, : L * m], L, n_columns, n_states)
+        factor = hankel_r_factor(segs, L)
+        m, c = segs[0][0].shape[1], segs[0][1].shape[1]
+        n_columns = sum(u.shape[0] - L + 1 for u, _ in segs)
+        _check_excitation(segs, factor[:, : L * m], L, n_columns, n_states)
         G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
         self._setup(
             G,
@@ -319,11 +237,9 @@ class DDMPC:
             c,
             n_ini,
             horizon,
-            Q=Q,
-            R=R,
-            S=S,
-            F=F,
-            P=P,
+            paper=paper,
+            weights=weights,
+            terms={"Q": Q, "R": R, "S": S, "F": F, "P": P},
             u_min=u_min,
             u_max=u_max,
             y_min=y_min,
@@ -346,38 +262,44 @@ class DDMPC:
         *,
         n_columns: int,
         regularization: Regularization = None,
+        paper: bool = False,
         **options,
     ) -> DDMPC:
         """A DDMPC from a Gram factor of depth ``n_ini + horizon`` (shared with a selector).
 
-        ``factor`` comes from :func:`controllers.hankel.hankel_r_factor`, ``n_columns`` is the
-        number of Hankel columns behind it; the data must be PE of order ``n_ini + horizon``.
-        ``options`` are the constructor's keywords from ``Q`` to ``osqp_settings``.
+        ``factor`` comes from :func:`controllers.hankel.hankel_r_factor` on
+        :func:`model_segments` of the data (``(u, y)`` with ``paper``, ``(u, dy)``
+        otherwise), ``n_columns`` is the number of Hankel columns behind it; the data must be
+        PE of order ``n_ini + horizon``. ``options`` are the constructor's keywords from
+        ``weights`` to ``osqp_settings``.
         """
         L = n_ini + horizon
         _check_factor_excitation(factor[:, : L * m], L, n_columns)
         G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
-        return cls.from_predictor(G, m, c, n_ini, horizon, **options)
+        return cls.from_predictor(G, m, c, n_ini, horizon, paper=paper, **options)
 
     @classmethod
     def from_predictor(
-        cls, G: np.ndarray, m: int, c: int, n_ini: int = 2, horizon: int = 6, **options
+        cls,
+        G: np.ndarray,
+        m: int,
+        c: int,
+        n_ini: int = 2,
+        horizon: int = 6,
+        *,
+        paper: bool = False,
+        **options,
     ) -> DDMPC:
-        """A DDMPC on a given predictor ``G`` (e.g. saved, or from a shared Gram factor).
+        """A DDMPC on a given predictor ``G`` [horizon*c, (m+c) n_ini + m horizon] of the
+        model data (``y`` with ``paper``, ``dy`` otherwise; e.g. another DDMPC's ``G``).
 
-        ``options`` are the constructor's keywords from ``Q`` to ``osqp_settings``.
+        ``options`` are the constructor's keywords from ``weights`` to ``osqp_settings``
+        (single terms ``Q`` .. ``P`` included).
         """
         obj = cls.__new__(cls)
-        defaults = {
-            "Q": 1e4,
-            "R": 70.0,
-            "S": 0.01,
-            "F": 0.01,
-            "P": 0.1,
-            "slack_weight": None,
-            "slack_tol": 1e-4,
-        }
-        obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, **(defaults | options))
+        terms = {k: options.pop(k, None) for k in ("Q", "R", "S", "F", "P")}
+        G = np.asarray(G, dtype=float)
+        obj._setup(G, m, c, n_ini, horizon, paper=paper, terms=terms, **options)
         return obj
 
     # ------------------------------------------------------------------ construction
@@ -389,51 +311,48 @@ class DDMPC:
         n_ini,
         horizon,
         *,
-        Q,
-        R,
-        S,
-        F,
-        P,
+        paper: bool,
+        weights: MPCWeights | None = None,
+        terms: dict,
         u_min=None,
         u_max=None,
         y_min=None,
         y_max=None,
         dy_min=None,
         dy_max=None,
-        slack_weight,
-        slack_tol,
+        slack_weight: float | None = None,
+        slack_tol: float = 1e-4,
         osqp_settings=None,
     ) -> None:
-        _check_horizons(n_ini, horizon)
+        self._init_base(m, c, n_ini, horizon, weights, terms, u_min, u_max)
         l = horizon
-        n_w, n_u = (m + c) * n_ini, m * l
-        if G.shape != (l * c, n_w + n_u):
-            raise ValueError(f"G must be [{l * c}, {n_w + n_u}], got {G.shape}")
+        n_model = (m + c) * n_ini
+        if G.shape != (l * c, n_model + m * l):
+            raise ValueError(f"G must be [{l * c}, {n_model + m * l}], got {G.shape}")
         if not np.all(np.isfinite(G)):
             raise ValueError("G contains NaN or inf")
-        self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, l
+        self.paper = bool(paper)
+        self.n_past = n_ini if paper else n_ini + 1
         self.G = G
-        G1, G2 = G[:, :n_w], G[:, n_w:]
+        # y = G1 w + G2 u with w = [u_ini (n_ini m); y_past (n_y c)], the last n_y outputs.
+        self._n_y = n_ini if paper else n_ini + 1
+        G1, G2 = (G[:, :n_model], G[:, n_model:]) if paper else _velocity(G, m, c, n_ini, l)
+        n_w, n_u = G1.shape[1], m * l
         self._G1, self._G2 = G1, G2
-        self.Q, self.R, self.S = _weight(Q, c, "Q"), _weight(R, m, "R"), _weight(S, c, "S")
-        self.F, self.P = _weight(F, m, "F"), _weight(P, c, "P")
-        self.u_min, self.u_max = _bound_pair(u_min, u_max, m, "u")
-        self.y_min, self.y_max = _bound_pair(y_min, y_max, c, "y")
-        self.dy_min, self.dy_max = _bound_pair(dy_min, dy_max, c, "dy")
+        self.y_min, self.y_max = bound_pair(y_min, y_max, c, "y")
+        self.dy_min, self.dy_max = bound_pair(dy_min, dy_max, c, "dy")
         self.slack_tol = float(slack_tol)
-        q_max = max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
-        slack_weight = 1e3 * q_max if slack_weight is None else float(slack_weight)
+        slack_weight = 1e3 * self.q_max if slack_weight is None else float(slack_weight)
         if not slack_weight > 0:
             raise ValueError(f"slack_weight must be > 0, got {slack_weight}")
-        self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
 
         eye_l = np.eye(l)
         Qb, Rb, Pb, Fb = (np.kron(eye_l, W) for W in (self.Q, self.R, self.P, self.F))
         E_last = np.zeros((c, l * c))
         E_last[:, -c:] = np.eye(c)
-        Dc, Dm = _difference(l, c), _difference(l, m)
-        # Selectors of the last measured output y_0 = y_ini[-1] and last input u_0 = u_ini[-1]
-        # from w = [u_ini; y_ini] (flattened), placed at step 1 of a stacked vector.
+        Dc, Dm = difference(l, c), difference(l, m)
+        # Selectors of the last measured output y_0 = y_past[-1] and last input u_0 = u_ini[-1]
+        # from w (flattened), placed at step 1 of a stacked vector.
         sel_y0 = np.zeros((l * c, n_w))
         sel_y0[:c, n_w - c :] = np.eye(c)
         sel_u0 = np.zeros((n_u, n_w))
@@ -481,6 +400,7 @@ class DDMPC:
         self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e)]
         self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e)]
         self._p = np.empty(n_w + l * c + c + n_u)
+        self._w_buf = np.empty(n_w)
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.triu(P_qp, format="csc"),
@@ -488,26 +408,32 @@ class DDMPC:
             A_qp,
             self._l,
             self._u,
-            **(_DEFAULT_OSQP | (osqp_settings or {})),
+            **(DEFAULT_OSQP | (osqp_settings or {})),
         )
 
     # ------------------------------------------------------------------ online
-    def _w(self, u_ini, y_ini) -> np.ndarray:
-        u_ini = _rows(u_ini, self.n_ini, self.m, "u_ini")
-        y_ini = _rows(y_ini, self.n_ini, self.c, "y_ini")
-        return np.concatenate([u_ini.ravel(), y_ini.ravel()])
+    def _w(self, u_past, y_past) -> np.ndarray:
+        """w = [u_ini; y_past] from the last ``n_ini`` inputs and ``n_past`` outputs."""
+        u = _tail(u_past, self.n_ini, self.m, "u_past")
+        y = _tail(y_past, self._n_y, self.c, "y_past")
+        w = self._w_buf
+        w[: u.size] = u.ravel()
+        w[u.size :] = y.ravel()
+        return w
 
-    def predict(self, u_ini: np.ndarray, y_ini: np.ndarray, u_future: np.ndarray) -> np.ndarray:
-        """Predicted outputs [horizon, c] for past u_ini [n_ini, m], y_ini [n_ini, c] and
-        future inputs u_future [horizon, m] (eq. 12)."""
-        w = self._w(u_ini, y_ini)
-        u_f = _rows(u_future, self.horizon, self.m, "u_future")
+    def predict(self, u_past: np.ndarray, y_past: np.ndarray, u_future: np.ndarray) -> np.ndarray:
+        """Predicted outputs [horizon, c] (eq. 12; velocity form: ``y_0`` plus the summed
+        predicted changes) for the past inputs u_past and outputs y_past (at least
+        ``n_past`` rows each, [T, m] and [T, c], oldest first; the last ones are used) and
+        future inputs u_future [horizon, m]."""
+        w = self._w(u_past, y_past)
+        u_f = window_rows(u_future, self.horizon, self.m, "u_future")
         return (self._G1 @ w + self._G2 @ u_f.ravel()).reshape(self.horizon, self.c)
 
     def solve(
         self,
-        u_ini: np.ndarray,
-        y_ini: np.ndarray,
+        u_past: np.ndarray,
+        y_past: np.ndarray,
         y_ref: np.ndarray,
         u_ref: np.ndarray | None = None,
         y_terminal: np.ndarray | None = None,
@@ -515,18 +441,22 @@ class DDMPC:
         """Solve eq. (14) for the current past window.
 
         Args:
-            u_ini: last applied inputs [n_ini, m] (oldest first).
-            y_ini: last measured outputs [n_ini, c] (oldest first).
+            u_past: last applied inputs [T >= n_past, m] (oldest first; the last used).
+            y_past: last measured outputs [T >= n_past, c] (oldest first).
             y_ref: output targets y_tar, [c] (held) or [horizon, c].
             u_ref: input targets u_tar, [m] or [horizon, m]; None is zero (rest).
             y_terminal: terminal target y_ter [c]; None is ``y_ref``'s last row.
         """
         t0 = time.perf_counter()
         l, m, c = self.horizon, self.m, self.c
-        w = self._w(u_ini, y_ini)
-        y_tar = _rows(y_ref, l, c, "y_ref", hold=True)
-        u_tar = np.zeros((l, m)) if u_ref is None else _rows(u_ref, l, m, "u_ref", hold=True)
-        y_ter = y_tar[-1] if y_terminal is None else _rows(y_terminal, 1, c, "y_terminal", True)[0]
+        w = self._w(u_past, y_past)
+        y_tar = window_rows(y_ref, l, c, "y_ref", hold=True)
+        u_tar = np.zeros((l, m)) if u_ref is None else window_rows(u_ref, l, m, "u_ref", hold=True)
+        y_ter = (
+            y_tar[-1]
+            if y_terminal is None
+            else window_rows(y_terminal, 1, c, "y_terminal", True)[0]
+        )
         p, n_w = self._p, w.size
         p[:n_w] = w
         p[n_w : n_w + l * c] = y_tar.ravel()
@@ -541,7 +471,7 @@ class DDMPC:
         out = self._solver.solve(raise_error=False)
         status = out.info.status
         x = out.x
-        if status in _USABLE_STATUSES and np.all(np.isfinite(x)):
+        if status in USABLE_STATUSES and np.all(np.isfinite(x)):
             u = np.clip((self._T @ x[: self._n_u]).reshape(l, m), self.u_min, self.u_max)
             slack_max = float(np.abs(x[self._n_u :]).max()) if n_e else 0.0
         else:
@@ -569,9 +499,28 @@ class DDMPC:
         return float(ey @ Qb @ ey + eu @ Rb @ eu + dy @ Pb @ dy + du @ Fb @ du + et @ self.S @ et)
 
 
-def _check_horizons(n_ini: int, horizon: int) -> None:
-    if not (isinstance(n_ini, int) and n_ini >= 1 and isinstance(horizon, int) and horizon >= 1):
-        raise ValueError(f"n_ini and horizon must be positive integers, got {n_ini}, {horizon}")
+def _tail(x, rows: int, cols: int, name: str) -> np.ndarray:
+    """The last ``rows`` rows of ``x`` [T >= rows, cols], checked finite."""
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim != 2 or arr.shape[0] < rows or arr.shape[1] != cols:
+        raise ValueError(f"{name} must be shaped [T >= {rows}, {cols}], got {arr.shape}")
+    arr = arr[-rows:]
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
+
+
+def _velocity(G: np.ndarray, m: int, c: int, n_ini: int, l: int):
+    """(G1, G2) of ``y = G1 [u_ini; y_past] + G2 u`` from the predictor ``G`` of the changes
+    ``dy = G [u_ini; dy_ini; u]``: ``y_k = y_0 + dy_1 + ... + dy_k`` and
+    ``dy_ini = y_past[1:] - y_past[:-1]`` (``y_past``: the last n_ini + 1 outputs)."""
+    Gu, Gdy, Gf = G[:, : m * n_ini], G[:, m * n_ini : (m + c) * n_ini], G[:, (m + c) * n_ini :]
+    C_sum = np.kron(np.tril(np.ones((l, l))), np.eye(c))
+    shift = np.eye(n_ini, n_ini + 1, k=1) - np.eye(n_ini, n_ini + 1)
+    D_y = np.kron(shift, np.eye(c))  # [n_ini c, (n_ini + 1) c]
+    hold = np.kron(np.ones((l, 1)), np.eye(c, (n_ini + 1) * c, k=n_ini * c))  # y_0 every step
+    G1 = np.hstack([C_sum @ Gu, C_sum @ Gdy @ D_y + hold])
+    return G1, C_sum @ Gf
 
 
 def _whitening(H: np.ndarray) -> np.ndarray:

@@ -31,27 +31,26 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from controllers.ddmpc import (
-    _DEFAULT_OSQP,
-    _USABLE_STATUSES,
-    MPCResult,
-    _bound_pair,
-    _check_horizons,
-    _difference,
-    _rows,
-    _segments,
-    _weight,
-)
 from controllers.hankel import block_hankel
+from controllers.mpc_base import (
+    DEFAULT_OSQP,
+    USABLE_STATUSES,
+    HankelMPCBase,
+    MPCResult,
+    difference,
+    segments,
+    window_rows,
+)
+from controllers.weights import MPCWeights
 
 __all__ = ["DeePC"]
 
 #: OSQP's proximal term sigma raised from 1e-6: with the tiny ridge on K, the KKT matrix is
 #: so badly conditioned that a refactorization after a rho update reports "non convex".
-_DEEPC_OSQP = _DEFAULT_OSQP | {"sigma": 1e-3}
+_DEEPC_OSQP = DEFAULT_OSQP | {"sigma": 1e-3}
 
 
-class DeePC:
+class DeePC(HankelMPCBase):
     """DeePC with K as decision variables on one dataset.
 
     Args:
@@ -59,7 +58,9 @@ class DeePC:
             ``y_data`` omitted (their Hankel matrices side by side, as in DDMPC).
         y_data: outputs [N, c] (joint angles, rad), paired with ``u_data`` as in DDMPC.
         n_ini, horizon: past and future lengths.
-        Q, R, S, F, P: the weights of eq. (14), as in :class:`~controllers.ddmpc.DDMPC`.
+        weights: the weights of eq. (14) in SI; None is :meth:`MPCWeights.paper`.
+        Q, R, S, F, P: single terms replacing those of ``weights`` (as in
+            :class:`~controllers.ddmpc.DDMPC`).
         u_min, u_max: hard input box [m] or scalar (None = unbounded).
         lam_k: ridge weight on ``||K||^2`` relative to ``lambda_max(Q)`` and per Hankel
             column (the weight is ``lam_k * lambda_max(Q) * n_K``: the ``K`` that explains a
@@ -82,34 +83,31 @@ class DeePC:
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        Q=1e4,
-        R=70.0,
-        S=0.01,
-        F=0.01,
-        P=0.1,
+        weights: MPCWeights | None = None,
+        Q=None,
+        R=None,
+        S=None,
+        F=None,
+        P=None,
         u_min=None,
         u_max=None,
         lam_k: float = 1e-4,
         lam_sigma: float = 30.0,
         osqp_settings: dict | None = None,
     ) -> None:
-        _check_horizons(n_ini, horizon)
         L = n_ini + horizon
-        segments = _segments(u_data, y_data)
-        m, c, l = segments[0][0].shape[1], segments[0][1].shape[1], horizon
-        self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, l
-        Hu = np.hstack([block_hankel(u, L) for u, _ in segments])
-        Hy = np.hstack([block_hankel(y, L) for _, y in segments])
+        segs = segments(u_data, y_data)
+        m, c, l = segs[0][0].shape[1], segs[0][1].shape[1], horizon
+        terms = {"Q": Q, "R": R, "S": S, "F": F, "P": P}
+        self._init_base(m, c, n_ini, horizon, weights, terms, u_min, u_max)
+        self.n_past = n_ini
+        Hu = np.hstack([block_hankel(u, L) for u, _ in segs])
+        Hy = np.hstack([block_hankel(y, L) for _, y in segs])
         _check_rank(Hu, L)
         self.n_k = Hu.shape[1]
-        self.Q, self.R, self.S = _weight(Q, c, "Q"), _weight(R, m, "R"), _weight(S, c, "S")
-        self.F, self.P = _weight(F, m, "F"), _weight(P, c, "P")
-        self.u_min, self.u_max = _bound_pair(u_min, u_max, m, "u")
-        self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (l, 1))
         n_u, n_y, n_s = l * m, l * c, n_ini * c
         self._slices = _layout(self.n_k, n_u, n_y, n_s)
-        q_max = max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
-        P_qp = self._hessian(lam_k * q_max * self.n_k, lam_sigma * q_max)
+        P_qp = self._hessian(lam_k * self.q_max * self.n_k, lam_sigma * self.q_max)
         self._A = _constraints(Hu, Hy, m, c, n_ini, self.n_k, n_u, n_y, n_s)
         self._q = np.zeros(P_qp.shape[0])
         n_eq = n_ini * (m + c) + n_u + n_y
@@ -132,7 +130,7 @@ class DeePC:
         eye_l = np.eye(l)
         E_last = np.zeros((c, l * c))
         E_last[:, -c:] = np.eye(c)
-        Dc, Dm = _difference(l, c), _difference(l, m)
+        Dc, Dm = difference(l, c), difference(l, m)
         H_y = (
             np.kron(eye_l, self.Q) + E_last.T @ self.S @ E_last + Dc.T @ np.kron(eye_l, self.P) @ Dc
         )
@@ -166,17 +164,21 @@ class DeePC:
         """
         t0 = time.perf_counter()
         l, m, c = self.horizon, self.m, self.c
-        u_ini = _rows(u_ini, self.n_ini, m, "u_ini")
-        y_ini = _rows(y_ini, self.n_ini, c, "y_ini")
-        y_tar = _rows(y_ref, l, c, "y_ref", hold=True)
-        u_tar = np.zeros((l, m)) if u_ref is None else _rows(u_ref, l, m, "u_ref", hold=True)
-        y_ter = y_tar[-1] if y_terminal is None else _rows(y_terminal, 1, c, "y_terminal", True)[0]
+        u_ini = window_rows(u_ini, self.n_ini, m, "u_ini")
+        y_ini = window_rows(y_ini, self.n_ini, c, "y_ini")
+        y_tar = window_rows(y_ref, l, c, "y_ref", hold=True)
+        u_tar = np.zeros((l, m)) if u_ref is None else window_rows(u_ref, l, m, "u_ref", hold=True)
+        y_ter = (
+            y_tar[-1]
+            if y_terminal is None
+            else window_rows(y_terminal, 1, c, "y_terminal", True)[0]
+        )
         self._set_vectors(u_ini, y_ini, y_tar, u_tar, y_ter)
         self._solver.update(q=self._q, l=self._l, u=self._u)
         out = self._solver.solve(raise_error=False)
         status, x = out.info.status, out.x
         _, s_u, s_y, _ = self._slices
-        if status in _USABLE_STATUSES and np.all(np.isfinite(x)):
+        if status in USABLE_STATUSES and np.all(np.isfinite(x)):
             u = np.clip(x[s_u].reshape(l, m), self.u_min, self.u_max)
             y = x[s_y].reshape(l, c)
         else:

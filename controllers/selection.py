@@ -30,10 +30,17 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import scipy.linalg
 
-from controllers.ddmpc import DDMPC, MPCResult
+from controllers.ddmpc import DDMPC, MPCResult, model_segments
 from controllers.hankel import hankel_r_factor
 
-__all__ = ["DataSelector", "SelectingController", "feedforward_velocity", "slack_weight_for_noise"]
+__all__ = [
+    "CRITERIA",
+    "DataSelector",
+    "SelectingController",
+    "Vote",
+    "feedforward_velocity",
+    "slack_weight_for_noise",
+]
 
 InverseModel = Callable[[np.ndarray], np.ndarray]
 """Joint angles [B, c] (rad) -> motor angles [B, m] (rad)."""
@@ -118,15 +125,16 @@ class DataSelector:
         k = window * (m + c)
         sqrt_d = np.r_[np.zeros(window * m), np.full(window * c, slack_weight**-0.5)]
         T = np.zeros((len(factors), k, k))
+        W = np.zeros((len(factors), k, k))
         for j, R in enumerate(factors):
             if R.shape[1] != k:
                 raise ValueError(
                     f"dataset {j}: factor has {R.shape[1]} columns, expected L(m+c) = {k}"
                 )
-            T[j, : R.shape[0]] = _score_matrix(R, sqrt_d, j)
+            T[j, : R.shape[0]], W[j] = _score_matrices(R, sqrt_d, j)
         self.m, self.c, self.window = m, c, window
         self.slack_weight = float(slack_weight)
-        self._T = T
+        self._T, self._W = T, W
         self._b = np.empty(k)
 
     @property
@@ -136,6 +144,15 @@ class DataSelector:
     def scores(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
         """``||K_j||`` for every dataset, [M], for the last ``window`` inputs [L, m] and
         outputs [L, c] (oldest first, paired as in the datasets)."""
+        return np.linalg.norm(self._T @ self._window(u_window, y_window), axis=1)
+
+    def objectives(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
+        """The optimal value of the eq. (15) objective, ``||K_j||^2 + lam ||sigma_j||^2 =
+        b^T (H_j H_j^T + D)^{-1} b``, for every dataset [M] (arguments as :meth:`scores`)."""
+        return np.sum((self._W @ self._window(u_window, y_window)) ** 2, axis=1)
+
+    def _window(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
+        """b = [u_window; y_window] flattened, checked."""
         u = np.asarray(u_window, dtype=float)
         y = np.asarray(y_window, dtype=float)
         L, m, c = self.window, self.m, self.c
@@ -148,15 +165,16 @@ class DataSelector:
         b[L * m :] = y.ravel()
         if not np.all(np.isfinite(b)):
             raise ValueError("u_window or y_window contains NaN or inf")
-        return np.linalg.norm(self._T @ b, axis=1)
+        return b
 
     def select(self, u_window: np.ndarray, y_window: np.ndarray) -> int:
         """Index of the dataset with the smallest ``||K_j||``."""
         return int(np.argmin(self.scores(u_window, y_window)))
 
 
-def _score_matrix(R: np.ndarray, sqrt_d: np.ndarray, j: int) -> np.ndarray:
-    """``T = R (R^T R + D)^{-1}`` [r, k] with ``D = diag(sqrt_d^2)``, without forming R^T R.
+def _score_matrices(R: np.ndarray, sqrt_d: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """``T = R (R^T R + D)^{-1}`` [r, k] (``K = Q T b``) and ``W = R_W^{-T}`` [k, k] with
+    ``b^T (R^T R + D)^{-1} b = ||W b||^2``, for ``D = diag(sqrt_d^2)``, without forming R^T R.
 
     ``[R; D^(1/2)] = [Q_1; Q_2] R_W`` gives ``R^T R + D = R_W^T R_W`` and ``R = Q_1 R_W``, so
     ``T = Q_1 R_W^{-T}``: the conditioning is that of R_W, the square root of the Gram's.
@@ -168,35 +186,95 @@ def _score_matrix(R: np.ndarray, sqrt_d: np.ndarray, j: int) -> np.ndarray:
             f"dataset {j}: inputs are not persistently exciting of order L (the input part of "
             "its Hankel Gram matrix is singular)"
         )
-    return scipy.linalg.solve_triangular(R_w, Q[: R.shape[0]].T).T
+    W = scipy.linalg.solve_triangular(R_w, np.eye(len(R_w)), trans="T")
+    return Q[: R.shape[0]] @ W, W
+
+
+CRITERIA = ("prediction", "objective", "k_norm")
+"""Online selection criteria (see :class:`SelectingController`):
+
+* ``"k_norm"``: eq. (15) as written, ``||K_j||`` of the last ``window`` samples;
+* ``"objective"``: the optimal value of the whole eq. (15) objective,
+  ``||K_j||^2 + lam ||sigma_j||^2 = b^T (H_j H_j^T + D)^{-1} b``;
+* ``"prediction"``: what the MPC needs, the squared error of each dataset's own
+  ``horizon``-step prediction (its DDMPC predictor, fed the inputs that were then applied)
+  against the outputs measured since, [unit(y)^2].
+"""
+
+
+class Vote:
+    """Scores summed over the last ``steps`` calls, and a choice with hysteresis.
+
+    Args:
+        n_datasets: M.
+        steps: how many recent per-step scores [M] are summed (the vote).
+        switch_margin: switch only when the best sum is below ``(1 - switch_margin)`` times
+            the current dataset's (a tie, e.g. at rest where every score is 0, keeps it).
+        initial_index: the choice before any vote.
+    """
+
+    def __init__(self, n_datasets: int, steps: int, switch_margin: float, initial_index: int):
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"vote steps must be a positive integer, got {steps!r}")
+        if not 0.0 <= switch_margin < 1.0:
+            raise ValueError(f"switch_margin must be in [0, 1), got {switch_margin!r}")
+        if not 0 <= initial_index < n_datasets:
+            raise ValueError(f"initial_index {initial_index} outside 0..{n_datasets - 1}")
+        self.switch_margin = float(switch_margin)
+        self.index = initial_index
+        self.switches = 0
+        self._ring = np.zeros((steps, n_datasets))
+        self._k = 0
+        self.sums = np.zeros(n_datasets)
+
+    def update(self, scores: np.ndarray) -> int:
+        """Add one step's scores [M]; returns the (possibly new) choice."""
+        slot = self._k % len(self._ring)
+        self.sums += scores - self._ring[slot]
+        self._ring[slot] = scores
+        self._k += 1
+        if self._k % len(self._ring) == 0:  # re-sum now and then: no drift from round-off
+            self.sums = self._ring.sum(axis=0)
+        best = int(np.argmin(self.sums))
+        if self.sums[best] < (1.0 - self.switch_margin) * self.sums[self.index]:
+            self.index = best
+            self.switches += 1
+        return self.index
 
 
 class SelectingController:
-    """One DDMPC (and optionally one inverse model) per dataset, switched by a DataSelector.
+    """One DDMPC (and optionally one inverse model) per dataset, switched online.
 
-    Every ``reselect_every`` calls of :meth:`solve` (from the first call on; None: never,
-    ``initial_index`` stays, e.g. chosen beforehand from an excitation probe) the selector
-    scores the last ``window`` samples; when the best dataset changes, the DDMPC (its G) and
-    inverse model of the new one are used from that call on. Each DDMPC keeps its own OSQP
-    workspace, so a switch costs nothing.
+    Every ``reselect_every`` calls of :meth:`solve` (None: never, ``initial_index`` stays,
+    e.g. chosen beforehand from an excitation probe) each dataset gets a score by
+    ``criterion`` (:data:`CRITERIA`) from the recent closed-loop samples; the scores of the
+    last ``vote_steps`` scoring calls are summed (:class:`Vote`) and the smallest sum wins,
+    with the hysteresis ``switch_margin``. From a switch on, the DDMPC (its G) and inverse
+    model of the new dataset are used; each DDMPC keeps its own OSQP workspace, so a switch
+    costs nothing.
+
+    The data's factors are built once per dataset: the Gram factor of the DDMPC's data at
+    depth ``n_ini + horizon`` gives its predictor, which the ``"prediction"`` criterion uses
+    as is; the eq. (15) criteria need the factor of ``(u, y)`` at depth ``window``, which is
+    the DDMPC's own when ``paper`` and ``window == n_ini + horizon``.
 
     Args:
         datasets: M pairs ``(u [N_j, m], y [N_j, c])`` (paired as the DDMPC expects).
         n_ini, horizon: DDMPC horizons.
-        window: DSA window L (when equal to ``n_ini + horizon`` one Gram factor per dataset
-            serves both the predictor and the selector).
-        reselect_every: calls between selections (1 = every step; None = never).
-        slack_weight: DSA slack weight (see :class:`DataSelector`).
+        paper: the DDMPCs' formulation (see :class:`~controllers.ddmpc.DDMPC`).
+        criterion: one of :data:`CRITERIA`.
+        window: eq. (15) window L (``"k_norm"``, ``"objective"``).
+        vote_steps: scoring calls summed per choice.
+        reselect_every: calls between scorings (1 = every step; None = never).
+        slack_weight: eq. (15) slack weight (see :class:`DataSelector`).
         inverse_models: optional M callables joint angles [B, c] -> motor angles [B, m]; with
             them and ``dt``, ``u_ref`` defaults to the finite difference of the motor angles
             along the reference (a feed-forward velocity), clipped to the input box.
         dt: control period [s], needed with ``inverse_models``.
         regularization: DDMPC predictor regularization (see :mod:`controllers.ddmpc`).
-        initial_index: dataset used before the first selection.
-        switch_margin: switch only when the best score is below ``(1 - switch_margin)`` times
-            the current dataset's (hysteresis against flicker; with 0 a tie, e.g. a window at
-            rest where every score is 0, keeps the current dataset).
-        **mpc_options: DDMPC keywords (Q, R, S, F, P, bounds, slack and OSQP settings).
+        initial_index: dataset used before the first choice.
+        switch_margin: hysteresis of the vote (see :class:`Vote`).
+        **mpc_options: DDMPC keywords (weights, bounds, slack and OSQP settings).
     """
 
     def __init__(
@@ -205,7 +283,10 @@ class SelectingController:
         *,
         n_ini: int = 2,
         horizon: int = 6,
+        paper: bool = False,
+        criterion: str = "prediction",
         window: int = 8,
+        vote_steps: int = 1,
         reselect_every: int | None = 1,
         slack_weight: float = 1e4,
         inverse_models: Sequence[InverseModel] | None = None,
@@ -215,6 +296,8 @@ class SelectingController:
         switch_margin: float = 0.0,
         **mpc_options,
     ) -> None:
+        if criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
         if reselect_every is not None and not (
             isinstance(reselect_every, int) and reselect_every >= 1
         ):
@@ -228,48 +311,81 @@ class SelectingController:
                 )
             if dt is None or not dt > 0:
                 raise ValueError("inverse_models need the control period dt > 0")
-        if not 0.0 <= switch_margin < 1.0:
-            raise ValueError(f"switch_margin must be in [0, 1), got {switch_margin!r}")
-        if not 0 <= initial_index < len(datasets):
-            raise ValueError(f"initial_index {initial_index} outside 0..{len(datasets) - 1}")
+        if len(datasets) == 0:
+            raise ValueError("SelectingController needs at least one dataset")
+        self.vote = Vote(len(datasets), vote_steps, switch_margin, initial_index)
         L = n_ini + horizon
         m, c = np.shape(datasets[0][0])[-1], np.shape(datasets[0][1])[-1]
         self.mpcs: list[DDMPC] = []
         sel_factors = []
         for j, (u, y) in enumerate(datasets):
             try:
-                factor = hankel_r_factor([(u, y)], L)
-                n_columns = np.shape(u)[0] - L + 1
-                self.mpcs.append(
-                    DDMPC.from_factor(
-                        factor,
-                        m,
-                        c,
-                        n_ini,
-                        horizon,
-                        n_columns=n_columns,
-                        regularization=regularization,
-                        **mpc_options,
-                    )
+                (seg,) = model_segments([(np.asarray(u, float), np.asarray(y, float))], paper)
+                factor = hankel_r_factor([seg], L)
+                mpc = DDMPC.from_factor(
+                    factor,
+                    m,
+                    c,
+                    n_ini,
+                    horizon,
+                    n_columns=seg[0].shape[0] - L + 1,
+                    regularization=regularization,
+                    paper=paper,
+                    **mpc_options,
                 )
-                sel_factors.append(factor if window == L else hankel_r_factor([(u, y)], window))
+                self.mpcs.append(mpc)
+                if criterion != "prediction":
+                    shared = paper and window == L
+                    sel_factors.append(factor if shared else hankel_r_factor([(u, y)], window))
             except ValueError as err:
                 raise ValueError(f"dataset {j}: {err}") from None
-        self.selector = DataSelector.from_factors(sel_factors, m, c, window, slack_weight)
+        self.criterion = criterion
+        self.selector = (
+            DataSelector.from_factors(sel_factors, m, c, window, slack_weight)
+            if sel_factors
+            else None
+        )
+        n_past = self.mpcs[0].n_past
+        if criterion == "prediction":
+            self._G1 = np.stack([p._G1 for p in self.mpcs])  # [M, l c, n_w]
+            self._G2 = np.stack([p._G2 for p in self.mpcs])  # [M, l c, l m]
+            self.n_past = n_past + horizon
+        else:
+            self.n_past = max(window, n_past)
         self.inverse_models = None if inverse_models is None else list(inverse_models)
         self.dt = dt
         self.reselect_every = reselect_every
-        self.switch_margin = float(switch_margin)
-        self.index = initial_index
         self.scores: np.ndarray | None = None
-        self.switches = 0
         self._calls = 0
-        self.n_past = max(window, n_ini)
+
+    @property
+    def index(self) -> int:
+        """The dataset in use."""
+        return self.vote.index
+
+    @property
+    def switches(self) -> int:
+        """Changes of dataset so far."""
+        return self.vote.switches
 
     @property
     def mpc(self) -> DDMPC:
         """The DDMPC of the currently selected dataset."""
         return self.mpcs[self.index]
+
+    def step_scores(self, u_past: np.ndarray, y_past: np.ndarray) -> np.ndarray:
+        """This step's score of every dataset [M] by the criterion (smaller is better), from
+        the last ``n_past`` inputs [T, m] and outputs [T, c] (oldest first)."""
+        if self.criterion == "prediction":
+            l, mpc = self.mpc.horizon, self.mpc
+            w = mpc._w(u_past[:-l], y_past[:-l])  # the past window l steps ago
+            u_f = u_past[-l:].ravel()
+            pred = self._G1 @ w + self._G2 @ u_f  # [M, l c]
+            return np.sum((pred - y_past[-l:].ravel()) ** 2, axis=1)
+        L = self.selector.window
+        if self.criterion == "objective":
+            return self.selector.objectives(u_past[-L:], y_past[-L:])
+        return self.selector.scores(u_past[-L:], y_past[-L:])
 
     def solve(
         self,
@@ -280,11 +396,11 @@ class SelectingController:
         y_terminal: np.ndarray | None = None,
         y_ref_now: np.ndarray | None = None,
     ) -> MPCResult:
-        """Re-select if due, then solve the selected DDMPC.
+        """Score and vote if due, then solve the selected DDMPC.
 
         Args:
-            u_past, y_past: the last ``n_past = max(window, n_ini)`` (or more) input and
-                output samples [T, m], [T, c], oldest first.
+            u_past, y_past: the last ``n_past`` (or more) input and output samples
+                [T, m], [T, c], oldest first.
             y_ref, u_ref, y_terminal: as :meth:`DDMPC.solve`.
             y_ref_now: reference at the current step [c], the start of the finite difference
                 that gives ``u_ref`` from the inverse model (default: ``y_ref``'s first row,
@@ -297,18 +413,15 @@ class SelectingController:
                 f"u_past, y_past need at least {self.n_past} samples shaped [T, m], [T, c]; "
                 f"got {u_past.shape}, {y_past.shape}"
             )
+        u_past, y_past = u_past[-self.n_past :], y_past[-self.n_past :]
         if self.reselect_every is not None and self._calls % self.reselect_every == 0:
-            L = self.selector.window
-            self.scores = self.selector.scores(u_past[-L:], y_past[-L:])
-            best = int(np.argmin(self.scores))
-            if self.scores[best] < (1.0 - self.switch_margin) * self.scores[self.index]:
-                self.index = best
-                self.switches += 1
+            self.vote.update(self.step_scores(u_past, y_past))
+            self.scores = self.vote.sums.copy()
         self._calls += 1
         mpc = self.mpc
         if u_ref is None and self.inverse_models is not None:
             u_ref = self._feedforward(np.asarray(y_ref, dtype=float), y_ref_now)
-        return mpc.solve(u_past[-mpc.n_ini :], y_past[-mpc.n_ini :], y_ref, u_ref, y_terminal)
+        return mpc.solve(u_past, y_past, y_ref, u_ref, y_terminal)
 
     def _feedforward(self, y_ref: np.ndarray, y_ref_now: np.ndarray | None) -> np.ndarray:
         """Motor velocities [horizon, m] along the reference from the selected inverse model."""

@@ -10,11 +10,9 @@ DDMPC is built on the pairs ``(u[t], y[t + 1])``, the output *after* each input
 (:func:`io_pairs`), so its past window ends with the measurement just taken and its
 prediction ``y_1..y_l`` is the outputs after ``u_1..u_l``.
 
-Weights. The paper gives Q = 1e4, R = 70, S = 0.01, F = 0.01, P = 0.1 with joint angles as
-the encoders report them, in degrees, and motor velocities in rad/s. In SI (radians) the
-output weights Q, S, P are those times ``(180 / pi)^2``; :func:`paper_weights` returns them.
-Read in radians instead, the R term would outweigh the tracking term by four orders of
-magnitude and the arm would barely move.
+Weights. :class:`controllers.MPCWeights` holds them; the paper's numbers are stated with the
+joint angles in degrees, and :meth:`~controllers.MPCWeights.paper` (every MPC's default)
+converts them to SI, so a DDMPC on the datasets' radians is right as built.
 
 The R term tracks ``u_tar``: the inverse model maps the joint reference over the horizon to
 motor angles, and ``u_tar`` is their finite difference along the reference (a feed-forward
@@ -33,21 +31,22 @@ from typing import Protocol
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.deepc import DeePC
 from controllers.pid import PID
 from controllers.selection import SelectingController, feedforward_velocity
 from controllers.trajectory import quintic
+from controllers.weights import MPCWeights
 from fcra_sim.arm import Arm, Observation
 from fcra_sim.sim_arm import SimArm
-
-DEG2 = (180.0 / np.pi) ** 2
 
 InverseModel = Callable[[np.ndarray], np.ndarray]
 """Joint angles [B, 2n] (rad) -> motor angles [B, 3n] (rad)."""
 
 
-def paper_weights() -> dict[str, float]:
-    """The paper's DDMPC weights in SI units (outputs in rad, inputs in rad/s)."""
-    return {"Q": 1e4 * DEG2, "R": 70.0, "S": 0.01 * DEG2, "F": 0.01, "P": 0.1 * DEG2}
+def paper_weights() -> dict[str, float | np.ndarray]:
+    """The paper's DDMPC weights in SI as keywords ``{"Q", "R", "S", "F", "P"}``
+    (:meth:`controllers.MPCWeights.paper`)."""
+    return MPCWeights.paper().as_dict()
 
 
 def io_pairs(u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -194,16 +193,17 @@ class MPCPolicy:
     """DDMPC on the arm: keeps the past window and the feed-forward reference.
 
     Args:
-        controller: one :class:`~controllers.DDMPC`, or a
-            :class:`~controllers.selection.SelectingController` (DSA over several datasets,
-            with its own inverse models).
+        controller: one :class:`~controllers.DDMPC` (or :class:`~controllers.deepc.DeePC`),
+            or a :class:`~controllers.selection.SelectingController` (online selection over
+            several datasets, with its own inverse models; its choice and voted scores are
+            recorded in every :class:`StepInfo`).
         dt: control period, s.
         u_max: [m] motor limits, rad/s.
         inverse: joint angles -> motor angles for u_tar of a plain DDMPC; None gives
             u_tar = 0 (ignored for a SelectingController, which holds one per dataset).
     """
 
-    controller: DDMPC | SelectingController
+    controller: DDMPC | DeePC | SelectingController
     dt: float
     u_max: np.ndarray
     inverse: InverseModel | None = None
@@ -220,8 +220,7 @@ class MPCPolicy:
         return self.controller.mpc.horizon if self._selecting else self.controller.horizon
 
     def reset(self, obs: Observation) -> None:
-        ctrl = self.controller
-        n_past = ctrl.n_past if self._selecting else ctrl.n_ini
+        n_past = self.controller.n_past
         m = len(self.u_max)
         self._u_hist = np.zeros((n_past, m))
         self._y_hist = np.repeat(obs.joint_angles[None], n_past, axis=0)
@@ -445,11 +444,13 @@ def make_mpc(
     n_ini: int = 2,
     horizon: int = 6,
     y_limit: float | None = None,
+    paper: bool = False,
     **options,
 ) -> DDMPC:
     """A DDMPC with the paper's weights in SI, the motor box and (optionally) a soft joint box
-    of +-``y_limit`` rad. ``options`` override anything (weights, regularization)."""
-    kwargs = paper_weights() | {"u_min": -u_max, "u_max": u_max}
+    of +-``y_limit`` rad; ``paper`` picks eq. (12) as written over the offset-free velocity
+    form (see :class:`controllers.DDMPC`). ``options`` are further DDMPC keywords."""
+    kwargs = {"u_min": -u_max, "u_max": u_max}
     if y_limit is not None:
         kwargs |= {"y_min": -y_limit, "y_max": y_limit}
-    return DDMPC(u, y, n_ini=n_ini, horizon=horizon, **(kwargs | options))
+    return DDMPC(u, y, n_ini=n_ini, horizon=horizon, paper=paper, **(kwargs | options))

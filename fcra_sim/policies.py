@@ -19,7 +19,6 @@ from fcra_sim.closed_loop import (
     Reference,
     io_pairs,
     make_mpc,
-    paper_weights,
 )
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets import Dataset
@@ -59,28 +58,76 @@ def selecting_mpc(
     n_ini: int = 2,
     horizon: int = 6,
     initial_index: int = 0,
-    reselect_every: int | None = None,
+    reselect_every: int | None = 1,
+    *,
+    criterion: str = "prediction",
+    vote_steps: int = 25,
+    switch_margin: float = 0.1,
+    window: int = 16,
+    paper: bool = False,
 ) -> MPCPolicy:
-    """DDMPC with the DSA: one G and one inverse model per dataset (paper Fig. 2).
+    """DDMPC with online data selection: one G and one inverse model per dataset (paper
+    Fig. 2), the dataset chosen during the task from the closed-loop samples.
 
-    ``initial_index`` is the dataset to start with (from :func:`fcra_sim.experiments.dsa.
-    identify`); ``reselect_every`` None keeps it for the whole task, an integer re-selects
-    from the closed-loop windows that often (see experiments.dsa on why that is unreliable
-    on smooth motion).
+    Args:
+        datasets: the stored datasets (one per payload).
+        u_max: [m] motor limits, rad/s.
+        dt: control period, s.
+        models_dir: trained inverse MLPs (``fcra train``); None: affine fits on the data.
+        samples: the first ``samples`` of each dataset (all when None).
+        n_ini, horizon: DDMPC horizons.
+        initial_index: the dataset to start with (e.g. from
+            :func:`fcra_sim.experiments.dsa.identify`).
+        reselect_every: steps between scorings; None keeps ``initial_index`` for the whole
+            task (the paper's use: a pick from a probe before the task).
+        criterion: ``"prediction"`` (each dataset's ``horizon``-step prediction error on the
+            recent closed loop), ``"objective"`` (the eq. (15) objective value) or
+            ``"k_norm"`` (eq. (15) as written, ``||K_j||``); see
+            :data:`controllers.selection.CRITERIA`.
+        vote_steps: scorings summed per choice (25 = 0.5 s at 50 Hz).
+        switch_margin: hysteresis of a switch (see :class:`controllers.selection.Vote`).
+        window: eq. (15) window for ``"objective"`` / ``"k_norm"``.
+        paper: the paper's DDMPC (eq. 12 on ``(u, y)``) instead of the offset-free velocity
+            form.
     """
     used = [limit(d, samples) for d in datasets]
     controller = SelectingController(
         [io_pairs(d.u, d.y) for d in used],
         n_ini=n_ini,
         horizon=horizon,
-        window=16,
+        paper=paper,
+        criterion=criterion,
+        window=window,
+        vote_steps=vote_steps,
+        switch_margin=switch_margin,
         reselect_every=reselect_every,
         inverse_models=inverse_models(used, models_dir),
         dt=dt,
         initial_index=initial_index,
-        **(paper_weights() | {"u_min": -u_max, "u_max": u_max}),
+        u_min=-u_max,
+        u_max=u_max,
     )
     return MPCPolicy(controller, dt, u_max)
+
+
+def single_mpc(
+    dataset: Dataset,
+    u_max: np.ndarray,
+    dt: float,
+    samples: int | None = None,
+    n_ini: int = 2,
+    horizon: int = 6,
+    *,
+    paper: bool = False,
+) -> MPCPolicy:
+    """DDMPC on one dataset, with the affine inverse model of that dataset for u_tar.
+
+    Args as :func:`selecting_mpc`; ``paper`` picks eq. (12) as written over the velocity
+    form.
+    """
+    d = limit(dataset, samples)
+    mpc = make_mpc(*io_pairs(d.u, d.y), u_max, n_ini, horizon, paper=paper)
+    return MPCPolicy(mpc, dt, u_max, inverse=LinearInverse.fit(d.y, d.motor_angles))
 
 
 def pooled_mpc(
@@ -90,11 +137,13 @@ def pooled_mpc(
     samples: int | None = None,
     n_ini: int = 2,
     horizon: int = 6,
+    *,
+    paper: bool = False,
 ) -> MPCPolicy:
     """DDMPC on one G from every dataset pooled (the paper's "all data" case); the inverse
-    model is the affine fit on all data."""
+    model is the affine fit on all data. Args as :func:`single_mpc`."""
     used = [limit(d, samples) for d in datasets]
-    mpc = make_mpc([io_pairs(d.u, d.y) for d in used], None, u_max, n_ini, horizon)
+    mpc = make_mpc([io_pairs(d.u, d.y) for d in used], None, u_max, n_ini, horizon, paper=paper)
     inverse = LinearInverse.fit(
         np.vstack([d.y for d in used]), np.vstack([d.motor_angles for d in used])
     )

@@ -23,7 +23,7 @@ def pair():
     u_run = rng.standard_normal((40, 3))
     y_run, _ = system.simulate(u_run)
     kw = {"n_ini": N_INI, "horizon": HORIZON} | WEIGHTS
-    ddmpc = DDMPC(u, y, osqp_settings=TIGHT, **kw)
+    ddmpc = DDMPC(u, y, paper=True, osqp_settings=TIGHT, **kw)  # DeePC is eq. (12)'s form
     deepc = DeePC(u, y, lam_k=1e-12, lam_sigma=1e7, osqp_settings=TIGHT, **kw)
     return ddmpc, deepc, u_run, y_run, rng
 

@@ -1,13 +1,22 @@
-"""Data selection (eq. 15) against a direct solve, on LTI families, and the selecting controller."""
+"""Data selection (eq. 15, its objective, the prediction error) against direct solves, on LTI
+families and random plants that differ in gain, and the selecting controller online."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from lti import LTI, integrating_lti
 
 from controllers.hankel import block_hankel
-from controllers.selection import DataSelector, SelectingController, slack_weight_for_noise
+from controllers.selection import (
+    CRITERIA,
+    DataSelector,
+    SelectingController,
+    Vote,
+    slack_weight_for_noise,
+)
 
 NOISE = 1e-3  # rad: output noise on data and windows (noise-free Hankel matrices are
 # rank-deficient, and the slack then absorbs mismatches in their null directions unseen).
@@ -48,6 +57,21 @@ def test_scores_match_direct_least_squares(lam: float) -> None:
     expected = [np.linalg.norm(_direct_k(u, y, u_win, y_win, window, lam)) for u, y in datasets]
     np.testing.assert_allclose(sel.scores(u_win, y_win), expected, rtol=1e-6)
     assert sel.select(u_win, y_win) == int(np.argmin(expected))
+
+
+@pytest.mark.parametrize("lam", [1e-2, 1e3])
+def test_objective_is_the_eq15_optimal_value(lam: float) -> None:
+    rng = np.random.default_rng(10)
+    datasets = [_record(_family(p), n, rng) for p, n in ((0, 60), (3, 70))]
+    window = 4
+    sel = DataSelector(datasets, window=window, slack_weight=lam)
+    u_win, y_win = _record(_family(1), window, rng)
+    expected = []
+    for u, y in datasets:
+        K = _direct_k(u, y, u_win, y_win, window, lam)
+        sigma = block_hankel(y, window) @ K - y_win.ravel()
+        expected.append(K @ K + lam * sigma @ sigma)
+    np.testing.assert_allclose(sel.objectives(u_win, y_win), expected, rtol=1e-6)
 
 
 def test_large_slack_weight_tends_to_minimum_norm_exact_fit() -> None:
@@ -125,7 +149,7 @@ def _run(ctl: SelectingController, plants: list[LTI], switch_at: int, steps: int
     return np.array(chosen)
 
 
-def _controller(reselect_every: int, **kwargs) -> SelectingController:
+def _controller(reselect_every: int | None, criterion: str = "k_norm", **kwargs):
     rng = np.random.default_rng(4)
     datasets = [_record(_family(p), 1500, rng) for p in range(4)]
     return SelectingController(
@@ -133,6 +157,7 @@ def _controller(reselect_every: int, **kwargs) -> SelectingController:
         n_ini=6,
         horizon=6,
         window=12,
+        criterion=criterion,
         reselect_every=reselect_every,
         Q=1e2,
         R=1.0,
@@ -145,14 +170,36 @@ def _controller(reselect_every: int, **kwargs) -> SelectingController:
     )
 
 
-def test_selection_follows_a_plant_that_changes_mid_run() -> None:
-    ctl = _controller(1)
+@pytest.mark.parametrize("criterion", CRITERIA)
+def test_selection_follows_a_plant_that_changes_mid_run(criterion: str) -> None:
+    ctl = _controller(1, criterion, vote_steps=5)
     chosen = _run(ctl, [_family(1), _family(3)], switch_at=100, steps=200, seed=5)
-    assert np.all(chosen[20:100] == 1)
-    assert np.all(chosen[100 + 20 :] == 3)  # within 20 steps (the window is 12)
+    assert np.all(chosen[30:100] == 1)
+    assert np.all(chosen[100 + 30 :] == 3)  # within 30 steps (window 12, 5 votes)
     assert ctl.scores.shape == (4,) and ctl.index == int(np.argmin(ctl.scores))
     assert ctl.mpc is ctl.mpcs[3]
     assert ctl.switches >= 2
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000), gains=st.permutations([0.6, 1.0, 1.6]))
+def test_each_criterion_picks_the_plant_that_made_the_data(seed: int, gains) -> None:
+    """Random plants that differ in input gain: a window recorded on plant j is best explained
+    by dataset j, by every criterion (eq. 15's ||K||, its objective, the prediction error)."""
+    base = integrating_lti(5, 3, 2, seed=seed)
+    plants = [LTI(base.A, g * base.B, base.C, base.D) for g in gains]
+    rng = np.random.default_rng(seed)
+    n, window = 600, 10
+    datasets = [_record(p, n, rng) for p in plants]
+    lam = slack_weight_for_noise(NOISE, n, window)
+    for criterion in CRITERIA:
+        ctl = SelectingController(
+            datasets, n_ini=4, horizon=4, window=window, criterion=criterion, slack_weight=lam
+        )
+        for j, plant in enumerate(plants):
+            u, y = _record(plant, ctl.n_past, rng)
+            scores = ctl.step_scores(u, y)
+            assert int(np.argmin(scores)) == j, (criterion, scores)
 
 
 def test_reselect_every_k_steps() -> None:
@@ -161,6 +208,12 @@ def test_reselect_every_k_steps() -> None:
     changes = np.flatnonzero(np.diff(chosen)) + 1
     assert changes.size >= 1 and np.all(changes % 5 == 0)
     assert chosen[-1] == 0
+
+
+def test_never_reselecting_keeps_the_initial_dataset() -> None:
+    ctl = _controller(None, initial_index=2)
+    chosen = _run(ctl, [_family(0), _family(3)], switch_at=20, steps=40, seed=6)
+    assert np.all(chosen == 2) and ctl.scores is None
 
 
 def test_inverse_model_gives_feedforward_velocity() -> None:
@@ -176,7 +229,7 @@ def test_inverse_model_gives_feedforward_velocity() -> None:
     res = ctl.solve(u_hist, y_hist, y_ref, y_ref_now=now)
     j = ctl.index
     expected_ff = np.diff(np.vstack([now, y_ref]) @ M.T * (1 + 0.1 * j), axis=0) / dt
-    direct = ctl.mpcs[j].solve(u_hist[-6:], y_hist[-6:], y_ref, u_ref=expected_ff)
+    direct = ctl.mpcs[j].solve(u_hist, y_hist, y_ref, u_ref=expected_ff)
     np.testing.assert_allclose(res.u, direct.u, rtol=1e-6, atol=1e-8)
     with pytest.raises(ValueError, match="need the control period dt"):
         _controller(1, inverse_models=models)
@@ -184,29 +237,37 @@ def test_inverse_model_gives_feedforward_velocity() -> None:
         _controller(1, inverse_models=models[:3], dt=dt)
 
 
-def test_selecting_controller_checks_history_length() -> None:
+def test_selecting_controller_checks_input() -> None:
     ctl = _controller(1)
+    assert ctl.n_past == 12  # the eq. (15) window; the velocity-form DDMPC needs 7
     with pytest.raises(ValueError, match="need at least 12 samples"):
         ctl.solve(np.zeros((6, 3)), np.zeros((6, 2)), np.zeros(2))
+    assert _controller(1, "prediction").n_past == 7 + 6  # past window and one horizon
+    with pytest.raises(ValueError, match="criterion must be one of"):
+        _controller(1, "aic")
 
 
-def test_window_at_rest_keeps_the_current_dataset() -> None:
-    ctl = _controller(1, initial_index=2)
+@pytest.mark.parametrize("criterion", CRITERIA)
+def test_window_at_rest_keeps_the_current_dataset(criterion: str) -> None:
+    ctl = _controller(1, criterion, initial_index=2)
     for _ in range(3):
-        ctl.solve(np.zeros((12, 3)), np.zeros((12, 2)), np.zeros(2))
+        ctl.solve(np.zeros((ctl.n_past, 3)), np.zeros((ctl.n_past, 2)), np.zeros(2))
     np.testing.assert_array_equal(ctl.scores, 0.0)  # no information at rest: a tie
     assert ctl.index == 2 and ctl.switches == 0
 
 
-def test_switch_margin_adds_hysteresis() -> None:
-    rng = np.random.default_rng(9)
-    u_hist, y_hist = _record(_family(3), 12, rng)
-    free = _controller(1)
-    free.solve(u_hist, y_hist, np.zeros(2))
-    ratio = free.scores[free.index] / free.scores[0]
-    assert free.index == 3 and ratio < 0.9
-    sticky = _controller(1, switch_margin=1.0 - ratio / 2)  # asks for more than it gains
-    sticky.solve(u_hist, y_hist, np.zeros(2))
-    assert sticky.index == 0
+def test_vote_sums_recent_scores_with_hysteresis() -> None:
+    vote = Vote(3, steps=3, switch_margin=0.2, initial_index=0)
+    assert vote.update(np.array([1.0, 0.9, 2.0])) == 0  # 0.9 is not 20 % better than 1.0
+    assert vote.update(np.array([1.0, 0.1, 2.0])) == 1  # sums 2.0 vs 1.0
+    np.testing.assert_allclose(vote.sums, [2.0, 1.0, 4.0])
+    for _ in range(3):  # the old scores leave the window
+        vote.update(np.array([0.0, 1.0, 1.0]))
+    np.testing.assert_allclose(vote.sums, [0.0, 3.0, 3.0])
+    assert vote.index == 0 and vote.switches == 2
     with pytest.raises(ValueError, match="switch_margin must be in"):
-        _controller(1, switch_margin=1.0)
+        Vote(3, 3, 1.0, 0)
+    with pytest.raises(ValueError, match="vote steps must be a positive integer"):
+        Vote(3, 0, 0.1, 0)
+    with pytest.raises(ValueError, match=r"initial_index 3 outside 0\.\.2"):
+        Vote(3, 3, 0.1, 3)
