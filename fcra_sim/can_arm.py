@@ -79,6 +79,8 @@ CONNECT_TIMEOUT = 1.0
 """Seconds at connect for the first sample, and for the drives to change state."""
 STATE_POLL = 0.002
 """Seconds between statusword reads while a drive changes state."""
+STANDSTILL = 0.05
+"""rad/s: a drive whose velocity actual is below this stands still (disconnect)."""
 NMT_STATE_OPERATIONAL = 5
 NOTIFIER_CYCLE = 0.05
 """Seconds the bus receive thread blocks per read; closing a network waits up to this."""
@@ -266,14 +268,14 @@ class CanArm(Arm):
             with self._tx_lock:
                 self._armed = False
                 self._send_targets(np.zeros(self.n_motors))
-            ramp = np.abs(self.motor_velocities) / np.asarray(self.hw.drives.deceleration)
-            self._sleep(float(np.max(ramp)) + self.dt)  # down on 0x6084, then hold
+            self._wait_standstill(problems, dead)  # down on 0x6084
             for node in self.drives:
-                try:
-                    self._sdo_set(node, od.CONTROLWORD, od.CW_QUICK_STOP)
-                except ArmError as e:
-                    problems.append(str(e))
-                    dead.add(node.id)
+                if node.id not in dead:
+                    try:
+                        self._sdo_set(node, od.CONTROLWORD, od.CW_QUICK_STOP)  # and hold
+                    except ArmError as e:
+                        problems.append(str(e))
+                        dead.add(node.id)
         self.network.nmt.state = "PRE-OPERATIONAL"
         for node in self.drives:  # a polite goodbye: no heartbeat fault in the drives
             if node.id not in dead:
@@ -281,6 +283,34 @@ class CanArm(Arm):
                     self._sdo_set(node, od.HEARTBEAT_CONSUMER_1, 0)
                 except ArmError as e:
                     problems.append(str(e))
+
+    def _wait_standstill(self, problems: list[str], dead: set[int]) -> None:
+        """Read each drive's velocity actual (0x606C) by SDO until all stand still (below
+        ``STANDSTILL``), at most the deceleration ramp from the last sample plus
+        ``CONNECT_TIMEOUT``. A drive that does not answer joins ``dead``."""
+        ramp = np.abs(self.motor_velocities) / np.asarray(self.hw.drives.deceleration)
+        deadline = self._clock() + float(np.max(ramp)) + CONNECT_TIMEOUT
+        moving = list(enumerate(self.drives))
+        while moving:
+            still = []
+            for motor, node in moving:
+                try:
+                    v = self._sdo_get(node, od.VELOCITY_ACTUAL) / self._motor_velocity[motor]
+                except ArmError as e:
+                    problems.append(str(e))
+                    dead.add(node.id)
+                    continue
+                if abs(v) >= STANDSTILL:
+                    still.append((motor, node))
+            moving = still
+            if moving and self._clock() > deadline:
+                problems.append(
+                    "still moving when the quick stop was sent: "
+                    + ", ".join(self._name(node.id) for _, node in moving)
+                )
+                return
+            if moving:
+                self._sleep(self.dt)
 
     def _read(self) -> Observation:
         with self._sample:
@@ -457,11 +487,11 @@ class CanArm(Arm):
         self._sdo_set(node, od.TARGET_VELOCITY, 0)
         self._sdo_set_checked(node, od.MODES_OF_OPERATION, od.PROFILE_VELOCITY_MODE)
         self._map(node, node.rpdo, "RPDO", [[od.CONTROLWORD, od.TARGET_VELOCITY]], [255])
-        self._map(
-            node, node.tpdo, "TPDO",
-            [[od.POSITION_ACTUAL, od.VELOCITY_ACTUAL], [od.STATUSWORD, od.MODES_OF_OPERATION_DISPLAY]],
-            [1, 255],
-        )  # fmt: skip
+        tpdos = [
+            [od.POSITION_ACTUAL, od.VELOCITY_ACTUAL],
+            [od.STATUSWORD, od.MODES_OF_OPERATION_DISPLAY],
+        ]
+        self._map(node, node.tpdo, "TPDO", tpdos, [1, 255])
         rpdo = node.rpdo[1]
         rpdo.map[0].raw = od.CW_ENABLE_OPERATION  # what RPDO1 says once the drive is enabled
         rpdo.map[1].raw = 0

@@ -277,9 +277,9 @@ class Cia402Drive:
         return self._get(index, subindex)
 
     def _set(self, index: int, subindex: int, value: int) -> None:
-        self.node.data_store.setdefault(index, {})[subindex] = self._od(
-            index, subindex
-        ).encode_raw(value)
+        self.node.data_store.setdefault(index, {})[subindex] = self._od(index, subindex).encode_raw(
+            value
+        )
 
     def _on_read(self, index: int, subindex: int, od) -> int:
         """An SDO upload (the only reader of the node's get_data here)."""
@@ -514,6 +514,11 @@ class Cia402Drive:
         with self.lock:
             if not self.dead:
                 self._seen[can_id - 0x700] = self.time.now()
+
+    def last_heard(self, node_id: int) -> float:
+        """When the heartbeat consumer last heard ``node_id``."""
+        with self.lock:
+            return self._seen[node_id]
 
     def poll(self, now: float) -> None:
         """The drive's timers: heartbeat producer, heartbeat consumer, fault reaction."""

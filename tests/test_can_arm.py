@@ -69,8 +69,14 @@ def test_connect_maps_pdos_and_enables_every_drive():
             assert node.sdo[0x6061].raw == 3  # profile velocity
             assert node.sdo[0x1017].raw == 50  # heartbeat producer, ms
             assert node.sdo[0x1016][1].raw == (127 << 16) | 3000  # consumes the PC, ms
+            # the safe-stop policy: quick stop when the PC is lost, hold in QUICK STOP ACTIVE
+            assert node.sdo[0x6007].raw == 3 and node.sdo[0x605A].raw == 6
+            assert node.sdo[0x1029][1].raw == 0  # pre-operational on a communication error
+            counts_per_rad = 4096 / (2 * np.pi)
+            assert node.sdo[0x6083].raw == node.sdo[0x6084].raw == round(1e4 * counts_per_rad)
+            assert node.sdo[0x6085].raw == round(2000 * counts_per_rad)
             rpdo, tpdo1, tpdo2 = node.rpdo[1], node.tpdo[1], node.tpdo[2]
-            assert [v.index for v in rpdo] == [0x6040, 0x6060, 0x60FF]
+            assert [v.index for v in rpdo] == [0x6040, 0x60FF]
             assert rpdo.trans_type == 255
             assert [v.index for v in tpdo1] == [0x6064, 0x606C] and tpdo1.trans_type == 1
             assert [v.index for v in tpdo2] == [0x6041, 0x6061] and tpdo2.trans_type == 255
@@ -83,8 +89,8 @@ def test_connect_maps_pdos_and_enables_every_drive():
         ]
         assert arm.get_observation().time == 0.0
         assert twin.sync_count == 1  # the first sample; nothing moved
-    # a polite disconnect: drives disabled, pre-operational, consumer off
-    assert twin.drive_states() == ["SWITCHED ON"] * 9
+    # the disconnect of the safe-stop policy: drives hold (quick stop), consumer off
+    assert twin.drive_states() == ["QUICK STOP ACTIVE"] * 9
     assert all(d.node.sdo[0x1016][1].raw == 0 for d in twin.drives)
 
 
@@ -133,9 +139,10 @@ def test_direction_gear_and_offsets_are_undone():
         assert twin.drives[0].node.sdo[0x60FF].raw < 0  # motor 0 counts backwards
 
 
-def test_dry_run_reads_sensors_and_sends_zero():
+def test_dry_run_reads_sensors_and_leaves_drives_disabled():
     hw = bench_config()
     with TwinOnBus(hw, seed=0) as twin, CanArm(hw, dry_run=True) as arm:
+        assert twin.drive_states() == ["SWITCH ON DISABLED"] * 9
         theta0 = arm.get_observation().motor_angles
         u = np.full(9, 50.0)
         for _ in range(5):
@@ -145,12 +152,14 @@ def test_dry_run_reads_sensors_and_sends_zero():
         obs = arm.get_observation()
         assert obs.time == pytest.approx(5 * arm.dt)  # it does read every period
         np.testing.assert_array_equal(obs.motor_angles, theta0)
-        assert {v for _, _, v in twin.command_log} == {0.0}
+        assert {v for _, _, v in twin.command_log} == {0.0}  # the SDO zero at connect
+        assert twin.drive_states() == ["SWITCH ON DISABLED"] * 9
+    assert twin.drive_states() == ["SWITCH ON DISABLED"] * 9
 
 
 def test_no_device_on_the_bus_is_a_clear_error():
     arm = CanArm(bench_config())
-    with pytest.raises(ArmError, match=r"drive node 1 \(motor 0\) does not accept .*SDO"):
+    with pytest.raises(ArmError, match=r"drive node 1 \(motor 0\) does not answer SDO .*wiring"):
         arm.connect()
     assert not arm.connected
 
@@ -183,17 +192,22 @@ def ddmpc() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
             sim, make_excitation("prbs"), 1500, payload=1.0, rng=np.random.default_rng(0)
         )
     mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, R=0.01, u_min=-200, u_max=200)
-    return lambda u_past, y_past: mpc.solve(u_past[-2:], y_past[-2:], TARGET).command
+    return lambda u_past, y_past: mpc.solve(u_past, y_past, TARGET).command
+
+
+PAST = 4
+"""Rows of rest before a closed loop starts (at least the controller's past window)."""
 
 
 def closed_loop(arm, controller, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``controller(past inputs, past outputs) -> u``; the joint angles [steps + 1, 6] and
-    the commands sent [steps, 9]."""
-    ys, us = [arm.get_observation().joint_angles] * 2, [np.zeros(9)] * 2
+    """Run ``controller(past inputs, past outputs) -> u`` (the history, oldest first, starting
+    with PAST copies of the rest); the joint angles [steps + 1, 6] and the commands sent
+    [steps, 9]."""
+    ys, us = [arm.get_observation().joint_angles] * PAST, [np.zeros(9)] * PAST
     for _ in range(steps):
         us.append(arm.send_action(controller(np.array(us), np.array(ys))))
         ys.append(arm.get_observation().joint_angles)
-    return np.array(ys[1:]), np.array(us[2:])
+    return np.array(ys[PAST - 1 :]), np.array(us[PAST:])
 
 
 @pytest.mark.parametrize("make_controller", [proportional, ddmpc], ids=["P", "DDMPC"])
@@ -212,7 +226,7 @@ def test_closed_loop_over_can_tracks_as_on_simarm(make_controller):
     np.testing.assert_allclose(u_can, u_sim, atol=0.5)
 
 
-def test_reconnect_after_a_fault_clears_it():
+def test_reconnect_after_a_fault_needs_an_explicit_reset():
     hw = bench_config()
     with TwinOnBus(hw, seed=0) as twin:
         arm = CanArm(hw)
@@ -222,8 +236,14 @@ def test_reconnect_after_a_fault_clears_it():
             with pytest.raises(ArmError, match="EMCY from drive node 2"):
                 for _ in range(50):
                     arm.send_action(np.full(9, 5.0))
-        with arm:  # the faulted drive is reset on the way to OPERATION ENABLED
+        with pytest.raises(ArmError, match=r"drive node 2 \(motor 1\) is in FAULT: error code "
+                           r"0x2310 \(Current\).*--reset-faults"):  # fmt: skip
+            arm.connect()
+        assert twin.drive_states()[1] == "FAULT"
+        arm = CanArm(hw, reset_faults=True)
+        with arm:  # reported, then reset on the way to OPERATION ENABLED
             assert arm.fault is None
+            assert [(i, e[:6]) for i, e in arm.faults_reset] == [(2, "0x2310")]
             assert twin.drive_states() == ["OPERATION ENABLED"] * 9
             arm.send_action(np.full(9, 5.0))
             np.testing.assert_allclose(twin.target_velocities(), 5.0, atol=2e-3)

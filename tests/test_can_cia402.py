@@ -30,7 +30,9 @@ VENDOR = 0xAB
 @pytest.fixture(scope="module")
 def eds(tmp_path_factory):
     """The vendor-like EDS, written once per module."""
-    return vendor_eds(PACKAGE_DIR / "fcra_drive.eds", tmp_path_factory.mktemp("eds") / "v.eds", VENDOR)
+    return vendor_eds(
+        PACKAGE_DIR / "fcra_drive.eds", tmp_path_factory.mktemp("eds") / "v.eds", VENDOR
+    )
 
 
 def real_arm_config(eds, **drives) -> HwConfig:
@@ -41,7 +43,9 @@ def real_arm_config(eds, **drives) -> HwConfig:
     return dataclasses.replace(
         hw,
         bus=dataclasses.replace(hw.bus, channel=f"cia-{uuid.uuid4().hex[:8]}", sync_timeout=1.0),
-        heartbeat=dataclasses.replace(hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25),
+        heartbeat=dataclasses.replace(
+            hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25
+        ),
         safety=dataclasses.replace(hw.safety, max_missed_deadlines=2),
         drives=dataclasses.replace(
             hw.drives, eds=eds, node_ids=tuple(DRIVE_IDS), velocity_units_per_rev_s=(60.0,) * 9,
@@ -88,3 +92,215 @@ def test_connect_does_not_trip_its_own_watchdog(eds):
             arm.send_action(np.full(9, 2.0))
         assert arm.fault is None
         assert drives.states() == ["OPERATION ENABLED"] * 9
+
+
+def motion(drives: DriveRack) -> list[float]:
+    return [d.velocity() for d in drives.drives.values()]
+
+
+def test_drives_stop_alone_when_the_pc_dies(eds):
+    """0x6007 is 0 (no action) on these drives after power-on: the PC writes 3 (quick stop),
+    so when it goes silent every drive ramps down on 0x6085 and holds, within the consumer
+    time plus the ramp."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    u = np.full(9, 30.0)
+    with rack(hw, time) as drives, sim_arm(hw, time) as arm:
+        for _ in range(10):
+            arm.send_action(u)
+        v0 = np.array(motion(drives))
+        np.testing.assert_allclose(v0, 30.0 * 60 / (2 * np.pi), atol=0.5)
+        arm._stop_watchdog()  # the PC process dies: no heartbeat, no commands
+        silent = time.now()
+        stopped = None
+        while time.now() - silent < 1.0 and stopped is None:
+            time.sleep(0.001)
+            if not any(motion(drives)):
+                stopped = time.now()
+        last_beat = max(d.last_heard(hw.heartbeat.pc_node_id) for d in drives.drives.values())
+        states = drives.states()
+        torque = [d.torque for d in drives.drives.values()]
+        nmt = [d.node.nmt.state for d in drives.drives.values()]
+        arm.disconnect()
+    qs = hw.drives.ramp_units("quick_stop_deceleration")[0]
+    ramp = v0.max() / qs
+    consumer, producer = hw.heartbeat.drive_consumer_time, hw.heartbeat.pc_producer_time
+    assert stopped is not None and silent - producer <= last_beat <= silent
+    # from the PC's last heartbeat: the consumer time, then the quick-stop ramp (1 ms polls)
+    assert consumer + ramp <= stopped - last_beat <= consumer + ramp + 0.002
+    assert states == ["QUICK STOP ACTIVE"] * 9 and all(torque)  # holding the cables
+    assert nmt == ["PRE-OPERATIONAL"] * 9  # 0x1029:01 = 0: no stale PDO acts
+
+
+def test_a_fault_at_connect_is_reported_not_reset(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time, n24=Behaviour(boot_fault=0x2310)) as drives:
+        with pytest.raises(ArmError) as info:
+            sim_arm(hw, time).connect()
+        assert drives[24].state == "FAULT"
+        assert all(d.controlword == 0 for d in drives.drives.values())
+    message = str(info.value)
+    assert "drive node 24 (motor 3) is in FAULT: error code 0x2310 (Current), error " in message
+    assert "reset_faults=True (--reset-faults)" in message
+
+
+def test_reset_faults_reports_and_resets(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time, n24=Behaviour(boot_fault=0x2310)) as drives:
+        with sim_arm(hw, time, reset_faults=True) as arm:
+            assert drives.states() == ["OPERATION ENABLED"] * 9
+            assert [(i, e[:15]) for i, e in arm.faults_reset] == [(24, "0x2310 (Current")]
+
+
+def test_a_fault_that_stays_says_why(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time, n22=Behaviour(boot_fault=0x4310, fault_stays=True)):
+        with pytest.raises(ArmError, match=r"drive node 22 \(motor 1\) stays in FAULT after a "
+                           r"fault reset: error code 0x4310 \(Temperature\)"):  # fmt: skip
+            sim_arm(hw, time, reset_faults=True).connect()
+
+
+def test_statusword_is_read_at_connect(eds):
+    """Drives already in profile velocity mode send no statusword TPDO on start; the PC reads
+    the state by SDO and enables them."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time, **{f"n{i}": Behaviour(boot_mode=3) for i in DRIVE_IDS}) as drives:
+        with sim_arm(hw, time):
+            assert drives.states() == ["OPERATION ENABLED"] * 9
+
+
+def test_tpdo_cob_id_bit_30_is_kept(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    strict = {f"n{i}": Behaviour(require_no_rtr=True) for i in DRIVE_IDS}
+    with rack(hw, time, **strict) as drives, sim_arm(hw, time) as arm:
+        node = drives[21].node
+        cob_ids = [int.from_bytes(node.data_store[0x1800 + n][1], "little") for n in range(4)]
+        assert cob_ids[:2] == [(1 << 30) | 0x180 + 21, (1 << 30) | 0x280 + 21]
+        assert all(c & (1 << 31) for c in cob_ids[2:])  # TPDO3, TPDO4 off
+        assert all(c & (1 << 30) for c in cob_ids)
+        arm.send_action(np.ones(9))
+
+
+def test_a_refused_value_names_the_object_and_the_abort(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time, n27=Behaviour(quick_stop_options=(0, 1, 2))):
+        with pytest.raises(ArmError) as info:
+            sim_arm(hw, time).connect()
+    message = str(info.value)
+    assert (
+        "drive node 27 (motor 6) refused writing 0x605A:00 (quick stop option code) = 6: "
+        "abort 0x06090030: Value range of parameter exceeded" in message
+    )
+    assert "wiring" not in message
+
+
+def test_dry_run_leaves_the_drives_disabled(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives:
+        with sim_arm(hw, time, dry_run=True) as arm:
+            for _ in range(10):
+                sent = arm.send_action(np.full(9, 50.0))
+            np.testing.assert_array_equal(sent, np.zeros(9))
+            assert arm.get_observation().time == pytest.approx(10 * arm.dt)
+            assert drives.states() == ["SWITCH ON DISABLED"] * 9
+        assert drives.states() == ["SWITCH ON DISABLED"] * 9
+        for drive in drives.drives.values():
+            assert drive.controlword == 0 and not drive.torque  # no controlword ever came
+            assert {v for _, v in drive.received} == {0}  # only the SDO zero at connect
+
+
+def test_disconnect_holds_and_goes_on_past_a_dead_drive(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives:
+        arm = sim_arm(hw, time)
+        arm.connect()
+        for _ in range(5):
+            arm.send_action(np.full(9, 10.0))
+        drives[23].kill()
+        arm.disconnect()
+        others = [d for i, d in drives.drives.items() if i != 23]
+        assert [d.state for d in others] == ["QUICK STOP ACTIVE"] * 8
+        assert all(d.torque for d in others), [(d.state, d.velocity()) for d in others]
+        assert [d.velocity() for d in others] == [0.0] * 8
+        assert all(d._get(0x1016, 1) == 0 for d in others)  # consumers off: no late fault
+    assert len(arm.disconnect_problems) == 1
+    assert "drive node 23 (motor 2) does not answer SDO" in arm.disconnect_problems[0]
+
+
+def test_send_action_returns_what_the_drives_received(eds):
+    """Bit-exact: rpm units, gears, directions; the returned command times the scale is the
+    integer each drive received."""
+    hw = real_arm_config(
+        eds, gear_ratio=(1, 2, 3, 1, 2, 3, 1, 2, 3), direction=(1, -1, 1, -1, 1, -1, 1, 1, -1)
+    )
+    time = SimulatedTime()
+    rng = np.random.default_rng(0)
+    with rack(hw, time) as drives, sim_arm(hw, time) as arm:
+        scale = hw.drives.velocity_units_per_rad_s()
+        for _ in range(30):
+            sent = arm.send_action(rng.uniform(-20, 20, 9))
+            got = np.array([d.received[-1][1] for d in drives.drives.values()])
+            np.testing.assert_array_equal(sent, got / scale)
+            np.testing.assert_array_equal(np.round(sent * scale), got)
+            np.testing.assert_array_equal(arm.last_command, sent)
+
+
+def test_identity_is_checked_against_the_config(eds):
+    hw = real_arm_config(eds, product_code=0x1234)
+    time = SimulatedTime()
+    with rack(hw, time), pytest.raises(ArmError) as info:
+        sim_arm(hw, time).connect()
+    assert (
+        "drive node 21 (motor 0) is not the device" in str(info.value)
+        and "0x1018:02 (identity: product code) is 0x00000402, drives.product_code says 0x00001234"
+        in str(info.value)
+    )
+    # the project's EDS (vendor 0) on the bus with the vendor's drives: wrong vendor-ID
+    expected = dataclasses.replace(hw, drives=dataclasses.replace(hw.drives, product_code=None))
+    told = dataclasses.replace(
+        expected, drives=dataclasses.replace(expected.drives, eds=PACKAGE_DIR / "fcra_drive.eds")
+    )
+    with (
+        rack(expected, time),
+        pytest.raises(
+            ArmError,
+            match=r"0x1018:01 \(identity: vendor-ID\) "
+            r"is 0x000000AB, the EDS fcra_drive.eds says 0x0",
+        ),
+    ):
+        sim_arm(told, time).connect()
+
+
+def test_missed_deadlines_on_a_simulated_clock(eds):
+    """A 42 ms stall of the loop is 2 missed SYNC slots at 20 ms: the arm stops, exactly."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives, sim_arm(hw, time) as arm:
+        arm.send_action(np.full(9, 5.0))
+        time.sleep(0.042)
+        with pytest.raises(ArmError, match="missed its deadline 2 times in a row"):
+            arm.send_action(np.full(9, 5.0))
+        assert all(d.received[-1][1] == 0 for d in drives.drives.values())
+
+
+def test_a_silent_drive_is_noticed_after_the_consumer_time(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives, sim_arm(hw, time) as arm:
+        arm.send_action(np.zeros(9))
+        drives[25].kill()
+        killed = time.now()
+        while arm.fault is None and time.now() - killed < 1.0:
+            time.sleep(0.001)
+        noticed = time.now() - killed
+    assert "heartbeat of drive node 25 (motor 4) lost" in arm.fault
+    limit, producer = hw.heartbeat.pc_consumer_time, hw.heartbeat.node_producer_time
+    assert limit - producer <= noticed <= limit + arm.dt / 4 + 0.001

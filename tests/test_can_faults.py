@@ -190,7 +190,7 @@ def test_ctrl_c_stops_the_motors_before_exit(sigint_raises):
                     interrupt()
                 arm.send_action(U)
         assert_every_drive_zeroed(twin, t0["t"])
-        assert twin.drive_states() == ["SWITCHED ON"] * 9
+        assert twin.drive_states() == ["QUICK STOP ACTIVE"] * 9  # stopped, holding
 
 
 def test_drives_stop_when_the_pc_goes_silent():
@@ -199,12 +199,12 @@ def test_drives_stop_when_the_pc_goes_silent():
         for _ in range(3):
             arm.send_action(U)
         t0 = time.time()
-        arm._stop_watchdog.set()  # the PC's watchdog and heartbeat die (a hung process)
+        arm._stop_watchdog()  # the PC's watchdog and heartbeat die (a hung process)
         while arm.fault is None and time.time() - t0 < 3.0:
             time.sleep(0.01)
         assert "code 0x8130 (Monitoring)" in arm.fault
         assert arm.fault_time - t0 <= 0.25 + 0.05 + SCHEDULING
-        assert twin.drive_states() == ["FAULT"] * 9
+        assert twin.drive_states() == ["QUICK STOP ACTIVE"] * 9  # 0x6007 = 3, holding
         np.testing.assert_array_equal(twin.target_velocities(), np.zeros(9))
         with pytest.raises(ArmError, match="EMCY from drive node"):
             arm.send_action(U)

@@ -126,5 +126,5 @@ def test_make_arm_kinds():
     assert arm.twin.sim.payload == 0.5 and not arm.connected
     with pytest.raises(ValueError, match="unknown arm kind 'mlp'"):
         make_arm("mlp")
-    with pytest.raises(ValueError, match="--config and --dry-run are for --arm can"):
+    with pytest.raises(ValueError, match="--config, --dry-run and --reset-faults are for --arm"):
         make_arm("sim", DEFAULT_CONFIG)
