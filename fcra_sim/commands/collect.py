@@ -53,6 +53,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--config", default=None, metavar="TOML",
         help="hardware config for --arm can (default: the shipped twin on `virtual`)",
     )  # fmt: skip
+    p.add_argument(
+        "--dry-run", action="store_true",
+        help="--arm can: read the sensors for --samples periods with the drives left "
+        "disabled; report the ranges, write no dataset",
+    )  # fmt: skip
+    p.add_argument(
+        "--reset-faults", action="store_true",
+        help="--arm can: reset drives found in FAULT at connect (after reporting why)",
+    )  # fmt: skip
     add_backend_arguments(p)
     p.set_defaults(func=run)
 
@@ -103,11 +112,11 @@ def _collect_can(args: argparse.Namespace, excitation) -> int:
         )
     payload = args.payloads[0]
     path = Path(args.out) / file_name(payload)
-    if path.exists() and not args.overwrite:
+    if path.exists() and not args.overwrite and not args.dry_run:
         raise ValueError(f"{path} exists; pass --overwrite to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
     seed = payload_seed(args.seed, payload)
-    arm = make_arm("can", args.config, payload=payload, seed=args.seed)
+    arm = make_arm("can", args.config, payload=payload, seed=args.seed, dry_run=args.dry_run,
+                   reset_faults=args.reset_faults)  # fmt: skip
     meta = {"source": "can", "seed": args.seed, "payload_seed": seed,
             "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
     with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:
@@ -115,6 +124,13 @@ def _collect_can(args: argparse.Namespace, excitation) -> int:
             arm, excitation, args.samples, payload=payload, rng=np.random.default_rng(seed),
             meta=meta, progress=bar.update,
         )  # fmt: skip
+    if args.dry_run:
+        low, high = np.rad2deg(ds.y.min(axis=0)), np.rad2deg(ds.y.max(axis=0))
+        spans = [f"beta_{k + 1} {low[k]:+.2f}..{high[k]:+.2f}" for k in range(len(low))]
+        print(f"dry run: {ds.n_samples} samples read, drives left disabled, nothing written; "
+              f"joint angles (deg) {', '.join(spans)}")  # fmt: skip
+        return 0
+    path.parent.mkdir(parents=True, exist_ok=True)
     save(ds, path)
     print(f"wrote {path} ({ds.n_samples} samples from the CAN arm)")
     return 0

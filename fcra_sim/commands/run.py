@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from fcra_sim.policies import TASKS
@@ -37,6 +38,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--horizon", type=int, default=6, help="DDMPC horizon l (paper: 6)")
     p.add_argument("--arm", choices=("sim", "can"), default="sim", help="twin or CAN arm")
     p.add_argument("--config", type=Path, default=None, help="hardware config TOML (--arm can)")
+    p.add_argument(
+        "--dry-run", action="store_true",
+        help="--arm can: read the sensors, leave the drives disabled, send no command",
+    )  # fmt: skip
+    p.add_argument(
+        "--reset-faults", action="store_true",
+        help="--arm can: reset drives found in FAULT at connect (after reporting why)",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
     p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
@@ -44,12 +53,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim import closed_loop, datasets
-    from fcra_sim.config import ArmConfig
-    from fcra_sim.experiments import dsa
+    from fcra_sim import datasets
     from fcra_sim.hardware import make_arm
-    from fcra_sim.policies import pid_policy, pooled_mpc, selecting_mpc, task_reference
-    from fcra_sim.sim_arm import SimArm
 
     data = datasets.load_all(args.data) if args.controller != "pid" else []
     if args.controller != "pid" and not data:
@@ -58,8 +63,56 @@ def run(args: argparse.Namespace) -> int:
     if args.controller == "pid" and not args.pid_gains.exists():
         print(f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
         return 2
-    payload = args.payload if args.arm == "sim" or args.config is None else None
-    arm = make_arm(args.arm, args.config, payload=payload, seed=args.seed)
+    from fcra_sim.arm import ArmError
+    from fcra_sim.hardware.twin_on_bus import TwinCanArm
+
+    try:
+        arm = make_arm(
+            args.arm, args.config, payload=args.payload, seed=args.seed,
+            dry_run=args.dry_run, reset_faults=args.reset_faults,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"fcra run: error: {exc}", file=sys.stderr)
+        return 2
+    # the payload is known on the twin; on the real arm it is whatever hangs on it
+    payload = args.payload if args.arm == "sim" or isinstance(arm, TwinCanArm) else None
+    try:
+        result, info = _run_on(arm, args, data)
+    except ArmError as exc:  # the arm has stopped and disconnected: drives at zero, holding
+        print(
+            f"fcra run: error: {exc}; the drives were stopped (zero velocity, holding)",
+            file=sys.stderr,
+        )
+        return 1
+    metrics = result.metrics()
+    report = {
+        "controller": args.controller,
+        "task": args.task,
+        "payload_kg": payload,
+        "arm": args.arm,
+        "dry_run": args.dry_run,
+        "steps": len(result.u),
+        **info,
+        "metrics": metrics,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "run.json").write_text(json.dumps(report, indent=2))
+    where = f"at {payload:g} kg" if payload is not None else "on the CAN arm"
+    print(f"{args.controller} on {args.task} {where}, {len(result.u)} steps:")
+    for key, value in metrics.items():
+        print(f"  {key:16s} {value:.4g}")
+    print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
+    return 0
+
+
+def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
+    """The closed loop of ``args`` on ``arm`` (connected here); the result and the DSA info."""
+    from fcra_sim import closed_loop
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.experiments import dsa
+    from fcra_sim.policies import pid_policy, pooled_mpc, selecting_mpc, task_reference
+    from fcra_sim.sim_arm import SimArm
+
     recorder = None
     with arm:
         info: dict = {}
@@ -107,20 +160,4 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if recorder is not None:
                 recorder.close()
-    metrics = result.metrics()
-    report = {
-        "controller": args.controller,
-        "task": args.task,
-        "payload_kg": args.payload,
-        "arm": args.arm,
-        "steps": len(result.u),
-        **info,
-        "metrics": metrics,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "run.json").write_text(json.dumps(report, indent=2))
-    print(f"{args.controller} on {args.task} at {args.payload:g} kg, {len(result.u)} steps:")
-    for key, value in metrics.items():
-        print(f"  {key:16s} {value:.4g}")
-    print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
-    return 0
+    return result, info
