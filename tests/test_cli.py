@@ -86,3 +86,24 @@ def test_train_then_run_ddmpc_with_the_inverse_mlps(tmp_path):
     assert report["selected_load_kg"] == 1.0
     assert report["metrics"]["failed_solves"] == 0
     assert report["metrics"]["mae_deg"] < 2.0
+
+
+def test_demo_runs_the_story_and_fills_the_readme(tmp_path, capsys):
+    from fcra_sim.commands.demo import README_BEGIN, README_END
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# demo\n{README_BEGIN}\nold table\n{README_END}\n")
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--samples", "2500", "--payloads", "1.25",
+                 "--pid-evaluations", "1", "--jobs", "1", "--quiet",
+                 "--readme", str(readme)]) == 0  # fmt: skip
+    report = json.loads((out / "demo.json").read_text())
+    assert report["controllers"] == ["ddmpc-online", "pid-nominal", "pid-range", "pid-scheduled"]
+    assert {c["load"] for c in report["cells"]} == {"1.25", "0->2"}
+    online = [c for c in report["cells"] if c["controller"] == "ddmpc-online"]
+    assert all(c["failure"] is None and c["mae_deg"] < 2.0 for c in online)
+    assert (out / "demo.png").stat().st_size > 0
+    table = (out / "demo.md").read_text()
+    assert "| ddmpc-online |" in table and table in readme.read_text()
+    assert "old table" not in readme.read_text()
+    assert "| pid-range |" in capsys.readouterr().out

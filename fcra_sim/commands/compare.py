@@ -44,6 +44,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--samples", type=int, default=None, help="samples per dataset used (default: all)"
     )
     p.add_argument("--n-ini", type=int, default=None, help="DDMPC past window (default 2)")
+    p.add_argument(
+        "--paper", action="store_true", help="the paper's DDMPC (eq. 12) for every DDMPC"
+    )
+    p.add_argument(
+        "--criterion",
+        default=None,
+        help="online selection criterion (default: fcra_sim.policies.selecting_mpc's)",
+    )
     p.add_argument("--pid-evaluations", type=int, default=None, help="candidates per PID tuning")
     p.add_argument(
         "--readme",
@@ -79,7 +87,9 @@ def _command(args: argparse.Namespace) -> str:
                                                  for v in values))  # fmt: skip
     if args.no_load_changes:
         parts.append("--no-load-changes")
-    for flag in ("samples", "n_ini", "pid_evaluations"):
+    if args.paper:
+        parts.append("--paper")
+    for flag in ("samples", "n_ini", "criterion", "pid_evaluations"):
         if getattr(args, flag) is not None:
             parts.append(f"--{flag.replace('_', '-')} {getattr(args, flag)}")
     return " ".join(parts)
@@ -94,6 +104,13 @@ def run(args: argparse.Namespace) -> int:
     if not data:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
         return 2
+    stale = [d for d in data if d.meta.get("arm_config") != cp.ArmConfig().to_dict()]
+    if stale:
+        print(
+            f"warning: {len(stale)} of {len(data)} datasets in {args.data} were collected on a "
+            "twin with other settings than today's ArmConfig(); recollect them for results on "
+            "today's twin"
+        )
     spec = cp.Spec.quick() if args.quick else cp.Spec()
     controllers = pids = None
     if args.controllers:
@@ -109,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         load_changes=() if args.no_load_changes else None,
         samples=args.samples,
         n_ini=args.n_ini,
+        paper=True if args.paper else None,
+        criterion=args.criterion,
         pid_evaluations=args.pid_evaluations,
     )
     try:

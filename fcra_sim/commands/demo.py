@@ -150,7 +150,7 @@ def _plot(camp, summary: dict, path: Path) -> None:
     bx.set(
         title=f"{cp.CHANGE_TASK}: payload {a:g} -> {b:g} kg at t = {cp.CHANGE_TIME:g} s",
         xlabel="t, s",
-        ylabel="largest joint error, deg",
+        ylabel="mean |y - y_ref| over joints, deg",
     )
     bx.legend(fontsize=8)
     fig.tight_layout()

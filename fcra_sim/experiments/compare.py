@@ -19,8 +19,9 @@ that failed, and a failure: ``diverged`` (the twin's integration blew up, or NaN
 limit`` (a joint within 3 % of its stop), ``no stable gains`` (a PID whose tuning found
 none that passes the stability check), ``error: ...`` (anything else the controller raised).
 A failure is recorded in the cell, never raised. Load-change cells add the recovery time:
-seconds from the change until the largest joint error stays below :data:`RECOVERY_DEG` for
-the rest of the dwell (None if it does not within the dwell's 2 s).
+seconds from the change until the joint error (mean over joints, as in the MAE) stays below
+:data:`RECOVERY_DEG` for the rest of the dwell (None if it does not within the dwell's 2 s),
+and the error's time series.
 
 Resumable: every cell is one JSON file under ``out/cells`` written atomically (temporary
 file + ``os.replace``) with a fingerprint of what it depends on (data, settings, PID gains); a
@@ -81,6 +82,8 @@ class Spec:
             ``ddmpc-single`` for one per dataset).
         samples: samples per dataset the controllers use (None: all).
         n_ini, horizon: DDMPC past window and horizon.
+        paper: the paper's DDMPC formulation (eq. 12) instead of the builders' default.
+        criterion: the online selection's criterion (None: the builder's default).
         nominal_payload: the load the nominal PID is tuned at, kg.
         range_payloads: the loads the range PID takes its worst case over, kg.
         schedule_loads: the loads the scheduled PID is tuned at, kg.
@@ -97,6 +100,8 @@ class Spec:
     samples: int | None = None
     n_ini: int = 2
     horizon: int = 6
+    paper: bool = False
+    criterion: str | None = None
     nominal_payload: float = 1.0
     range_payloads: tuple[float, ...] = (0.0, 1.25, 2.5)
     schedule_loads: tuple[float, ...] = (0.0, 1.25, 2.5)
@@ -198,17 +203,29 @@ class TimedPolicy:
 
 
 def _build_mpc(name: str, shared: Shared) -> Policy:
-    from fcra_sim.policies import pooled_mpc, selecting_mpc
+    """The DDMPC policy ``name`` from the builders of :mod:`fcra_sim.policies`."""
+    from fcra_sim.policies import pooled_mpc, selecting_mpc, single_mpc
 
     cfg, spec, data = shared.cfg, shared.spec, list(shared.datasets)
     u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
-    common = {"samples": spec.samples, "n_ini": spec.n_ini, "horizon": spec.horizon}
+    common = {
+        "samples": spec.samples,
+        "n_ini": spec.n_ini,
+        "horizon": spec.horizon,
+        "paper": spec.paper,
+    }
     if name == "ddmpc-online":
-        return selecting_mpc(data, u_max, cfg.control_dt, reselect_every=1, **common)
+        criterion = {} if spec.criterion is None else {"criterion": spec.criterion}
+        return selecting_mpc(data, u_max, cfg.control_dt, **common, **criterion)
     if name == "ddmpc-pooled":
         return pooled_mpc(data, u_max, cfg.control_dt, **common)
     (d,) = [d for d in data if single_name(d) == name]
-    return pooled_mpc([d], u_max, cfg.control_dt, **common)
+    return single_mpc(d, u_max, cfg.control_dt, **common)
+
+
+FRESH_PER_CELL = ("ddmpc-online",)
+"""Controllers built anew for every cell: the online selection's choice and votes are state
+that must not carry from one cell into the next (the others keep only solver warm starts)."""
 
 
 def _pid_policy(name: str, arm: SimArm, shared: Shared) -> Policy:
@@ -241,17 +258,22 @@ class PayloadStepArm(SimArm):
 
 
 def recovery_time(result: RunResult, at: float, window: float = DWELL) -> float | None:
-    """Seconds after ``at`` until the largest joint error stays below :data:`RECOVERY_DEG`
-    up to ``at + window``; None when it is still above at the end of the window."""
+    """Seconds after ``at`` until the joint error (mean over joints) stays below
+    :data:`RECOVERY_DEG` up to ``at + window``; None when it is above at the window's end."""
     t = result.time - result.time[0]
     inside = (t >= at - 1e-9) & (t < at + window - 1e-9)
-    err = np.rad2deg(np.abs(result.y - result.y_ref)).max(axis=1)[inside]
+    err = joint_error(result)[inside]
     above = np.flatnonzero(err >= RECOVERY_DEG)
     if len(above) == 0:
         return 0.0
     if above[-1] == len(err) - 1:
         return None
     return float(t[inside][above[-1] + 1] - at)
+
+
+def joint_error(result: RunResult) -> np.ndarray:
+    """[T + 1] mean over joints of |y - y_ref|, deg."""
+    return np.rad2deg(np.abs(result.y - result.y_ref)).mean(axis=1)
 
 
 def _metrics(result: RunResult, cfg: ArmConfig) -> dict[str, Any]:
@@ -288,7 +310,7 @@ def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any
         if cell.change_to is None
         else PayloadStepArm(cfg, cell.payload, cell.seed, CHANGE_TIME, cell.change_to)
     )
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     if policy is None and cell.controller not in shared.pid_files:
         return record | {"failure": "no stable gains", "wall_s": 0.0}
     try:
@@ -305,11 +327,11 @@ def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any
         record |= _metrics(result, cfg)
         if cell.change_to is not None:
             record["recovery_s"] = recovery_time(result, CHANGE_TIME)
-            err = np.rad2deg(np.abs(result.y - result.y_ref)).max(axis=1)
-            record["error_series_deg"] = np.round(err, 4).tolist()
+            record["error_series_deg"] = np.round(joint_error(result), 4).tolist()
             record["dt"] = cfg.control_dt
     record.setdefault("failure", None)
     record["wall_s"] = time.perf_counter() - started
+    record["cpu_s"] = time.process_time() - cpu
     return record
 
 
@@ -329,16 +351,19 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = None) -> list:
-    """Build ``job.controller`` once, run its cells, write each cell file as it finishes."""
+    """Build ``job.controller`` (once, or per cell for :data:`FRESH_PER_CELL`), run its cells,
+    write each cell file as it finishes."""
     policy: Policy | None = None
     build_error: str | None = None
-    if not job.controller.startswith("pid-"):
-        try:
-            policy = _build_mpc(job.controller, shared)
-        except Exception as err:
-            build_error = f"{type(err).__name__}: {err}"
     records = []
     for cell in job.cells:
+        if not job.controller.startswith("pid-") and (
+            policy is None or job.controller in FRESH_PER_CELL
+        ):
+            try:
+                policy = _build_mpc(job.controller, shared)
+            except Exception as err:
+                build_error = f"{type(err).__name__}: {err}"
         if build_error is None:
             record = run_cell(cell, policy, shared)
         else:
@@ -463,7 +488,7 @@ _PID_FIELDS = (
     "pid_evaluations",
     "tuning_seeds",
 )
-_MPC_FIELDS = ("samples", "n_ini", "horizon")
+_MPC_FIELDS = ("samples", "n_ini", "horizon", "paper", "criterion")
 
 
 def compare(
@@ -544,6 +569,7 @@ def compare(
     timing["cells_s"] = time.perf_counter() - start
     timing["cells_run"] = len(todo)
     records = [done[c.key] for c in cells]
+    timing["cells_cpu_s"] = float(sum(r.get("cpu_s", 0.0) for r in records))
     return Campaign(spec, names, records, pid, out, timing)
 
 
@@ -743,7 +769,7 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
 
 
 def plot_load_changes(camp: Campaign, path: Path) -> Path:
-    """Largest joint error vs time around each load change, one panel per change."""
+    """Joint error (mean over joints) vs time through each load change, one panel each."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -767,7 +793,7 @@ def plot_load_changes(camp: Campaign, path: Path) -> Path:
             title=f"{CHANGE_TASK}: payload {a:g} -> {b:g} kg at t = {CHANGE_TIME:g} s "
             f"(seed {camp.spec.seeds[0]})",
             xlabel="t, s",
-            ylabel="largest joint error, deg",
+            ylabel="mean |y - y_ref| over joints, deg",
         )
         ax.legend(fontsize=7)
     fig.tight_layout()

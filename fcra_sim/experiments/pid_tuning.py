@@ -26,9 +26,10 @@ a joint stop, or whose error on the final hold (a still target: any motion left 
 loop's own) does one of: stays far off (largest joint error over the hold's second half above
 :data:`SETTLED_DEG`); grows (RMS error of the second half above the first's); rings (a joint's
 error over the hold swings more than :data:`RING_DEG` peak to peak and crosses its mean at
-least :data:`RING_CROSSINGS` times: an oscillation still alive a second after the move, such
-as the +-1 deg stick-slip limit cycle, period about 1 s, that kp 18, ki 36 keep up at 1 kg;
-a slow one-sided convergence is not ringing).
+least :data:`RING_CROSSINGS` times: an oscillation of +-1 deg or more still alive a second
+after the move, such as the stick-slip limit cycle, period about 1 s, that kp 18, ki 36 keep
+up at 1 kg; the smaller hunting of an integral against the twin's dry friction, and a slow
+one-sided convergence, are not ringing).
 
 Three PIDs of the comparison come from here: tuned at the nominal load (one payload), tuned
 for the whole range (the worst case over payloads spanning it), and gain-scheduled on the
@@ -64,7 +65,7 @@ HOLD = 3.0
 """Seconds the tuning reference holds its last point (the stability check's window)."""
 SETTLED_DEG = 2.0
 """Largest joint error (deg) allowed over the last half of the final hold."""
-RING_DEG = 1.0
+RING_DEG = 2.0
 """Peak-to-peak joint error (deg) over the hold that, oscillating, is ringing."""
 RING_CROSSINGS = 4
 """Mean crossings of a joint's error over the hold (two periods) that make it oscillating."""
@@ -341,10 +342,15 @@ def _validate(
     seeds: Sequence[int],
     margin: float,
     mapper: Mapper,
+    scored: bool = True,
 ) -> int | None:
-    """Index of the first candidate whose gains and gains * margin pass every check."""
+    """Index of the first candidate whose gains and gains * margin pass every check.
+
+    ``scored``: the candidates' own runs at these payloads and seeds already passed (they
+    were scored, deterministically, on the same runs), so only the margin runs are made.
+    """
     for i, g in enumerate(candidates):
-        jobs = _jobs(g, M, cfg, payloads, seeds)
+        jobs = [] if scored else _jobs(g, M, cfg, payloads, seeds)
         if margin != 1.0:
             jobs += _jobs([margin * x for x in g], M, cfg, payloads, seeds)
         if all(reason is None for _, reason in mapper(trial, jobs)):
@@ -470,6 +476,6 @@ def tune_schedule(
     for p in mids:
         g = schedule.at(p)
         gains = [float(np.mean(g.kp)), float(np.mean(g.ki)), float(np.mean(g.kd))]
-        if _validate([gains], M, cfg, (p,), seeds, margin, mapper) is None:
+        if _validate([gains], M, cfg, (p,), seeds, margin, mapper, scored=False) is None:
             raise TuningError(f"the gain schedule's interpolated gains fail the check at {p} kg")
     return ScheduleResult(schedule, M, parts, loads + mids)
