@@ -10,6 +10,7 @@ the load of the machine.
 from __future__ import annotations
 
 import dataclasses
+import time as wall
 import uuid
 
 import numpy as np
@@ -288,7 +289,47 @@ def test_missed_deadlines_on_a_simulated_clock(eds):
         time.sleep(0.042)
         with pytest.raises(ArmError, match="missed its deadline 2 times in a row"):
             arm.send_action(np.full(9, 5.0))
-        assert all(d.received[-1][1] == 0 for d in drives.drives.values())
+        arm.get_observation()
+        assert arm.fault_time is not None
+        for drive in drives.drives.values():  # the zeros are on their way (wall clock)
+            wait_for(lambda d=drive: d.received[-1][1] == 0)
+
+
+def wait_for(condition, seconds: float = 5.0) -> None:
+    """Wait (wall clock) until ``condition()``, for frames in flight; fail after ``seconds``."""
+    end = wall.monotonic() + seconds
+    while not condition():
+        assert wall.monotonic() < end, "condition not met"
+        wall.sleep(0.001)
+
+
+def test_a_slow_loop_stops_at_its_second_missed_slot(eds):
+    """Every call 1.6 periods apart: the first is late once, the second time the arm stops
+    (the watchdog notices it during the pause)."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time), sim_arm(hw, time) as arm:
+        done = 0
+        with pytest.raises(ArmError, match=r"missed its deadline 2 times in a row \(limit 2\)"):
+            for k in range(20):
+                if k >= 5:
+                    time.sleep(1.6 * arm.dt)
+                arm.send_action(np.full(9, 5.0))
+                done += 1
+    assert done == 6 and arm.late_calls == 1
+
+
+def test_a_pause_at_rest_is_not_a_missed_deadline(eds):
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time), sim_arm(hw, time) as arm:
+        arm.send_action(np.full(9, 5.0))
+        arm.stop()  # the motors stand still: the loop may think for a while
+        time.sleep(10 * arm.dt)
+        arm.send_action(np.zeros(9))
+        time.sleep(10 * arm.dt)
+        arm.send_action(np.full(9, 5.0))
+        assert arm.fault is None and arm.late_calls == 0
 
 
 def test_a_silent_drive_is_noticed_after_the_consumer_time(eds):

@@ -1,5 +1,7 @@
 """Fault injection over the virtual bus: in each fault every drive is commanded to zero
 within 2 control periods, the error says what happened, and the recording survives.
+(The timing rules themselves -- missed deadlines, a silent node, a pause at rest -- are
+tested on a simulated clock in tests/test_can_cia402.py.)
 
 Times are python-can's frame timestamps (``time.time()``, one process): the twin logs every
 target velocity a drive receives with the time its frame went on the bus
@@ -80,24 +82,6 @@ def assert_recording_kept(arm: CanArm, records, tmp_path):
     assert back.n_samples == len(records) > 0
 
 
-def test_a_drive_that_stops_its_heartbeat(tmp_path):
-    hw = bench_config(pc_consumer_time=0.4)
-    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
-        silenced = {}
-
-        def inject():
-            silenced["t"] = time.time()
-            twin.silence(4)
-
-        records, error = run_until(arm, inject)
-        assert isinstance(error, ArmError)
-        assert "heartbeat of drive node 4 (motor 3) lost" in str(error)
-        detection = arm.fault_time - silenced["t"]
-        assert 0.4 - 0.05 <= detection <= 0.4 + 0.05 + SCHEDULING  # consumer +- producer time
-        assert_every_drive_zeroed(twin, arm.fault_time)
-        assert_recording_kept(arm, records, tmp_path)
-
-
 def test_an_emcy_stops_the_arm(tmp_path):
     hw = bench_config()
     with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
@@ -124,28 +108,6 @@ def test_a_frame_that_never_arrives(tmp_path):
         assert "not answered within 15 ms by" in str(error)
         assert "joint-encoder board (node 10) TPDO1" in str(error)
         assert 0.015 - CLOCKS <= arm.fault_time - twin.sync_log[-1] <= 0.015 + SCHEDULING
-        assert_every_drive_zeroed(twin, arm.fault_time)
-        assert_recording_kept(arm, records, tmp_path)
-
-
-@pytest.mark.parametrize("pause", [1.6 * PERIOD, 10 * PERIOD], ids=["slow", "hung"])
-def test_a_slow_control_loop(tmp_path, pause: float):
-    hw = bench_config(max_missed_deadlines=2)
-    with TwinOnBus(hw, seed=0) as twin, CanArm(hw) as arm:
-        slow = {"on": False}
-        records = []
-        with pytest.raises(ArmError, match="control loop missed its deadline") as info:
-            for k in range(50):
-                obs = arm.get_observation()
-                slow["on"] = slow["on"] or k == 5
-                if slow["on"]:
-                    time.sleep(pause)
-                records.append((obs, arm.send_action(U)))
-        assert "(limit 2)" in str(info.value)
-        assert arm.late_calls <= 2
-        # the second missed deadline is noticed at most 2 periods after the last SYNC (a
-        # SYNC sent late, just before the stop, makes it sooner: no lower bound)
-        assert arm.fault_time - twin.sync_log[-1] <= 2 * PERIOD + SCHEDULING
         assert_every_drive_zeroed(twin, arm.fault_time)
         assert_recording_kept(arm, records, tmp_path)
 
@@ -238,15 +200,3 @@ def test_a_drive_that_reboots(tmp_path):
         assert_every_drive_zeroed(twin, arm.fault_time, motors=others)
         assert twin.target_velocities()[6] == 0.0  # it came back stopped
         assert_recording_kept(arm, records, tmp_path)
-
-
-def test_a_pause_at_rest_is_not_a_missed_deadline():
-    hw = bench_config(max_missed_deadlines=2)
-    with TwinOnBus(hw, seed=0), CanArm(hw) as arm:
-        arm.send_action(U)
-        arm.stop()  # the motors stand still: the loop may think for a while
-        time.sleep(10 * PERIOD)
-        arm.send_action(np.zeros(9))
-        time.sleep(10 * PERIOD)
-        arm.send_action(U)
-        assert arm.fault is None and arm.late_calls == 0

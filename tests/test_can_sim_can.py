@@ -19,9 +19,23 @@ from fcra_sim.hardware import DEFAULT_CONFIG, load_hw_config
 pytest.importorskip("msgpack")  # python-can's udp_multicast needs it
 
 
+LOOSE = {
+    "sync_timeout = 0.25": "sync_timeout = 2.0",
+    "drive_consumer_time = 1.0": "drive_consumer_time = 5.0",
+    "pc_consumer_time = 1.0": "pc_consumer_time = 5.0",
+    "max_missed_deadlines = 10": "max_missed_deadlines = 100000",
+}
+"""Timing limits for two processes on a loaded 2-core machine: this test is about serving
+the twin across processes; the timing rules are tested on a simulated clock
+(tests/test_can_cia402.py)."""
+
+
 def _config_on_udp(tmp_path) -> str:
-    """The shipped twin config on udp_multicast, on a port of its own."""
+    """The shipped twin config on udp_multicast, on a port of its own, with LOOSE timing."""
     text = DEFAULT_CONFIG.read_text()
+    for tight, loose in LOOSE.items():
+        assert tight in text, tight
+        text = text.replace(tight, loose)
     port = random.randint(20000, 60000)
     text = text.replace('interface = "virtual"', 'interface = "udp_multicast"')
     group = f'channel = "239.74.163.2"\noptions = {{port = {port}}}'

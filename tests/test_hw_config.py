@@ -56,6 +56,26 @@ offset = [0, 10, 20, 30]
     assert hw.joint_encoders.counts_per_rad()[2] < 0
 
 
+def test_ramps_and_identity(tmp_path):
+    path = write(
+        tmp_path,
+        """
+[drives]
+velocity_units_per_rev_s = 60   # rpm
+gear_ratio = 2.0
+quick_stop_deceleration = 100.0
+vendor_id = 0xAB
+[safety]
+abort_connection_option = 1
+""",
+    )
+    hw = load_hw_config(path)
+    # 100 rad/s^2 of motor angle behind a 2:1 gear, in rpm/s: 100 * 2 * 60 / (2 pi)
+    assert hw.drives.ramp_units("quick_stop_deceleration") == [round(12000 / (2 * np.pi))] * 9
+    assert hw.drives.vendor_id == 0xAB and hw.drives.product_code is None  # None: the EDS's
+    assert hw.safety.abort_connection_option == 1 and hw.safety.quick_stop_option == 6
+
+
 def test_eds_relative_to_the_config_first(tmp_path):
     (tmp_path / "my_drive.eds").write_text((PACKAGE_DIR / "fcra_drive.eds").read_text())
     hw = load_hw_config(write(tmp_path, '[drives]\neds = "my_drive.eds"\n'))
@@ -95,6 +115,14 @@ def test_eds_relative_to_the_config_first(tmp_path):
         ("[bus]\noptions = 3\n", "bus.options: must be a table"),
         ("[drives]\ngear_ratio = 1e6\n", "drives.max_velocity[0]: 200.0 rad/s is 1.3e+11"),
         ("[bus\n", "cannot read hardware config"),
+        ("[safety]\nquick_stop_option = 9\n", "safety.quick_stop_option: must be in -32768..8"),
+        ("[safety]\ncommunication_error = 3\n", "safety.communication_error: must be in 0..2"),
+        (
+            "[drives]\nquick_stop_deceleration = 0\n",
+            "drives.quick_stop_deceleration[0]: must be positive, got 0.0",
+        ),
+        ("[drives]\nvendor_id = -1\n", "drives.vendor_id: must be an UNSIGNED32"),
+        ("[joint_encoders]\nproduct_code = 1.5\n", "product_code: must be an integer"),
     ],
 )
 def test_bad_values_name_file_and_field(tmp_path, text: str, message: str | None):

@@ -1,0 +1,164 @@
+"""The real-arm path against independent CiA 402 drives, on wall-clock time (issue 11).
+
+Drives: ``tests/cia402_drives.py`` (canopen LocalNodes with the standard state machine,
+heartbeat producer 0 after power-on, vendor-like EDS with 4 RPDOs / 4 TPDOs, TPDO COB-IDs
+with bit 30 required, 0x6007 = 0 after power-on), 9 drives and the encoder board in this
+process on python-can's ``virtual`` bus, the real-arm timing of docs/hardware.md (consumers
+250 ms both ways). Measured:
+
+1. connect success rate over ``CONNECTS`` connects (each on freshly powered drives);
+2. PC silence to every drive stopped: the PC's watchdog (and heartbeat) stops with the
+   drives at 30 rad/s; from the PC's last heartbeat each drive heard to the moment every
+   drive's velocity is 0 (polled each ms);
+3. a dry run: every drive still SWITCH ON DISABLED, no controlword received;
+4. ``send_action`` returns what the drives received: 9 drives x 150 periods, mixed gears
+   and directions in rpm units; mismatches counted bit-exactly.
+
+Run: ``.venv/bin/python benchmarks/bench_can.py`` (writes benchmarks/results/can.json).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from cia402_drives import Behaviour, DriveRack, vendor_eds  # noqa: E402
+
+from fcra_sim.arm import ArmError  # noqa: E402
+from fcra_sim.can_arm import CanArm  # noqa: E402
+from fcra_sim.hardware import HwConfig, load_hw_config  # noqa: E402
+from fcra_sim.hardware.hw_config import PACKAGE_DIR  # noqa: E402
+from fcra_sim.hardware.timebase import SYSTEM_TIME  # noqa: E402
+
+CONNECTS = 20
+SILENCES = 5
+DRIVE_IDS = list(range(21, 30))
+BOARD_ID = 30
+
+
+def config(eds: Path, **drives) -> HwConfig:
+    hw = load_hw_config()
+    return dataclasses.replace(
+        hw,
+        bus=dataclasses.replace(hw.bus, channel=f"bench-{uuid.uuid4().hex[:8]}", sync_timeout=1.0),
+        heartbeat=dataclasses.replace(
+            hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25
+        ),
+        safety=dataclasses.replace(hw.safety, max_missed_deadlines=1000),
+        drives=dataclasses.replace(
+            hw.drives, eds=eds, node_ids=tuple(DRIVE_IDS), velocity_units_per_rev_s=(60.0,) * 9,
+            counts_per_rev=(60,) * 9, **drives,
+        ),
+        joint_encoders=dataclasses.replace(hw.joint_encoders, node_id=BOARD_ID),
+    )  # fmt: skip
+
+
+def rack(hw: HwConfig) -> DriveRack:
+    strict = {i: Behaviour(require_no_rtr=True) for i in DRIVE_IDS}
+    return DriveRack(
+        hw.bus.channel, DRIVE_IDS, hw.drives.eds, SYSTEM_TIME,
+        board=(BOARD_ID, hw.joint_encoders.eds), behaviours=strict,
+    )  # fmt: skip
+
+
+def connects(eds: Path) -> dict:
+    ok, errors, seconds = 0, [], []
+    for _ in range(CONNECTS):
+        hw = config(eds)
+        with rack(hw):
+            arm = CanArm(hw)
+            t = time.perf_counter()
+            try:
+                arm.connect()
+                seconds.append(time.perf_counter() - t)
+                for _ in range(10):
+                    arm.send_action(np.zeros(9))
+                ok += 1
+            except ArmError as e:
+                errors.append(str(e))
+            finally:
+                arm.disconnect()
+    return {"connects": CONNECTS, "succeeded": ok, "errors": errors,
+            "connect_s_median": float(np.median(seconds)) if seconds else None}  # fmt: skip
+
+
+def silences(eds: Path) -> dict:
+    stops = []
+    for _ in range(SILENCES):
+        hw = config(eds)
+        with rack(hw) as drives, CanArm(hw) as arm:
+            for _ in range(10):
+                arm.send_action(np.full(9, 30.0))
+            arm._stop_watchdog()  # the PC process dies: no heartbeat, no commands
+            silent = time.monotonic()
+            while any(d.velocity() for d in drives.drives.values()):
+                if time.monotonic() - silent > 3.0:
+                    raise RuntimeError("drives did not stop within 3 s of the PC going silent")
+                time.sleep(0.001)
+            stopped = time.monotonic()
+            beat = max(d.last_heard(hw.heartbeat.pc_node_id) for d in drives.drives.values())
+            stops.append(stopped - beat)
+            states = drives.states()
+    return {"trials": SILENCES, "last_pc_heartbeat_to_all_stopped_s": stops,
+            "median_s": float(np.median(stops)), "max_s": float(np.max(stops)),
+            "states_after": states}  # fmt: skip
+
+
+def dry_run(eds: Path) -> dict:
+    hw = config(eds)
+    with rack(hw) as drives:
+        with CanArm(hw, dry_run=True) as arm:
+            for _ in range(50):
+                arm.send_action(np.full(9, 50.0))
+        return {
+            "states_after_disconnect": drives.states(),
+            "controlwords_received": [d.controlword for d in drives.drives.values()],
+            "torque_on": [d.torque for d in drives.drives.values()],
+        }
+
+
+def bit_exact(eds: Path) -> dict:
+    hw = config(
+        eds, gear_ratio=(1, 2, 3, 1, 2, 3, 1, 2, 3), direction=(1, -1, 1, -1, 1, -1, 1, 1, -1)
+    )
+    rng = np.random.default_rng(0)
+    scale = hw.drives.velocity_units_per_rad_s()
+    mismatches = 0
+    with rack(hw) as drives, CanArm(hw) as arm:
+        for _ in range(150):
+            sent = arm.send_action(rng.uniform(-20, 20, 9))
+            time.sleep(0.002)  # the RPDOs reach the drives' receive thread
+            got = np.array([d.received[-1][1] for d in drives.drives.values()])
+            mismatches += int(np.sum(np.round(sent * scale) != got))
+            mismatches += int(np.sum(sent != got / scale))
+    return {"values": 150 * 9, "mismatches": mismatches}
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        eds = vendor_eds(PACKAGE_DIR / "fcra_drive.eds", Path(tmp) / "vendor.eds")
+        results = {
+            "machine": f"{platform.processor() or platform.machine()}, load "
+            f"{os.getloadavg()[0]:.1f}",
+            "connect": connects(eds),
+            "pc_silence": silences(eds),
+            "dry_run": dry_run(eds),
+            "send_action_bit_exact": bit_exact(eds),
+        }
+    out = Path(__file__).parent / "results" / "can.json"
+    out.write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
