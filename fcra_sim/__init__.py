@@ -1,7 +1,7 @@
 """fcra-sim: a MuJoCo digital twin of a flexible cable-driven robotic arm (FCRA).
 
-Importing the package registers the Gymnasium environment ``FCRA-v0``. Heavier parts
-(the CAN arm, training) load on first use.
+Importing the package registers the Gymnasium environments ``FCRA-v0`` and ``FCRA-v1``.
+Heavier parts (the CAN arm, training) load on first use.
 """
 
 from __future__ import annotations
@@ -57,3 +57,5 @@ def __getattr__(name: str) -> Any:
 
 if "FCRA-v0" not in gymnasium.registry:
     gymnasium.register(id="FCRA-v0", entry_point="fcra_sim.env:FCRAEnv", max_episode_steps=500)
+if "FCRA-v1" not in gymnasium.registry:
+    gymnasium.register(id="FCRA-v1", entry_point="fcra_sim.env:FCRAEnvV1", max_episode_steps=250)

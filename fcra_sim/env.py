@@ -1,7 +1,9 @@
-"""The Gymnasium environment ``FCRA-v0``: joint-space goal reaching on the MuJoCo twin."""
+"""The Gymnasium environments ``FCRA-v0`` and ``FCRA-v1``: joint-space goal reaching on the
+MuJoCo twin (v1 is the one designed for reinforcement learning)."""
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -12,8 +14,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from fcra_sim.arm import ArmError
+from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
+from fcra_sim.model import motor_joint_map
 from fcra_sim.sim_arm import SimArm
 
 DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
@@ -138,6 +141,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    REWARD_TERMS: ClassVar[tuple[str, ...]] = ("reward_tracking", "reward_action", "reward_limit")
+    """Names of the reward terms in ``info``; the reward is their sum."""
 
     def __init__(
         self,
@@ -157,8 +162,11 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         height: int = 480,
         camera: str | None = None,
         camera_config: dict[str, Any] | None = None,
+        arm_config: str | Path | None = None,
     ):
-        self.cfg = cfg or ArmConfig()
+        if cfg is not None and arm_config is not None:
+            raise ValueError("give cfg or arm_config (a TOML arm file), not both")
+        self.cfg = cfg or (ArmConfig.from_toml(arm_config) if arm_config else ArmConfig())
         if not 0 < goal_range <= self.cfg.joint_range - limit_margin:
             raise ValueError(
                 f"goal_range must be in (0, joint_range - limit_margin = "
@@ -245,14 +253,12 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             self.render()
         beta = self.arm.true_joint_angles()
         self._last = (obs, beta)
-        info = self._info(beta.copy(), *self._measure(beta), (0.0, 0.0, 0.0))
+        info = self._info(beta.copy(), *self._measure(beta), dict.fromkeys(self.REWARD_TERMS, 0.0))
         return obs.copy(), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Command ``action * u_max`` for one control period (20 ms)."""
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        a = self._clipped_action(action)
         try:
             self.arm.send_action(a * self.arm.u_max)
         except ArmError as err:
@@ -270,7 +276,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         terminated = self._held >= self.hold_steps or (at_limit and self.terminate_on_limit)
         if self.render_mode == "human":
             self.render()
-        info = self._info(beta, distance, worst, at_limit, (r_track, r_action, r_limit))
+        rewards = {"reward_tracking": r_track, "reward_action": r_action, "reward_limit": r_limit}
+        info = self._info(beta, distance, worst, at_limit, rewards)
         return obs.copy(), r_track + r_action + r_limit, terminated, False, info
 
     def _diverged(self, err: ArmError) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -278,9 +285,13 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         gymnasium.logger.warn(f"FCRA-v0: {err}; episode terminated")
         obs, beta = self._last
         distance, worst, at_limit = self._measure(beta)
-        rewards = (-self.tracking_weight * distance, 0.0, -self.limit_penalty)
+        rewards = {
+            "reward_tracking": -self.tracking_weight * distance,
+            "reward_action": 0.0,
+            "reward_limit": -self.limit_penalty,
+        }
         info = self._info(beta.copy(), distance, worst, at_limit, rewards, diverged=True)
-        return obs.copy(), sum(rewards), True, False, info
+        return obs.copy(), sum(rewards.values()), True, False, info
 
     def render(self) -> np.ndarray | None:
         """An [height, width, 3] uint8 image ("rgb_array"), or a viewer frame ("human")."""
@@ -318,18 +329,27 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return goal.copy()
 
     def _observation(self, obs: Any) -> np.ndarray:
+        return self._in_space(np.concatenate([obs.joint_angles, obs.motor_angles, self._goal]))
+
+    def _clipped_action(self, action: Any) -> np.ndarray:
+        """``action`` as floats clipped to [-1, 1]; ValueError on a wrong shape."""
+        a = np.minimum(np.maximum(np.asarray(action, dtype=float), -1.0), 1.0)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        return a
+
+    def _in_space(self, flat: np.ndarray) -> np.ndarray:
+        """``flat`` clipped in place to the observation space's bounds."""
         space = self.observation_space
-        flat = np.concatenate([obs.joint_angles, obs.motor_angles, self._goal])
-        return np.clip(flat, space.low, space.high, out=flat)
+        return np.minimum(np.maximum(flat, space.low, out=flat), space.high, out=flat)
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
         """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit."""
         error = beta - self._goal
-        limit = self.cfg.joint_range - self.limit_margin
         return (
-            float(np.sqrt(error @ error)),
-            float(np.max(np.abs(error))),
-            bool(np.max(np.abs(beta)) >= limit),
+            math.sqrt(error @ error),
+            float(np.abs(error).max()),
+            bool(np.abs(beta).max() >= self.cfg.joint_range - self.limit_margin),
         )
 
     def _info(
@@ -338,14 +358,13 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         distance: float,
         worst: float,
         at_limit: bool,
-        rewards: tuple[float, float, float],
+        rewards: dict[str, float],
         diverged: bool = False,
     ) -> dict[str, Any]:
+        """The step's ``info``: the reward terms ``rewards`` (name -> value) and the state."""
         reached = self._held >= self.hold_steps
         return {
-            "reward_tracking": rewards[0],
-            "reward_action": rewards[1],
-            "reward_limit": rewards[2],
+            **rewards,
             "tracking_error": distance,
             "max_joint_error": worst,
             "goal_reached": reached,
@@ -388,6 +407,288 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if wait > 0:
             time.sleep(wait)
         self._last_frame_time = time.perf_counter()
+
+
+class FCRAEnvV1(FCRAEnv):
+    r"""Drive the flexible cable-driven arm to a joint goal by setting joint targets.
+
+    ## Description
+    The task and the twin are those of ``FCRA-v0`` (:class:`FCRAEnv`: an n-segment arm of
+    universal joints, each bent by three pretensioned elastic cables pulled by leadscrew
+    motors; the payload at the tip, 0 to 2.5 kg, changes the dynamics): reach and hold one
+    goal vector of the 2n joint angles, at 50 Hz. ``FCRA-v1`` changes what the agent commands,
+    sees and is paid, so that standard agents learn it (see *Version History*).
+
+    ## Action Space
+    ``Box(-1, 1, (2n,), float32)``: normalized joint targets. Action ``a`` sets the target
+    ``beta_tgt = a * target_range`` (rad; ``target_range = joint_range - 1 deg`` = 49 deg)
+    of a low-level joint loop that runs in the same 20 ms period: the joint velocity
+    ``v = clip(loop_gain * (beta_tgt - beta), -joint_speed, joint_speed)`` (rad/s, from the
+    measured joint angles ``beta``; ``loop_gain`` 2 /s, ``joint_speed`` 0.5 rad/s) turned into
+    motor velocities ``u = M v`` by the geometric cable map ``M``
+    (:func:`fcra_sim.model.motor_joint_map`, [3n, 2n]), clipped to the motor limit by the twin
+    and held for the period. Values outside [-1, 1] are clipped.
+
+    | Num       | Action                                      | Min | Max | Unit |
+    |-----------|---------------------------------------------|-----|-----|------|
+    | 2k, 2k+1  | target of joint k about z, then about y      | -1  | 1   | 1    |
+
+    Why: ``FCRA-v0``'s 3n motor velocities have an n-dimensional null space (pulling a
+    joint's three cables together changes only its pretension, and done hard it buckles the
+    arm), distal cables run through every proximal joint (one motor moves several joints),
+    one full action moved a joint several degrees per step, and a motor that keeps turning
+    after its joint stopped (at a limit, or against a stretched cable) winds up cable stretch
+    that later takes many steps to unwind. Here ``M`` undoes the routing coupling and keeps
+    every cable's tension on the straight pose, the targets stay inside the joint range so
+    the loop never winds up against a limit, and a = 0 holds the home pose. The loop is
+    deliberately gentle (time constant 0.5 s, well inside the stability margin that latency
+    and cable lag leave) and kinematic: it ignores cable stretch and the payload's sag, and
+    it needs about 2 s to settle. What is left to learn is choosing targets that reach the
+    goal fast and hold it under each payload (lead the target, then settle); ``a = goal /
+    target_range`` is the simple, slow solution.
+
+    ## Observation Space
+    ``Box((11n,), float64)``, in this order (n = 3: 6 + 6 + 6 + 6 + 9 = 33 elements):
+
+    | Num         | Observation                                     | Min  | Max | Unit  |
+    |-------------|-------------------------------------------------|------|-----|-------|
+    | 0 .. 2n-1   | measured joint angles beta                      | -pi  | pi  | rad   |
+    | 2n .. 4n-1  | joint velocity estimate (beta_t - beta_t-1)/dt  | -10  | 10  | rad/s |
+    | 4n .. 6n-1  | goal error beta* - beta                         | -2pi | 2pi | rad   |
+    | 6n .. 8n-1  | previous action a_t-1 (the one just applied)    | -1   | 1   | 1     |
+    | 8n .. 11n-1 | slider positions theta / (s_max g)              | -3   | 3   | 1     |
+
+    All from the twin's sensors (encoder noise and quantization): the velocity is the finite
+    difference of two measured joint readings (0 on the first observation; encoder noise gives
+    it about 0.01 rad/s rms), the error uses the measured joint angles. The slider positions
+    are the motor angles ``theta`` over the slider travel ``s_max = cfg.slider_range`` times
+    the screw gear ``g = 2 pi / lead``, so every element is of order one; they show the cable
+    state (stretch and slack move the sliders away from ``M beta``). Entries 2k and 2k+1
+    (0-based) of each joint block are the two hinges of joint k, about z and then about y.
+
+    ## Rewards
+    ``reward = reward_tracking + reward_smoothness + reward_limit + reward_diverged`` (every
+    term is in ``info``), with
+
+    - ``reward_tracking = -tracking_weight * ||beta - beta*||_2``, the Euclidean joint error in
+      rad of the true (noise-free) joint angles after the step: a gradient everywhere, of the
+      same size near and far from the goal, so the last degree pays as much as the first;
+    - ``reward_smoothness = -smoothness_weight * mean((a - a_prev)^2)``, against chattering
+      targets;
+    - ``reward_limit = -limit_weight * sum_i (max(0, |beta_i| - (joint_range - limit_band))
+      / limit_band)^2``: zero more than ``limit_band`` (10 deg) from a joint limit, then
+      growing smoothly to ``limit_weight`` per joint at the limit, instead of ``FCRA-v0``'s
+      -500 step;
+    - ``reward_diverged = -diverged_penalty`` on the step the simulation diverged (else 0).
+
+    Every term is <= 0; all are 0 at the goal with a steady target. There is no term on the
+    size of the action: a target is not an effort, and such a term would pull the held pose
+    off the goal. ``info`` also holds ``tracking_error`` (rad), ``max_joint_error`` (rad),
+    ``goal_reached`` and ``is_success`` (every joint within ``goal_tolerance`` for the last
+    ``hold_steps`` steps), ``joint_limit`` (some joint within 1 deg of its limit),
+    ``diverged``, ``payload`` (kg), ``time`` (s) and ``true_joint_angles`` ([2n] rad).
+
+    ## Starting State
+    As ``FCRA-v0``: the straight home pose with the motors at rest, settled under gravity with
+    the episode's payload; time restarts at 0. The goal is drawn uniformly from
+    ``[-goal_range, goal_range]^{2n}`` (default 20 deg per joint) unless ``options["goal"]``
+    gives it. The payload is ``payload`` kg, or drawn uniformly from ``payload_range`` when
+    that is given, unless ``options["payload"]`` gives it. The previous action is zero.
+    ``reset(seed=s)`` reproduces the episode exactly (goal, payload draw, sensor noise).
+
+    ## Episode End
+    ### Termination
+    Only when the simulation diverged (:class:`~fcra_sim.SimArm` raised ``ArmError``; the
+    loop cannot pull a joint's three cables together, so this takes a broken configuration):
+    ``reward_diverged`` is paid, ``info["diverged"]`` is True, the observation repeats the
+    last valid one and a warning is logged; ``step`` does not raise. The default penalty
+    (1000) is more than 250 steps at a 4 rad joint error, so a diverged episode never pays.
+    Reaching the goal does not end the episode (it has to be held), nor does nearing a joint
+    limit (``reward_limit`` says so smoothly), so ending early is never a way out of the
+    negative rewards.
+
+    ### Truncation
+    By the ``TimeLimit`` wrapper of ``gymnasium.make``: 250 steps (5 s) for ``FCRA-v1``.
+
+    ## Arguments
+    ```python
+    import gymnasium, fcra_sim
+    env = gymnasium.make("FCRA-v1", payload_range=(0.0, 2.5))
+    ```
+
+    | Parameter           | Default       | Description                                       |
+    |---------------------|---------------|---------------------------------------------------|
+    | `cfg`               | `ArmConfig()` | the arm (segments, cables, sensors, timing)       |
+    | `payload`           | 0.0           | payload when `payload_range` is None, kg          |
+    | `payload_range`     | None          | (low, high): payload drawn per reset, kg          |
+    | `goal_range`        | 20 deg        | goal drawn from [-goal_range, goal_range]^2n, rad |
+    | `goal_tolerance`    | 1 deg         | success: every joint this close, rad              |
+    | `hold_steps`        | 25            | steps it must be held for `is_success`            |
+    | `loop_gain`         | 2.0           | low-level loop gain, 1/s                          |
+    | `joint_speed`       | 0.5           | the loop's joint velocity limit, rad/s            |
+    | `tracking_weight`   | 1.0           | weight of the tracking term, 1/rad                |
+    | `smoothness_weight` | 0.01          | weight of the target-change term                  |
+    | `limit_weight`      | 1.0           | limit term per joint at its limit                 |
+    | `limit_band`        | 10 deg        | the limit term starts this far from a limit, rad  |
+    | `diverged_penalty`  | 1000.0        | penalty on a diverged simulation                  |
+    | `render_mode`, `width`, `height`, `camera`, `camera_config` | | as ``FCRA-v0``   |
+
+    ## Version History
+    * v1: joint targets of a low-level joint loop through the geometric cable map (2n
+      actions instead of 3n motor velocities); observations with joint velocity estimates,
+      the goal error, the previous action and normalized slider positions; smooth limit and
+      target-change terms instead of the -500 limit penalty and the action term; no
+      termination at the goal or at a joint limit; 250-step time limit. A PPO baseline is
+      ``benchmarks/bench_rl.py``.
+    * v0: first version (:class:`FCRAEnv`).
+    """
+
+    REWARD_TERMS: ClassVar[tuple[str, ...]] = (
+        "reward_tracking",
+        "reward_smoothness",
+        "reward_limit",
+        "reward_diverged",
+    )
+
+    def __init__(
+        self,
+        cfg: ArmConfig | None = None,
+        payload: float = 0.0,
+        payload_range: tuple[float, float] | None = None,
+        goal_range: float = float(np.deg2rad(20.0)),
+        goal_tolerance: float = float(np.deg2rad(1.0)),
+        hold_steps: int = 25,
+        loop_gain: float = 2.0,
+        joint_speed: float = 0.5,
+        tracking_weight: float = 1.0,
+        smoothness_weight: float = 0.01,
+        limit_weight: float = 1.0,
+        limit_band: float = float(np.deg2rad(10.0)),
+        diverged_penalty: float = 1000.0,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+        camera: str | None = None,
+        camera_config: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            cfg,
+            payload=payload,
+            payload_range=payload_range,
+            goal_range=goal_range,
+            goal_tolerance=goal_tolerance,
+            hold_steps=hold_steps,
+            tracking_weight=tracking_weight,
+            limit_penalty=diverged_penalty,
+            terminate_on_limit=False,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera=camera,
+            camera_config=camera_config,
+        )
+        for name, value in [("loop_gain", loop_gain), ("joint_speed", joint_speed)]:
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if not 0 < limit_band < self.cfg.joint_range:
+            raise ValueError(
+                f"limit_band must be in (0, joint_range = {self.cfg.joint_range:.4f}) rad, "
+                f"got {limit_band}"
+            )
+        self.loop_gain = float(loop_gain)
+        self.joint_speed = float(joint_speed)
+        self.smoothness_weight = float(smoothness_weight)
+        self.limit_weight = float(limit_weight)
+        self.limit_band = float(limit_band)
+        self.diverged_penalty = float(diverged_penalty)
+        self.target_range = self.cfg.joint_range - self.limit_margin
+        nj, nm = self.arm.n_joints, self.arm.n_motors
+        self._joint_to_motor = motor_joint_map(self.cfg)  # [3n, 2n], rad per rad
+        self._slider_scale = 1.0 / (self.cfg.slider_range * self.cfg.screw_gear)
+        self.action_space = spaces.Box(-1.0, 1.0, (nj,), np.float32)
+        high = np.concatenate(
+            [
+                np.full(nj, np.pi),
+                np.full(nj, 10.0),
+                np.full(nj, 2 * np.pi),
+                np.ones(nj),
+                np.full(nm, 3.0),
+            ]
+        )
+        self.observation_space = spaces.Box(-high, high, dtype=np.float64)
+        self._prev_action = np.zeros(nj)
+        self._prev_joints: np.ndarray | None = None
+        self._last = (np.zeros(high.shape), np.zeros(nj))
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Home pose, settled, with a new goal and payload; options as ``FCRA-v0``."""
+        self._prev_action = np.zeros(self.arm.n_joints)
+        self._prev_joints = None
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Set the joint targets ``action * target_range`` for one control period (20 ms)."""
+        a = self._clipped_action(action)
+        change = a - self._prev_action
+        self._prev_action = a
+        velocity = self.loop_gain * (a * self.target_range - self._prev_joints)
+        np.minimum(
+            np.maximum(velocity, -self.joint_speed, out=velocity), self.joint_speed, out=velocity
+        )
+        try:
+            self.arm.send_action(self._joint_to_motor @ velocity)
+        except ArmError as err:
+            if not self.arm.connected:
+                raise
+            return self._diverged(err)
+        obs = self._observation(self.arm.get_observation())
+        beta = self.arm.true_joint_angles()
+        self._last = (obs, beta)
+        distance, worst, at_limit = self._measure(beta)
+        over = np.maximum(np.abs(beta) - (self.cfg.joint_range - self.limit_band), 0.0)
+        over /= self.limit_band
+        rewards = {
+            "reward_tracking": -self.tracking_weight * distance,
+            "reward_smoothness": -self.smoothness_weight * float(change @ change) / a.size,
+            "reward_limit": -self.limit_weight * float(over @ over),
+            "reward_diverged": 0.0,
+        }
+        self._held = self._held + 1 if worst < self.goal_tolerance else 0
+        if self.render_mode == "human":
+            self.render()
+        info = self._info(beta, distance, worst, at_limit, rewards)
+        return obs.copy(), sum(rewards.values()), False, False, info
+
+    def _diverged(self, err: ArmError) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """End the episode on a diverged simulation: last valid observation, the penalty."""
+        gymnasium.logger.warn(f"FCRA-v1: {err}; episode terminated")
+        obs, beta = self._last
+        distance, worst, at_limit = self._measure(beta)
+        rewards = dict.fromkeys(self.REWARD_TERMS, 0.0)
+        rewards["reward_tracking"] = -self.tracking_weight * distance
+        rewards["reward_diverged"] = -self.diverged_penalty
+        info = self._info(beta.copy(), distance, worst, at_limit, rewards, diverged=True)
+        return obs.copy(), sum(rewards.values()), True, False, info
+
+    def _observation(self, obs: Observation) -> np.ndarray:
+        """The v1 vector of one reading; keeps the reading for the velocity estimate and the
+        low-level loop."""
+        joints = obs.joint_angles
+        previous = joints if self._prev_joints is None else self._prev_joints
+        self._prev_joints = joints
+        return self._in_space(
+            np.concatenate(
+                [
+                    joints,
+                    (joints - previous) / self.dt,
+                    self._goal - joints,
+                    self._prev_action,
+                    obs.motor_angles * self._slider_scale,
+                ]
+            )
+        )
 
 
 def _has_display() -> bool:

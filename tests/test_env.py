@@ -1,4 +1,4 @@
-"""FCRA-v0: Gymnasium's checker, make/make_vec, payload, seeding, rendering, an SB3 client."""
+"""FCRA-v0 and FCRA-v1: Gymnasium's checker, make/make_vec, payload, seeding, rendering, SB3."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
-import fcra_sim  # noqa: F401  (registers FCRA-v0)
+import fcra_sim  # noqa: F401  (registers FCRA-v0 and FCRA-v1)
 from fcra_sim import ArmConfig
-from fcra_sim.env import FCRAEnv
+from fcra_sim.env import FCRAEnv, FCRAEnvV1
 from fcra_sim.model import motor_joint_map
 
 
@@ -262,3 +262,121 @@ def test_stable_baselines3_agent_learns_without_error():
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
     env.close()
+
+
+# -- FCRA-v1 --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def env_v1():
+    env = FCRAEnvV1()
+    yield env
+    env.close()
+
+
+def test_v1_checker_passes():
+    env = gymnasium.make("FCRA-v1", payload_range=(0.0, 2.5))
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_v1_spaces_blocks_and_low_level_loop():
+    env = gymnasium.make("FCRA-v1", payload=0.5)
+    assert env.spec.max_episode_steps == 250
+    assert env.action_space.shape == (6,) and env.observation_space.shape == (33,)
+    base = env.unwrapped
+    obs, _ = env.reset(seed=3)
+    np.testing.assert_allclose(obs[:6], base.arm.true_joint_angles(), atol=np.deg2rad(0.1))
+    np.testing.assert_array_equal(obs[6:12], 0.0)  # no velocity estimate on the first reading
+    np.testing.assert_allclose(obs[12:18], base.goal - obs[:6])
+    np.testing.assert_array_equal(obs[18:24], 0.0)  # no previous action
+    np.testing.assert_allclose(obs[24:], 0.0, atol=0.01)  # sliders at home
+    a = np.array([0.5, 0, 0, 0, 0, -0.01], np.float32)
+    new, *_ = env.step(a)
+    # the loop: 2 /s times the target error, at most 0.5 rad/s, through the cable map
+    velocity = np.clip(2.0 * (a * np.deg2rad(49.0) - obs[:6]), -0.5, 0.5)
+    assert abs(velocity[0]) == 0.5 and abs(velocity[5]) < 0.5
+    np.testing.assert_allclose(base.arm.last_command, motor_joint_map(base.cfg) @ velocity)
+    np.testing.assert_allclose(new[6:12], (new[:6] - obs[:6]) / 0.02)
+    np.testing.assert_allclose(new[12:18], base.goal - new[:6])
+    np.testing.assert_array_equal(new[18:24], a)
+    gear = base.cfg.slider_range * base.cfg.screw_gear
+    np.testing.assert_allclose(new[24:] * gear, base.arm.get_observation().motor_angles)
+    for _ in range(149):  # 3 s on one target: joint 0 gets there, the others stay home
+        new, *_ = env.step(a)
+    target = a * np.deg2rad(49.0)
+    assert abs(new[0] - target[0]) < np.deg2rad(1.0)
+    assert np.all(np.abs(new[1:6] - target[1:]) < np.deg2rad(1.0)), np.rad2deg(new[:6])
+    env.close()
+
+
+def test_v1_reward_terms_add_up(env_v1):
+    env = env_v1
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    previous = np.zeros(6)
+    for _ in range(20):
+        a = rng.uniform(-0.6, 0.6, 6).astype(np.float32)
+        a[0] = 1.7  # outside the box: clipped
+        _, reward, terminated, truncated, info = env.step(a)
+        clipped = np.clip(a.astype(float), -1, 1)
+        assert reward == pytest.approx(sum(info[k] for k in FCRAEnvV1.REWARD_TERMS))
+        error = info["true_joint_angles"] - env.goal
+        assert info["reward_tracking"] == pytest.approx(-np.linalg.norm(error))
+        change = clipped - previous
+        assert info["reward_smoothness"] == pytest.approx(-0.01 * np.mean(change**2))
+        assert info["reward_limit"] == 0.0 and info["reward_diverged"] == 0.0
+        assert not (terminated or truncated)
+        previous = clipped
+
+
+def test_v1_limit_term_grows_without_ending_the_episode(env_v1):
+    """A target at the limit is paid for as the joint nears it; the episode goes on. (The
+    joint stops short of 49 deg: the kinematic cable map is off that far from straight.)"""
+    env = env_v1
+    env.reset(seed=0, options={"goal": np.zeros(6)})
+    push = np.eye(6, dtype=np.float32)[0]
+    limits = []
+    for _ in range(150):
+        *_, terminated, _, info = env.step(push)
+        assert not terminated
+        limits.append(info["reward_limit"])
+    beta = info["true_joint_angles"]
+    start = env.cfg.joint_range - env.limit_band
+    assert start < beta[0] < env.cfg.joint_range
+    over = np.maximum(np.abs(beta) - start, 0.0) / env.limit_band
+    assert info["reward_limit"] == pytest.approx(-np.sum(over**2))
+    assert limits[0] == 0.0 and -1.0 < limits[-1] < 0.0
+
+
+@pytest.mark.parametrize("payload", [0.0, 2.5])
+def test_v1_task_is_solvable_by_a_linear_policy(payload):
+    """Targets that lead the goal by the observed error (a linear policy) hold every joint
+    within 1 deg at the time limit, with and without the heaviest payload."""
+    env = gymnasium.make("FCRA-v1")
+    for seed in range(2):
+        obs, _ = env.reset(seed=seed, options={"payload": payload})
+        done = False
+        while not done:
+            target = obs[:6] + 2.0 * obs[12:18]  # the goal plus the error once more
+            action = np.clip(target / np.deg2rad(49.0), -1, 1).astype(np.float32)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        assert truncated and info["is_success"], seed
+        assert info["max_joint_error"] < np.deg2rad(1.0)
+    env.close()
+
+
+def test_v1_seeding_reproducible_and_payload_range():
+    a, b = FCRAEnvV1(payload_range=(0.0, 2.5)), FCRAEnvV1(payload_range=(0.0, 2.5))
+    actions = np.random.default_rng(0).uniform(-1, 1, (30, 6)).astype(np.float32)
+    obs_a, rew_a = rollout(a, actions, seed=7)
+    obs_b, rew_b = rollout(b, actions, seed=7)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(rew_a, rew_b)
+    payloads = {a.reset(seed=s)[1]["payload"] for s in range(4)}
+    assert len(payloads) == 4 and all(0.0 <= p <= 2.5 for p in payloads)
+    a.close()
+    b.close()
+    with pytest.raises(ValueError, match="joint_speed"):
+        FCRAEnvV1(joint_speed=0.0)
+    with pytest.raises(ValueError, match="limit_band"):
+        FCRAEnvV1(limit_band=1.0)
