@@ -550,6 +550,8 @@ class CanArm(Arm):
             pdo.trans_type = trans_types[n - 1] if pdo.enabled else None
             for entry in layout[n - 1] if pdo.enabled else []:
                 pdo.add_variable(entry.index, entry.subindex)
+            if not pdo.enabled and cob_id & od.PDO_NOT_VALID:
+                continue  # unused and already off
             try:
                 pdo.save()
             except (SdoCommunicationError, SdoAbortedError) as e:

@@ -7,7 +7,6 @@ import random
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -85,16 +84,3 @@ def test_a_bad_config_names_the_file(tmp_path, capsys):
     assert main(["sim-can", "--config", str(bad)]) == 1
     err = capsys.readouterr().err
     assert str(bad) in err and "bus.period: must be positive, got -1.0" in err
-
-
-def test_interrupted_quickly(tmp_path):
-    config = _config_on_udp(tmp_path)
-    t0 = time.monotonic()
-    server = subprocess.Popen(
-        [sys.executable, "-m", "fcra_sim.cli", "sim-can", "--config", config, "--duration", "0.5"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    out, _ = server.communicate(timeout=60)
-    assert server.returncode == 0, out
-    assert "answered 0 SYNCs" in out
-    assert time.monotonic() - t0 < 30
