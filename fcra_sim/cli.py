@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.commands.sim_can",
     "fcra_sim.commands.reproduce",
     "fcra_sim.commands.compare",
+    "fcra_sim.commands.calibrate",
 )
 
 

@@ -7,6 +7,7 @@ import math
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium
@@ -117,6 +118,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     | Parameter            | Default       | Description                                        |
     |----------------------|---------------|----------------------------------------------------|
     | `cfg`                | `ArmConfig()` | the arm (segments, cables, sensors, timing)        |
+    | `arm_config`         | None          | TOML arm file instead of `cfg` (`fcra calibrate`)  |
     | `payload`            | 0.0           | payload when `payload_range` is None, kg           |
     | `payload_range`      | None          | (low, high): payload drawn per reset, kg           |
     | `goal_range`         | 20 deg        | goal drawn from [-goal_range, goal_range]^2n, rad  |
@@ -519,6 +521,7 @@ class FCRAEnvV1(FCRAEnv):
     | Parameter           | Default       | Description                                       |
     |---------------------|---------------|---------------------------------------------------|
     | `cfg`               | `ArmConfig()` | the arm (segments, cables, sensors, timing)       |
+    | `arm_config`        | None          | TOML arm file instead of `cfg` (`fcra calibrate`) |
     | `payload`           | 0.0           | payload when `payload_range` is None, kg          |
     | `payload_range`     | None          | (low, high): payload drawn per reset, kg          |
     | `goal_range`        | 20 deg        | goal drawn from [-goal_range, goal_range]^2n, rad |
@@ -570,9 +573,11 @@ class FCRAEnvV1(FCRAEnv):
         height: int = 480,
         camera: str | None = None,
         camera_config: dict[str, Any] | None = None,
+        arm_config: str | Path | None = None,
     ):
         super().__init__(
             cfg,
+            arm_config=arm_config,
             payload=payload,
             payload_range=payload_range,
             goal_range=goal_range,

@@ -7,6 +7,7 @@ import sys
 
 from fcra_sim.arm import ArmError
 from fcra_sim.collect import PAPER_PAYLOADS, PAPER_SAMPLES, CollectError, collect_payloads
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.excitation import EXCITATIONS, make_excitation
 from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
@@ -63,6 +64,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="--arm can: reset drives found in FAULT at connect (after reporting why)",
     )  # fmt: skip
     add_backend_arguments(p)
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
@@ -76,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         summary = collect_payloads(
             args.payloads, args.samples, args.out, seed=args.seed, jobs=parallel["workers"],
             backend=parallel["backend"], address=parallel["address"], excitation=excitation,
-            overwrite=args.overwrite, show_progress=not args.quiet,
+            cfg=arm_config_from_args(args), overwrite=args.overwrite, show_progress=not args.quiet,
         )  # fmt: skip
     except (CollectError, ValueError, ArmError, ParallelError) as exc:
         print(f"fcra collect: error: {exc}", file=sys.stderr)
@@ -116,7 +118,7 @@ def _collect_can(args: argparse.Namespace, excitation) -> int:
         raise ValueError(f"{path} exists; pass --overwrite to replace it")
     seed = payload_seed(args.seed, payload)
     arm = make_arm("can", args.config, payload=payload, seed=args.seed, dry_run=args.dry_run,
-                   reset_faults=args.reset_faults)  # fmt: skip
+                   reset_faults=args.reset_faults, cfg=arm_config_from_args(args))  # fmt: skip
     meta = {"source": "can", "seed": args.seed, "payload_seed": seed,
             "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
     with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.policies import TASKS
 
 
@@ -47,6 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="--arm can: reset drives found in FAULT at connect (after reporting why)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
+    add_arm_config_argument(p)
     p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
     p.set_defaults(func=run)
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         arm = make_arm(
             args.arm, args.config, payload=args.payload, seed=args.seed,
-            dry_run=args.dry_run, reset_faults=args.reset_faults,
+            dry_run=args.dry_run, reset_faults=args.reset_faults, cfg=arm_config_from_args(args),
         )  # fmt: skip
     except ValueError as exc:
         print(f"fcra run: error: {exc}", file=sys.stderr)

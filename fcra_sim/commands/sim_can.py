@@ -14,6 +14,7 @@ import signal
 import sys
 import time
 
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.hardware.hw_config import HwConfigError, load_hw_config
 
 
@@ -38,6 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after this many seconds (default: until Ctrl-C)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no status line")
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                 "the 'virtual' interface does not leave this process; serve the twin on "
                 "--interface udp_multicast (or socketcan on a vcan device)"
             )
-        twin = TwinOnBus(hw, payload=args.payload, seed=args.seed)
+        twin = TwinOnBus(hw, payload=args.payload, seed=args.seed, cfg=arm_config_from_args(args))
     except (HwConfigError, ValueError) as exc:
         print(f"fcra sim-can: error: {exc}", file=sys.stderr)
         return 1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fcra_sim.config import ArmConfig
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -14,14 +14,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="measure reach, holding, payload effect, hysteresis and coupling of the twin",
     )
     p.add_argument("--out", type=Path, default=Path("out/twin-report"), help="output folder")
-    p.add_argument("--segments", type=int, default=3, help="number of segments (default 3)")
+    p.add_argument("--segments", type=int, default=None, help="number of segments (default 3)")
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fcra_sim.twin_report import run_report
 
-    numbers = run_report(args.out, ArmConfig(n_segments=args.segments))
+    segments = {} if args.segments is None else {"n_segments": args.segments}
+    try:
+        cfg = arm_config_from_args(args, **segments)
+    except ValueError as err:
+        print(f"fcra twin-report: error: {err}")
+        return 2
+    numbers = run_report(args.out, cfg)
     hold = numbers["holding"]
     print(
         f"reach: E_s residual {numbers['reach']['E_s']['residual_mm']:.4f} mm, "

@@ -15,6 +15,7 @@ from fcra_sim.hardware.hw_config import DEFAULT_CONFIG, HwConfig, HwConfigError,
 
 if TYPE_CHECKING:
     from fcra_sim.arm import Arm
+    from fcra_sim.config import ArmConfig
 
 __all__ = [
     "ARM_KINDS", "DEFAULT_CONFIG", "HwConfig", "HwConfigError", "TwinOnBus", "load_hw_config",
@@ -32,6 +33,7 @@ def make_arm(
     seed: int | None = None,
     dry_run: bool = False,
     reset_faults: bool = False,
+    cfg: ArmConfig | None = None,
 ) -> Arm:
     """The arm a command asked for, unconnected.
 
@@ -47,6 +49,8 @@ def make_arm(
         seed: the twin's sensor-noise seed (as payload).
         dry_run: ``"can"`` only: read the sensors, leave the drives disabled.
         reset_faults: ``"can"`` only: reset drives found in FAULT at connect (reported).
+        cfg: the twin's physics (``"sim"``, or ``"can"`` on ``virtual``; ``--arm-config``);
+            ``ArmConfig()`` when None.
 
     Raises:
         ValueError: an unknown kind or an option that does not apply to it.
@@ -59,14 +63,14 @@ def make_arm(
             )
         from fcra_sim.sim_arm import SimArm
 
-        return SimArm(payload=payload, seed=seed)
+        return SimArm(cfg, payload=payload, seed=seed)
     if kind == "can":
         hw = load_hw_config(config_path)
         if hw.bus.interface == "virtual":
             from fcra_sim.hardware.twin_on_bus import TwinCanArm
 
             return TwinCanArm(
-                hw, payload=payload, seed=seed, dry_run=dry_run, reset_faults=reset_faults
+                hw, payload=payload, seed=seed, cfg=cfg, dry_run=dry_run, reset_faults=reset_faults
             )
         from fcra_sim.can_arm import CanArm
 

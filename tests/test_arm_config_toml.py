@@ -1,0 +1,68 @@
+"""TOML arm files: ArmConfig round trip, named errors for bad fields, --arm-config."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
+
+
+def test_round_trip_keeps_every_field(tmp_path: Path):
+    cfg = ArmConfig(n_segments=2, cable_ea=3.1e4, guide_friction=0.2, joint_encoder_bits=14)
+    path = cfg.to_toml(tmp_path / "arm.toml", "a comment\nover two lines")
+    assert path.read_text().startswith("# a comment\n# over two lines\n[arm]\n")
+    assert ArmConfig.from_toml(path) == cfg
+
+
+def test_a_subset_keeps_the_other_defaults(tmp_path: Path):
+    path = tmp_path / "arm.toml"
+    path.write_text("[arm]\ncable_pretension = 150\n")  # an integer for a float field is fine
+    cfg = ArmConfig.from_toml(path)
+    assert cfg == ArmConfig(cable_pretension=150.0)
+    assert ArmConfig.from_toml(path, payload=1.0).payload == 1.0
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        (
+            "[arm]\ncable_stiffness = 1.0\n",
+            r"arm\.toml \[arm\]: unknown fields \['cable_stiffness'\]",
+        ),
+        (
+            "[arm]\ncable_ea = 'stiff'\n",
+            r"arm\.toml \[arm\]: field 'cable_ea' must be a number, got 'stiff'",
+        ),
+        ("[arm]\nn_segments = 2.5\n", r"field 'n_segments' must be an integer, got 2\.5"),
+        ("[arm]\njoint_encoder_bits = true\n", r"field 'joint_encoder_bits' must be an integer"),
+        (
+            "[arm]\ncable_ea = -5.0\n",
+            r"arm\.toml \[arm\]: ArmConfig: cable_ea must be positive, got -5\.0",
+        ),
+        ("[arm]\npayload = 3.0\n", r"payload must be in \[0, 2\.5\] kg, got 3\.0"),
+        ("cable_ea = 1.0\n", r"arm\.toml: an arm file holds one \[arm\] table"),
+        ("[arm]\ncable_ea = \n", r"arm\.toml: not valid TOML"),
+    ],
+)
+def test_bad_fields_are_named(tmp_path: Path, text: str, match: str):
+    path = tmp_path / "arm.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        ArmConfig.from_toml(path)
+
+
+def test_missing_file_is_named(tmp_path: Path):
+    with pytest.raises(ValueError, match=r"nothere\.toml: arm file not found"):
+        ArmConfig.from_toml(tmp_path / "nothere.toml")
+
+
+def test_arm_config_option(tmp_path: Path):
+    parser = argparse.ArgumentParser()
+    add_arm_config_argument(parser)
+    assert arm_config_from_args(parser.parse_args([]), payload=0.5) == ArmConfig(payload=0.5)
+    path = ArmConfig(cable_damping=55.0).to_toml(tmp_path / "arm.toml")
+    args = parser.parse_args(["--arm-config", str(path)])
+    assert arm_config_from_args(args).cable_damping == 55.0
