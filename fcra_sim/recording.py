@@ -1,4 +1,4 @@
-"""Log a closed-loop run to Rerun (``.rrd`` file, optionally a live viewer) and read it back.
+"""Log a closed-loop run to Rerun (``.rrd`` file and/or a live viewer) and read it back.
 
 A :class:`Recorder` is called once per control step. The call only copies the step's numbers
 into preallocated buffers; every ``flush_every`` steps (and on :meth:`Recorder.close`) the
@@ -12,7 +12,8 @@ Timelines:
     ``step``: control-step counter, 0, 1, 2, ... (sequence).
     ``time``: time of the step, s (duration; the ``t`` passed to :meth:`Recorder.log_step`).
 
-Entity paths (units SI; names beta_1..beta_2n and theta_1..theta_3n follow DESIGN.md):
+Entity paths (units SI; names beta_1..beta_2n and theta_1..theta_3n follow the numbering of
+docs/architecture.md):
 
 =================================  ====================  =======================================
 path                               archetype             value
@@ -27,7 +28,13 @@ path                               archetype             value
 ``/world``                         ViewCoordinates       base frame, z up (static)
 ``/world/arm/links``               LineStrips3D          chain of link points (base to tip), m
 ``/world/arm/joints``              Points3D              the same points as dots, m
-``/world/arm/cables``              LineStrips3D          every cable's path through its guides, m
+``/world/arm/cables``              Capsules3D            every cable, one solid per straight run
+                                                         between two guides (radius: the
+                                                         tendon's width), m
+``/world/arm/solids/boxes``        Boxes3D               the model's box geoms, posed, m
+``/world/arm/solids/capsules``     Capsules3D            its capsule geoms, m
+``/world/arm/solids/cylinders``    Cylinders3D           its cylinder geoms, m
+``/world/arm/solids/spheres``      Ellipsoids3D          its sphere and ellipsoid geoms, m
 ``/world/arm/end_effector``        Points3D              end-effector position, m
 ``/world/arm/end_effector_ref``    Points3D              reference end-effector position, m
 ``/world/ee_path``                 LineStrips3D          whole end-effector path (static, on close)
@@ -41,10 +48,20 @@ row. Series styles (names, colours) are logged once as static ``SeriesLines``.
 The 3D arm comes from either ``arm_model`` (a ``mujoco.MjModel``) plus ``data`` (its
 ``MjData``) on each step: the link chain is the world position of every body that carries a
 hinge (the joint centres), followed by the end-effector site ``ee``; the cables are the wrap
-paths of the model's site-routed spatial tendons. Positions are what ``data`` holds (from
-its last forward pass; the recorder recomputes nothing). Or from explicit ``body_positions``
-(and ``ee_position``) on each step, for an arm without a simulator (forward kinematics of the
-real arm).
+paths of the model's site-routed spatial tendons, drawn as capsules between consecutive wrap
+points; the solids are the model's visible geoms (``geom_group`` < 3, alpha > 0) of type box,
+capsule, cylinder, sphere and ellipsoid with their sizes and colours (``geom_size``,
+``geom_rgba``) at their world poses (``geom_xpos``, ``geom_xmat``); planes, meshes and height
+fields are not drawn (the shipped models have none on the arm). Positions are what ``data``
+holds (from its last forward pass; the recorder recomputes nothing). Or from explicit
+``body_positions`` (and ``ee_position``) on each step, for an arm without a simulator
+(forward kinematics of the real arm).
+
+Sinks: the ``.rrd`` file, and optionally a live viewer: ``spawn=True`` starts one (the
+``rerun`` binary of rerun-sdk) and streams to it, ``connect=URL`` streams to a running one
+(``rerun`` started by hand, or a remote viewer). :func:`add_rerun_arguments` gives every
+command that records the same ``--rerun-spawn`` / ``--rerun-connect [URL]`` flags and
+:func:`recorder_factory` turns them into a ``Recorder`` constructor.
 
 Example (view the file with ``rerun runs/demo.rrd``)::
 
@@ -59,32 +76,33 @@ Example (view the file with ``rerun runs/demo.rrd``)::
                          solve_time=res.solve_time, scores=scores, choice=j, data=arm.data)
 
 Reading back (tests, reports): :func:`read_scalars` and :func:`read_component` load a
-``.rrd`` with ``rerun.chunk.RrdReader`` (Rerun 0.41 has no ``rerun.dataframe`` module).
+``.rrd`` with ``rerun.chunk.RrdReader``.
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pyarrow as pa
-import rerun as rr
-import rerun.blueprint as rrb
-from rerun.chunk import RrdReader
-from rerun.components import LineStrip3DBatch
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # rerun and pyarrow load on first use: the CLI builds its flags without them
     import mujoco
+    import pyarrow as pa
+    import rerun.blueprint as rrb
 
 _MEASURED_COLOR = (31, 119, 180)
 _REFERENCE_COLOR = (255, 127, 14)
 _LINK_COLOR = (90, 90, 90)
 _CABLE_COLOR = (200, 60, 40)
 _EE_COLOR = (31, 119, 180)
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+"""Where ``rerun`` (the viewer started by hand) listens, and ``--rerun-connect``'s default."""
 
 
 class _Column:
@@ -119,6 +137,8 @@ class Recorder:
         flush_every: steps buffered before a block is sent (memory per step is small; a live
             viewer updates once per block).
         spawn: also start a Rerun viewer and stream to it (never by default).
+        connect: also stream to the Rerun viewer (gRPC server) at this URL, e.g.
+            ``DEFAULT_VIEWER_URL``; not with ``spawn``.
         ee_site: name of the end-effector site in ``arm_model`` (default "ee", else the last
             site).
 
@@ -140,9 +160,14 @@ class Recorder:
         flush_every: int = 500,
         spawn: bool = False,
         ee_site: str | None = None,
+        connect: str | None = None,
     ):
-        if path is None and not spawn:
-            raise ValueError("Recorder: give a path, spawn=True, or both")
+        import rerun as rr
+
+        if path is None and not spawn and connect is None:
+            raise ValueError("Recorder: give a path, spawn=True, connect=URL, or a path and one")
+        if spawn and connect is not None:
+            raise ValueError("Recorder: spawn starts its own viewer; do not also give connect")
         if flush_every < 1:
             raise ValueError(f"Recorder: flush_every must be >= 1, got {flush_every}")
         self.path = None if path is None else Path(path)
@@ -158,14 +183,15 @@ class Recorder:
 
         self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
         blueprint = self.blueprint()
+        sinks: list[Any] = []
         if spawn:
             self._rec.spawn(connect=False)
-            sinks: list[Any] = [rr.GrpcSink()]
-            if self.path is not None:
-                sinks.append(rr.FileSink(str(self._prepare(self.path))))
-            self._rec.set_sinks(*sinks, default_blueprint=blueprint)
-        else:
-            self._rec.save(self._prepare(self.path), default_blueprint=blueprint)
+            sinks.append(rr.GrpcSink())
+        elif connect is not None:
+            sinks.append(rr.GrpcSink(connect))
+        if self.path is not None:
+            sinks.append(rr.FileSink(str(self._prepare(self.path))))
+        self._rec.set_sinks(*sinks, default_blueprint=blueprint)
         if recording_name is not None:
             self._rec.send_recording_name(recording_name)
         self._rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -187,7 +213,7 @@ class Recorder:
         self._scores: _Column | None = None
         self._links: _Column | None = None
         self._cables: _Column | None = None
-        self._cable_lengths: np.ndarray | None = None
+        self._solids: _Column | None = None
         self._ee_path: list[np.ndarray] = []
         self._ee_ref_path: list[np.ndarray] = []
         self._row = 0
@@ -269,12 +295,13 @@ class Recorder:
         body_positions: np.ndarray | None,
         ee_position: np.ndarray | None,
     ) -> None:
-        links = cables = None
+        links = cables = solids = None
         if data is not None:
             if self._geometry is None:
                 raise ValueError("Recorder.log_step: data given but the Recorder has no arm_model")
             links = self._geometry.link_points(data)
             cables = self._geometry.cable_points(data)
+            solids = self._geometry.solid_poses(data)
             if ee_position is None:
                 ee_position = links[-1]
         elif body_positions is not None:
@@ -290,10 +317,16 @@ class Recorder:
         if cables is not None:
             if self._cables is None:
                 self._cables = _Column(self.flush_every, cables.shape)
-                self._cable_lengths = self._geometry.cable_lengths  # type: ignore[union-attr]
             self._cables.put(r, cables)
         elif self._cables is not None:
             self._cables.put(r, None)
+        if solids is not None:
+            if self._solids is None:
+                self._solids = _Column(self.flush_every, solids.shape)
+                self._log_solid_styles()
+            self._solids.put(r, solids)
+        elif self._solids is not None:
+            self._solids.put(r, None)
         self._cols["ee"].put(r, ee_position)
         if ee_position is not None:
             self._ee_path.append(np.array(ee_position, dtype=float))
@@ -324,9 +357,13 @@ class Recorder:
             self._send_links(n, step, time)
         if self._cables is not None:
             self._send_cables(n, step, time)
+        if self._solids is not None:
+            self._send_solids(n, step, time)
         self._row = 0
 
     def _indexes(self, step: np.ndarray, time: np.ndarray, mask: np.ndarray) -> list[Any]:
+        import rerun as rr
+
         return [
             rr.TimeColumn("step", sequence=step[mask]),
             rr.TimeColumn("time", duration=time[mask]),
@@ -341,6 +378,8 @@ class Recorder:
         time: np.ndarray,
         i: int | None = None,
     ) -> None:
+        import rerun as rr
+
         mask = col.given[:n]
         if not mask.any():
             return
@@ -362,6 +401,8 @@ class Recorder:
         time: np.ndarray,
         color: tuple[int, int, int],
     ) -> None:
+        import rerun as rr
+
         mask = col.given[:n]
         if not mask.any():
             return
@@ -377,6 +418,8 @@ class Recorder:
         )
 
     def _send_links(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+        import rerun as rr
+
         col = self._links
         assert col is not None
         mask = col.given[:n]
@@ -401,23 +444,65 @@ class Recorder:
         )
 
     def _send_cables(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
-        col = self._cables
-        assert col is not None and self._cable_lengths is not None
+        """Each cable as capsules between consecutive wrap points: one end at the first
+        point, +Z of the capsule along the run, length the distance to the next point."""
+        import rerun as rr
+
+        col, geometry = self._cables, self._geometry
+        assert col is not None and geometry is not None
         mask = col.given[:n]
         if not mask.any():
             return
         points = col.values[:n][mask]  # [T, P, 3]
-        strips = _strips(points.reshape(-1, 3), np.tile(self._cable_lengths, len(points)))
+        start = points[:, geometry.segment_start].reshape(-1, 3)
+        run = points[:, geometry.segment_end].reshape(-1, 3) - start
+        lengths = np.linalg.norm(run, axis=1)
+        per_row = np.full(len(points), len(geometry.segment_start))
         self._rec.send_columns(
             "/world/arm/cables",
             indexes=self._indexes(step, time, mask),
-            columns=rr.LineStrips3D.columns(strips=strips).partition(
-                np.full(len(points), len(self._cable_lengths))
-            ),
+            columns=rr.Capsules3D.columns(
+                translations=start,
+                quaternions=_z_to(run / np.maximum(lengths, 1e-12)[:, None]),
+                lengths=lengths,
+            ).partition(per_row),
         )
+
+    def _send_solids(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+        """The model's geoms at their world poses, one entity per Rerun shape."""
+        import rerun as rr
+
+        col, geometry = self._solids, self._geometry
+        assert col is not None and geometry is not None
+        mask = col.given[:n]
+        if not mask.any():
+            return
+        poses = col.values[:n][mask]  # [T, G, 12]: position, then the rotation row by row
+        rows = len(poses)
+        for kind, (entity, archetype) in _SOLIDS.items():
+            ids = geometry.solids[kind]
+            if len(ids) == 0:
+                continue
+            pose = poses[:, ids].reshape(-1, 12)
+            centers, rot = pose[:, :3], pose[:, 3:].reshape(-1, 3, 3)
+            quaternions = _quaternions(rot)
+            if kind == "capsules":  # Rerun's capsule starts at its translation, along +Z
+                half = np.tile(geometry.half_length[ids], rows)
+                fields = {"translations": centers - rot[:, :, 2] * half[:, None]}
+            else:
+                fields = {"centers": centers}
+            self._rec.send_columns(
+                entity,
+                indexes=self._indexes(step, time, mask),
+                columns=getattr(rr, archetype)
+                .columns(quaternions=quaternions, **fields)
+                .partition(np.full(rows, len(ids))),
+            )
 
     # -- static styling and layout -------------------------------------------------------
     def _log_styles(self) -> None:
+        import rerun as rr
+
         log = self._rec.log
         for name in self.joint_names:
             log(
@@ -453,13 +538,37 @@ class Recorder:
             rr.Points3D.from_fields(colors=_LINK_COLOR, radii=0.008),
             static=True,
         )
-        log(
-            "/world/arm/cables",
-            rr.LineStrips3D.from_fields(colors=_CABLE_COLOR, radii=0.0008),
-            static=True,
-        )
+
+    def _log_solid_styles(self) -> None:
+        """Sizes and colours of the geoms and cables (static; the poses come per step)."""
+        import rerun as rr
+
+        g = self._geometry
+        assert g is not None
+        log = self._rec.log
+        if len(g.segment_start):
+            log(
+                "/world/arm/cables",
+                rr.Capsules3D.from_fields(
+                    radii=g.segment_radius, colors=_CABLE_COLOR, fill_mode="solid"
+                ),
+                static=True,
+            )
+        for kind, (entity, archetype) in _SOLIDS.items():
+            ids = g.solids[kind]
+            if len(ids) == 0:
+                continue
+            log(
+                entity,
+                getattr(rr, archetype).from_fields(
+                    colors=g.rgba[ids], fill_mode="solid", **g.shape(kind)
+                ),
+                static=True,
+            )
 
     def _log_score_style(self, m: int) -> None:
+        import rerun as rr
+
         names = self.dataset_names or [f"dataset {j}" for j in range(m)]
         if len(names) != m:
             raise ValueError(f"Recorder: {len(names)} dataset_names for {m} scores")
@@ -467,6 +576,8 @@ class Recorder:
 
     def blueprint(self) -> rrb.Blueprint:
         """The default layout: 3D arm and solver/DSA plots left, joint and motor plots right."""
+        import rerun.blueprint as rrb
+
         joints = [
             rrb.TimeSeriesView(origin=f"/joints/{name}", name=name) for name in self.joint_names
         ]
@@ -490,6 +601,8 @@ class Recorder:
     # -- end -----------------------------------------------------------------------------
     def close(self) -> None:
         """Send what is buffered, the whole end-effector path, and close the file. Idempotent."""
+        import rerun as rr
+
         if self._closed:
             return
         self.flush()
@@ -530,6 +643,9 @@ def _strips(points: np.ndarray, lengths: np.ndarray) -> pa.Array:
     Built directly (offsets + flat float32) because ``rr.LineStrips3D`` converts a list of
     strips one by one, at about 40 us a strip.
     """
+    import pyarrow as pa
+    from rerun.components import LineStrip3DBatch
+
     arrow_type = LineStrip3DBatch._ARROW_DATATYPE
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
     flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
@@ -537,8 +653,35 @@ def _strips(points: np.ndarray, lengths: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
 
 
+_SOLIDS: dict[str, tuple[str, str]] = {
+    "boxes": ("/world/arm/solids/boxes", "Boxes3D"),
+    "capsules": ("/world/arm/solids/capsules", "Capsules3D"),
+    "cylinders": ("/world/arm/solids/cylinders", "Cylinders3D"),
+    "spheres": ("/world/arm/solids/spheres", "Ellipsoids3D"),
+}
+"""Entity and Rerun archetype of each kind of MuJoCo geom."""
+
+
+def _quaternions(rot: np.ndarray) -> np.ndarray:
+    """[K, 4] unit quaternions (x, y, z, w), Rerun's order, of [K, 3, 3] rotation matrices."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(rot).as_quat()
+
+
+def _z_to(direction: np.ndarray) -> np.ndarray:
+    """[K, 4] quaternions (x, y, z, w) turning +Z onto the unit vectors ``direction`` [K, 3]
+    along the shortest arc (half-way vector); -Z gets a half turn about X."""
+    x, y, z = direction.T
+    q = np.stack([-y, x, np.zeros_like(z), 1.0 + z], axis=1)
+    flipped = q[:, 3] < 1e-9
+    q[flipped] = (1.0, 0.0, 0.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
 class _ArmGeometry:
-    """Indices into a MuJoCo model for the 3D view: link chain bodies, EE site, cable paths."""
+    """Indices into a MuJoCo model for the 3D view: link chain bodies, EE site, cable paths,
+    and the visible geoms by Rerun shape with their sizes (m) and colours."""
 
     def __init__(self, model: mujoco.MjModel, ee_site: str | None):
         import mujoco
@@ -568,6 +711,58 @@ class _ArmGeometry:
         self.cables = np.array(spatial, dtype=int)
         self.cable_lengths = np.array([model.tendon_num[i] for i in spatial], dtype=int)
         self._wrap_index: np.ndarray | None = None
+        # the cables' straight runs: point k to k + 1 of each cable in cable_points' order
+        first = np.cumsum(self.cable_lengths) - self.cable_lengths
+        self.segment_start = np.concatenate(
+            [f + np.arange(k - 1) for f, k in zip(first, self.cable_lengths, strict=True)]
+            or [np.zeros(0, int)]
+        )
+        self.segment_end = self.segment_start + 1
+        self.segment_radius = np.repeat(model.tendon_width[self.cables], self.cable_lengths - 1)
+
+        kinds = {
+            int(mujoco.mjtGeom.mjGEOM_BOX): "boxes",
+            int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsules",
+            int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinders",
+            int(mujoco.mjtGeom.mjGEOM_SPHERE): "spheres",
+            int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "spheres",
+        }
+        visible = [
+            g
+            for g in range(model.ngeom)
+            if int(model.geom_type[g]) in kinds
+            and model.geom_group[g] < 3
+            and model.geom_rgba[g, 3] > 0
+        ]
+        self.geoms = np.array(visible, dtype=int)
+        """The drawn geoms; ``solid_poses`` rows and the ``solids`` indices follow this order."""
+        self.solids = {kind: np.zeros(0, int) for kind in _SOLIDS}
+        for kind in _SOLIDS:
+            self.solids[kind] = np.array(
+                [i for i, g in enumerate(visible) if kinds[int(model.geom_type[g])] == kind],
+                dtype=int,
+            )
+        size = model.geom_size[self.geoms]
+        sphere = model.geom_type[self.geoms] == int(mujoco.mjtGeom.mjGEOM_SPHERE)
+        self.half_sizes = np.where(sphere[:, None], size[:, :1], size)
+        """[G, 3] half extents of boxes, semi-axes of ellipsoids (a sphere's radius thrice), m."""
+        self.radius = size[:, 0]
+        self.half_length = size[:, 1]
+        """Radius and half-length of the capsules' and cylinders' cores, m."""
+        self.rgba = np.round(255 * model.geom_rgba[self.geoms]).astype(np.uint8)
+
+    def shape(self, kind: str) -> dict[str, np.ndarray]:
+        """The static size fields of one Rerun shape, for its geoms."""
+        ids = self.solids[kind]
+        if kind in ("boxes", "spheres"):
+            return {"half_sizes": self.half_sizes[ids]}
+        return {"radii": self.radius[ids], "lengths": 2 * self.half_length[ids]}
+
+    def solid_poses(self, data: mujoco.MjData) -> np.ndarray | None:
+        """[G, 12] world position (m) and rotation matrix (row by row) of every drawn geom."""
+        if len(self.geoms) == 0:
+            return None
+        return np.hstack([data.geom_xpos[self.geoms], data.geom_xmat[self.geoms]])
 
     def link_points(self, data: mujoco.MjData) -> np.ndarray:
         """[B, 3] every hinged body's origin (joint centres), then the EE site; m, world frame."""
@@ -589,6 +784,38 @@ class _ArmGeometry:
         return data.wrap_xpos.reshape(-1, 3)[self._wrap_index]
 
 
+# -- command-line flags ---------------------------------------------------------------------
+def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--rerun-spawn`` and ``--rerun-connect [URL]`` (one or the other) to a command
+    that records; the ``.rrd`` files it writes are written as before."""
+    group = parser.add_argument_group("live Rerun viewer (beside the .rrd files)")
+    live = group.add_mutually_exclusive_group()
+    live.add_argument(
+        "--rerun-spawn",
+        action="store_true",
+        help="start a Rerun viewer and stream the recordings to it as they run",
+    )
+    live.add_argument(
+        "--rerun-connect",
+        nargs="?",
+        const=DEFAULT_VIEWER_URL,
+        default=None,
+        metavar="URL",
+        help="stream the recordings to a running viewer (`rerun` started by hand; default "
+        f"URL {DEFAULT_VIEWER_URL})",
+    )
+
+
+def recorder_factory(args: argparse.Namespace | None = None) -> Callable[..., Recorder]:
+    """:class:`Recorder` with the live sink that :func:`add_rerun_arguments`'s flags ask for
+    (same arguments as ``Recorder``); plain ``Recorder`` for ``None`` or no flag."""
+    spawn = bool(getattr(args, "rerun_spawn", False))
+    connect = getattr(args, "rerun_connect", None)
+    if not spawn and connect is None:
+        return Recorder
+    return functools.partial(Recorder, spawn=spawn, connect=connect)
+
+
 # -- reading back ------------------------------------------------------------------------
 def read_component(
     path: str | Path, entity: str, component: str, timeline: str | None = "step"
@@ -608,6 +835,8 @@ def read_component(
     Raises:
         KeyError: the entity or component is not in the file (the message lists what is).
     """
+    from rerun.chunk import RrdReader
+
     entity = "/" + entity.lstrip("/")
     index_parts: list[np.ndarray] = []
     rows: list[Any] = []

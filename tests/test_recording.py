@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import argparse
+import socket
 import time
 
 import numpy as np
 import pytest
 
-from fcra_sim.recording import Recorder, read_component, read_scalars
+from fcra_sim.recording import (
+    DEFAULT_VIEWER_URL,
+    Recorder,
+    add_rerun_arguments,
+    read_component,
+    read_scalars,
+    recorder_factory,
+)
 
 N_J, N_M, M = 6, 9, 4
 DT = 0.02
@@ -133,6 +142,73 @@ def test_log_step_is_cheap(tmp_path):
 def test_needs_a_sink():
     with pytest.raises(ValueError, match="path"):
         Recorder(None, N_J, N_M)
+    with pytest.raises(ValueError, match="do not also give connect"):
+        Recorder(None, N_J, N_M, spawn=True, connect=DEFAULT_VIEWER_URL)
+
+
+def _parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_rerun_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_live_flags_parse_into_the_recorder_factory():
+    assert recorder_factory(_parse()) is Recorder and recorder_factory(None) is Recorder
+    spawn = recorder_factory(_parse("--rerun-spawn"))
+    assert spawn.keywords == {"spawn": True, "connect": None}
+    assert recorder_factory(_parse("--rerun-connect")).keywords["connect"] == DEFAULT_VIEWER_URL
+    url = "rerun+http://10.0.0.7:9876/proxy"
+    assert recorder_factory(_parse("--rerun-connect", url)).keywords["connect"] == url
+    with pytest.raises(SystemExit):
+        _parse("--rerun-spawn", "--rerun-connect")
+
+
+def test_spawn_and_connect_build_a_grpc_sink_beside_the_file(tmp_path, monkeypatch):
+    """The sinks each flag gives (no viewer here: spawning is replaced by a stand-in)."""
+    import rerun as rr
+
+    built: list[tuple] = []
+    spawned: list[bool] = []
+    monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, **kw: spawned.append(True))
+    real_set_sinks = rr.RecordingStream.set_sinks
+
+    def set_sinks(self, *sinks, **kw):
+        built.append(tuple(type(s).__name__ for s in sinks))
+        return real_set_sinks(self, *[s for s in sinks if isinstance(s, rr.FileSink)], **kw)
+
+    monkeypatch.setattr(rr.RecordingStream, "set_sinks", set_sinks)
+    run = synthetic_run(3)
+    for argv in ((), ("--rerun-spawn",), ("--rerun-connect", DEFAULT_VIEWER_URL)):
+        path = tmp_path / f"{len(argv)}.rrd"
+        with recorder_factory(_parse(*argv))(path, N_J, N_M) as rec:
+            for k in range(3):
+                rec.log_step(run["t"][k], run["y"][k], run["y_ref"][k], run["u"][k])
+        np.testing.assert_array_equal(
+            read_scalars(path, "/joints/beta_1/y")[1][:, 0], run["y"][:, 0]
+        )
+    assert built == [("FileSink",), ("GrpcSink", "FileSink"), ("GrpcSink", "FileSink")]
+    assert spawned == [True]
+
+
+def test_connect_streams_to_a_grpc_server(tmp_path):
+    """A Rerun gRPC server in this process stands in for a running viewer."""
+    import rerun as rr
+
+    with socket.socket() as probe:  # a free port (Rerun 0.39 reports port 0 as given)
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = rr.RecordingStream("viewer-stand-in")
+    url = server.serve_grpc(grpc_port=port)
+    try:
+        path = tmp_path / "live.rrd"
+        run = synthetic_run(4)
+        with Recorder(path, N_J, N_M, connect=url, flush_every=2) as rec:
+            for k in range(4):
+                rec.log_step(run["t"][k], run["y"][k], run["y_ref"][k], run["u"][k])
+        _, y = read_scalars(path, "/joints/beta_2/y")
+        np.testing.assert_array_equal(y[:, 0], run["y"][:, 1])
+    finally:
+        server.disconnect()
 
 
 def test_arm_in_3d_from_the_twin(tmp_path):
@@ -140,6 +216,9 @@ def test_arm_in_3d_from_the_twin(tmp_path):
 
     The recorder logs what MjData holds (positions of the last forward pass, no recompute).
     """
+    import mujoco
+    from scipy.spatial.transform import Rotation
+
     from fcra_sim import SimArm
 
     path = tmp_path / "twin.rrd"
@@ -164,8 +243,40 @@ def test_arm_in_3d_from_the_twin(tmp_path):
     assert links.shape == (5, 4, 3)
     np.testing.assert_allclose(links[:, :3], chain, atol=1e-6)
     np.testing.assert_allclose(links[:, 3], ee, atol=1e-6)
-    _, cables = read_component(path, "/world/arm/cables", "LineStrips3D:strips")
-    assert [len(c) for c in cables[0]] == [3, 3, 3, 5, 5, 5, 7, 7, 7]  # holes crossed per joint
-    np.testing.assert_allclose(np.array([row[0] for row in cables]), cable0, atol=1e-6)
+    # cables: a capsule per straight run, from one wrap point along +Z to the next
+    _, starts = read_component(path, "/world/arm/cables", "Capsules3D:translations")
+    _, quats = read_component(path, "/world/arm/cables", "Capsules3D:quaternions")
+    _, lengths = read_component(path, "/world/arm/cables", "Capsules3D:lengths")
+    starts, quats, lengths = np.array(starts), np.array(quats), np.array(lengths)
+    assert starts.shape == (5, 2 + 2 + 2 + 4 + 4 + 4 + 6 + 6 + 6, 3)  # holes crossed - 1
+    ends = starts + lengths[..., None] * Rotation.from_quat(quats.reshape(-1, 4)).apply(
+        [0.0, 0.0, 1.0]
+    ).reshape(starts.shape)
+    np.testing.assert_allclose(starts[:, :2], np.array(cable0)[:, :2], atol=1e-6)
+    np.testing.assert_allclose(ends[:, :2], np.array(cable0)[:, 1:], atol=1e-5)
+    _, radii = read_component(path, "/world/arm/cables", "Capsules3D:radii", timeline=None)
+    np.testing.assert_allclose(radii[0], m.tendon_width[0], rtol=1e-6)
     # motor 0 turned forward: its slider moved away from the arm (-x), pulling its cable
-    assert cables[-1][0][0][0] < cables[0][0][0][0] - 1e-4
+    assert starts[-1, 0, 0] < starts[0, 0, 0] - 1e-4
+    # the solids: every box geom at its world pose, with its size
+    boxes = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+    _, centers = read_component(path, "/world/arm/solids/boxes", "Boxes3D:centers")
+    np.testing.assert_allclose(np.array(centers[-1]), d.geom_xpos[boxes], atol=1e-6)
+    _, half = read_component(path, "/world/arm/solids/boxes", "Boxes3D:half_sizes", None)
+    np.testing.assert_allclose(np.array(half[0]), m.geom_size[boxes], rtol=1e-6)
+    # a capsule (the links) starts half its length below its centre, along its axis
+    capsules = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE]
+    _, tips = read_component(path, "/world/arm/solids/capsules", "Capsules3D:translations")
+    axis = d.geom_xmat[capsules].reshape(-1, 3, 3)[:, :, 2]
+    below = d.geom_xpos[capsules] - axis * m.geom_size[capsules, 1:2]
+    np.testing.assert_allclose(np.array(tips[-1]), below, atol=1e-6)
+
+
+@pytest.mark.parametrize("command", ["run", "reproduce"])
+def test_recording_commands_take_the_live_flags(command):
+    from fcra_sim.cli import build_parser
+
+    url = "rerun+http://127.0.0.1:9000/proxy"
+    args = build_parser().parse_args([command, "--rerun-connect", url])
+    assert recorder_factory(args).keywords == {"spawn": False, "connect": url}
+    assert recorder_factory(build_parser().parse_args([command, "--rerun-spawn"])).keywords["spawn"]

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from fcra_sim.parallel import add_backend_arguments, backend_options
+from fcra_sim.recording import add_rerun_arguments, recorder_factory
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,6 +26,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
     )
     add_backend_arguments(p)
+    add_rerun_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -39,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         parallel["workers"],
         backend=parallel["backend"],
         address=parallel["address"],
+        recorder=recorder_factory(args),
     )
     print(f"\n{(args.out / 'REPORT.md').read_text()}")
     print(

@@ -115,6 +115,8 @@ class Context:
     jobs: int | None = None
     backend: Backend = "process"
     address: str | None = None
+    recorder: Callable[..., Recorder] = Recorder
+    """Makes the recordings (:func:`fcra_sim.recording.recorder_factory`: file and live view)."""
     index: int = 0
     probe_scores: list[float] = field(default_factory=list)
     log: Callable[[str], None] = print
@@ -135,7 +137,7 @@ def closed_loop(ctx: Context, name: str, make_policy, make_reference) -> RunResu
     with SimArm(ctx.cfg, payload=PAYLOAD, seed=SEED) as arm:
         policy = make_policy(arm)
         ref = make_reference(arm.get_observation().joint_angles)
-        with Recorder(
+        with ctx.recorder(
             ctx.out / f"{name}.rrd",
             arm.n_joints,
             arm.n_motors,
@@ -184,7 +186,9 @@ def record_probe(ctx: Context, seconds: float = 4.0) -> None:
         u, y = dsa.probe(arm, round(seconds / arm.dt), SEED, dsa.guard_for(ctx.data[0]))
     scores = dsa.window_scores(selector, u, y, stride=1)
     names = [f"{d.payload:g} kg" for d in ctx.data]
-    with Recorder(ctx.out / "dsa_probe.rrd", y.shape[1], u.shape[1], dataset_names=names) as rec:
+    with ctx.recorder(
+        ctx.out / "dsa_probe.rrd", y.shape[1], u.shape[1], dataset_names=names
+    ) as rec:
         for k, sc in enumerate(scores):
             t = k + selector.window - 1
             rec.log_step(
@@ -328,7 +332,8 @@ def sweep(ctx: Context) -> dict:
     plot_sweep(result, ctx.out / "sweep.png")
     l_max = max(s.sweep_horizons)
     shown = SweepPoint(str(path), N_AT_N_INI, N_INI_AT_N, l_max, PAYLOAD, SEED)
-    sweep_point(shown, recording=ctx.out / "sweep.rrd")  # one run of the grid, to watch
+    # one run of the grid, to watch
+    sweep_point(shown, recording=ctx.out / "sweep.rrd", make_recorder=ctx.recorder)
     a, b = result["over_N"], result["over_n_ini"]
     rows_a = [[str(n)] + [_fmt(a, l, i) for l in s.sweep_horizons] for i, n in enumerate(a["N"])]
     bounds = ", ".join(f"l = {l}: N >= {v}" for l, v in a["bound_eq17"].items())
@@ -509,6 +514,7 @@ def reproduce(
     *,
     backend: Backend = "process",
     address: str | None = None,
+    recorder: Callable[..., Recorder] = Recorder,
 ) -> dict:
     """Run every experiment; write ``out/results.json``, ``out/REPORT.md``, tables, figures
     and recordings. Data are collected into ``out/data`` (resumable) unless ``data_dir``
@@ -516,6 +522,8 @@ def reproduce(
 
     The collection and the sweep run ``jobs`` at a time on ``backend`` (``"process"`` or
     ``"ray"`` at ``address``, see :func:`fcra_sim.parallel.run_jobs`); the rest runs here.
+    ``recorder`` makes every recording (:func:`fcra_sim.recording.recorder_factory`, e.g.
+    streaming to a live viewer too).
 
     Returns:
         The results (as in ``results.json``).
@@ -535,7 +543,17 @@ def reproduce(
         )  # fmt: skip
     data_dir = Path(data_dir)
     data = [d[: scale.samples] for d in load_all(data_dir)]
-    ctx = Context(out, data_dir, data, scale, jobs=jobs, backend=backend, address=address, log=log)
+    ctx = Context(
+        out,
+        data_dir,
+        data,
+        scale,
+        jobs=jobs,
+        backend=backend,
+        address=address,
+        log=log,
+        recorder=recorder,
+    )
     identify(ctx)
     log(f"DSA probe at {PAYLOAD} kg picks dataset {ctx.index} ({ctx.selected.payload:g} kg)")
     results: dict = {

@@ -15,6 +15,7 @@ cluster); the dataset is sent to the workers once, so they need not see its file
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,6 +27,7 @@ from fcra_sim.parallel import Backend, map_jobs
 
 if TYPE_CHECKING:
     from fcra_sim.datasets import Dataset
+    from fcra_sim.recording import Recorder
 
 T_A = 1200
 """Scored steps after the step to E_e (24 s at 50 Hz)."""
@@ -63,12 +65,16 @@ def step_reference(start: np.ndarray, e_s: np.ndarray, e_e: np.ndarray, dt: floa
 
 
 def sweep_point(
-    point: SweepPoint, recording: Path | None = None, dataset: Dataset | None = None
+    point: SweepPoint,
+    recording: Path | None = None,
+    dataset: Dataset | None = None,
+    make_recorder: Callable[..., Recorder] | None = None,
 ) -> tuple[float | None, str]:
     """Eq. (16) in deg^2 of one sweep run and what happened: ``(value, "ok")``, or
     ``(None, "not PE")`` (too few samples), ``(None, "joint range")`` (the run left 97 % of
-    the joint range or hit an ArmError). With ``recording``, the run is logged to that file;
-    ``dataset`` is the content of ``point.path`` when the caller has it (else it is read)."""
+    the joint range or hit an ArmError). With ``recording``, the run is logged to that file
+    (by ``make_recorder``, default :class:`~fcra_sim.recording.Recorder`); ``dataset`` is the
+    content of ``point.path`` when the caller has it (else it is read)."""
     from fcra_sim.arm import ArmError
     from fcra_sim.closed_loop import LinearInverse, MPCPolicy, io_pairs, make_mpc, run
     from fcra_sim.datasets import load
@@ -95,7 +101,9 @@ def sweep_point(
             if recording is None:
                 result = run(arm, policy, ref)
             else:
-                with Recorder(recording, arm.n_joints, arm.n_motors, arm_model=arm.model) as rec:
+                with (make_recorder or Recorder)(
+                    recording, arm.n_joints, arm.n_motors, arm_model=arm.model
+                ) as rec:
                     result = run(arm, policy, ref, recorder=rec)
         except ArmError:
             return None, "joint range"
