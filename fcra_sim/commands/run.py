@@ -9,6 +9,7 @@ from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.policies import TASKS
+from fcra_sim.recording import Recorder, add_rerun_arguments, recorder_factory
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -50,6 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
     add_arm_config_argument(p)
     p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
+    add_rerun_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
     p.set_defaults(func=run)
 
@@ -147,10 +149,9 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
         # task geometry: the twin's own config, else the arm the datasets were recorded on
         cfg = arm.cfg if isinstance(arm, SimArm) else (data[0].arm_config if data else ArmConfig())
         ref = task_reference(args.task, cfg, arm.get_observation().joint_angles)
-        if args.rerun is not None:
-            from fcra_sim.recording import Recorder
-
-            recorder = Recorder(
+        make_recorder = recorder_factory(args)
+        if args.rerun is not None or make_recorder is not Recorder:
+            recorder = make_recorder(
                 args.rerun,
                 arm.n_joints,
                 arm.n_motors,
