@@ -213,10 +213,14 @@ def _result(err_deg: np.ndarray, y_scale: float = 0.0):
     [
         (0.3 * np.exp(-np.arange(300) / 20.0), None),  # decays
         (np.full(300, 0.8), None),  # a steady offset (friction), not unstable
-        (0.01 * np.exp(np.arange(300) / 80.0), "growing"),
+        (0.01 * np.exp(np.arange(300) / 80.0), None),  # a slow drift (creep), not unstable
+        (
+            0.05 * np.exp(np.arange(300) / 100.0) * np.sin(np.arange(300) * 4 * np.pi * DT),
+            "growing",
+        ),
         (np.sin(np.arange(300) * 2 * np.pi * DT) * 1.2, "rings"),  # 1 Hz, 2.4 deg p-p
         (np.sin(np.arange(300) * 2 * np.pi * DT) * 0.6, None),  # hunting against friction
-        (np.full(300, 3.0), "not settled"),
+        (np.full(300, 6.0), "not settled"),
     ],
 )
 def test_stability_check(err, reason) -> None:

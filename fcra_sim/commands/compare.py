@@ -60,6 +60,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help=f"also put the tables into FILE between the lines {README_BEGIN!r} and {README_END!r}",
     )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: report the cells already in OUT (e.g. of a campaign cut short)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_backend_arguments(p)
     p.set_defaults(func=run)
@@ -135,7 +140,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(err, file=sys.stderr)
         return 2
-    camp = cp.compare(spec, data, args.out, backend=backend_options(args), progress=not args.quiet)
+    camp = cp.compare(
+        spec,
+        data,
+        args.out,
+        backend=backend_options(args),
+        progress=not args.quiet,
+        run_cells=not args.report_only,
+    )
     files = cp.write_outputs(camp, _command(args))
     print(files["markdown"].read_text())
     t = camp.timing

@@ -121,11 +121,11 @@ def _plot(camp, summary: dict, path: Path) -> None:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.2))
     width = 0.8 / len(camp.controllers)
     for k, name in enumerate(camp.controllers):
-        mae = [(table[name].get(x) or {}).get("mae_deg") for x in loads]
+        mae = [(table.get(name, {}).get(x) or {}).get("mae_deg") for x in loads]
         xs = np.arange(len(loads)) + (k - (len(camp.controllers) - 1) / 2) * width
         ax.bar(xs, [np.nan if v is None else v for v in mae], width, label=name)
         for x, v, load in zip(xs, mae, loads, strict=True):
-            if (table[name].get(load) or {}).get("failures"):
+            if (table.get(name, {}).get(load) or {}).get("failures"):
                 ax.text(x, ax.get_ylim()[0], "x", ha="center", va="bottom", color="r")
             elif v is not None:
                 ax.text(x, v, f"{v:.2f}", ha="center", va="bottom", fontsize=7)

@@ -404,6 +404,32 @@ def _digest(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+CODE = (
+    "controllers/*.py",
+    "fcra_sim/arm.py",
+    "fcra_sim/sim_arm.py",
+    "fcra_sim/model.py",
+    "fcra_sim/config.py",
+    "fcra_sim/kinematics.py",
+    "fcra_sim/closed_loop.py",
+    "fcra_sim/policies.py",
+    "fcra_sim/experiments/tasks.py",
+    "fcra_sim/experiments/pid_tuning.py",
+)
+"""The sources a cell's result depends on (the twin, the controllers, the loop, the tasks)."""
+
+
+def code_fingerprint() -> str:
+    """Digest of the :data:`CODE` sources, so a cell made before a change to the twin or a
+    controller is run again on resuming."""
+    root = Path(__file__).resolve().parents[2]
+    h = hashlib.sha1()
+    for pattern in CODE:
+        for path in sorted(root.glob(pattern)):
+            h.update(path.relative_to(root).as_posix().encode() + path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def data_fingerprint(datasets: Sequence[Dataset]) -> str:
     """Digest of the datasets' arrays (payload, shapes and contents)."""
     h = hashlib.sha1()
@@ -433,8 +459,10 @@ def tune_pids(
     out: Path,
     names: Sequence[str],
     mapper,
+    tune: bool = True,
 ) -> dict[str, Any]:
-    """Tune the PID variants of ``names`` into ``out`` (reused when their file exists).
+    """Tune the PID variants of ``names`` into ``out`` (reused when their file exists with
+    the same settings; with ``tune`` False only reused).
 
     Returns:
         name -> {"file": path or None, "error": message or None}.
@@ -460,24 +488,35 @@ def tune_pids(
             list(datasets), spec.schedule_loads, **common
         ),
     }
-    settings = _digest([asdict(spec)[k] for k in _PID_FIELDS] + [data_fingerprint([nominal])])
+    settings = _digest(
+        [asdict(spec)[k] for k in _PID_FIELDS]
+        + [data_fingerprint([nominal]), code_fingerprint(), cfg.to_dict()]
+    )
     result: dict[str, Any] = {}
     for name in names:
         if name not in recipes:
             continue
-        path = out / f"{name}.json"
+        path, failed = out / f"{name}.json", out / f"{name}.failed"
         stamp = out / f"{name}.settings"
-        if path.exists() and stamp.exists() and stamp.read_text() == settings:
-            result[name] = {"file": str(path), "error": None}
+        if stamp.exists() and stamp.read_text() == settings:
+            if path.exists():
+                result[name] = {"file": str(path), "error": None}
+                continue
+            if failed.exists():  # a tuning that found no stable gains is a result too
+                result[name] = {"file": None, "error": failed.read_text()}
+                continue
+        if not tune:
+            result[name] = {"file": None, "error": "not tuned"}
             continue
+        path.unlink(missing_ok=True)
+        failed.unlink(missing_ok=True)
         try:
             recipes[name]().save(path)
+            result[name] = {"file": str(path), "error": None}
         except pid_tuning.TuningError as err:
-            path.unlink(missing_ok=True)
+            write_atomic(failed, str(err))
             result[name] = {"file": None, "error": str(err)}
-            continue
         write_atomic(stamp, settings)
-        result[name] = {"file": str(path), "error": None}
     return result
 
 
@@ -498,6 +537,7 @@ def compare(
     cfg: ArmConfig | None = None,
     backend: dict[str, Any] | None = None,
     progress: bool = True,
+    run_cells: bool = True,
 ) -> Campaign:
     """Run (or resume) the campaign of ``spec`` into ``out``; see the module docstring.
 
@@ -508,6 +548,8 @@ def compare(
         cfg: the twin; ``ArmConfig()`` when None.
         backend: :func:`fcra_sim.parallel.run_jobs` keywords (backend, address, workers).
         progress: a tqdm bar over the cells.
+        run_cells: False tunes and runs nothing: the campaign of the cells already on disk
+            (those whose fingerprint matches), e.g. to report a campaign cut short.
     """
     from tqdm import tqdm
 
@@ -524,10 +566,12 @@ def compare(
     names = controller_names(spec, datasets)
     timing: dict[str, float] = {}
     start = time.perf_counter()
-    pid = tune_pids(spec, datasets, cfg, out / "pid", names, partial(map_jobs, **backend))
+    pid = tune_pids(
+        spec, datasets, cfg, out / "pid", names, partial(map_jobs, **backend), run_cells
+    )
     timing["pid_tuning_s"] = time.perf_counter() - start
 
-    data_id = data_fingerprint(datasets)
+    data_id = data_fingerprint(datasets) + code_fingerprint()
     fingerprints = {}
     for name in names:
         if name.startswith("pid-"):
@@ -548,13 +592,15 @@ def compare(
                 continue
             if record.get("fingerprint") == fingerprints[cell.controller]:
                 done[cell.key] = record
-    todo = [c for c in cells if c.key not in done]
+    todo = [c for c in cells if c.key not in done] if run_cells else []
     groups: dict[tuple, list[Cell]] = {}
     for c in todo:
         groups.setdefault((c.controller, c.task, c.seed, c.change_to is None), []).append(c)
     jobs = [Job(k[0], tuple(v)) for k, v in groups.items()]
-    # The slow builds (online selection) and long tasks first, so the pool ends together.
-    jobs.sort(key=lambda j: (j.controller != "ddmpc-online", j.cells[0].task != "letters"))
+    # Seed by seed, so a campaign cut short has every controller on the same cells; within
+    # a seed the long task first, so the pool's last jobs are short.
+    jobs.sort(key=lambda j: (j.cells[0].seed, j.cells[0].change_to is not None,
+                             j.cells[0].task != "letters"))  # fmt: skip
     shared = Shared(tuple(datasets), cfg, spec, {
         k: v["file"] for k, v in pid.items() if v["file"]
     }, str(cells_dir), fingerprints)  # fmt: skip
@@ -568,7 +614,8 @@ def compare(
         bar.close()
     timing["cells_s"] = time.perf_counter() - start
     timing["cells_run"] = len(todo)
-    records = [done[c.key] for c in cells]
+    timing["cells_expected"] = len(cells)
+    records = [done[c.key] for c in cells if c.key in done]
     timing["cells_cpu_s"] = float(sum(r.get("cpu_s", 0.0) for r in records))
     return Campaign(spec, names, records, pid, out, timing)
 
@@ -613,9 +660,10 @@ def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
     loads = [f"{p:g}" for p in camp.spec.payloads]
     per_load = {}
     for load in loads:
-        cands = {n: table[n][load]["mae_deg"] for n in singles if table[n][load]["mae_deg"]}
+        rows = {n: table.get(n, {}).get(load) or {} for n in singles}
+        cands = {n: r["mae_deg"] for n, r in rows.items() if r.get("mae_deg") is not None}
         best = min(cands, key=cands.get) if cands else None
-        mae = online[load]["mae_deg"]
+        mae = (online.get(load) or {}).get("mae_deg")
         per_load[load] = {
             "online_mae_deg": mae,
             "oracle": best,
@@ -623,8 +671,9 @@ def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
             "ratio": None if mae is None or best is None else mae / cands[best],
         }
     changes = {k: v for k, v in online.items() if "->" in k}
+    steps = [v["step_ms_median"] for v in online.values() if v["step_ms_median"] is not None]
     ratios = [v["ratio"] for v in per_load.values()]
-    maes = [online[load]["mae_deg"] for load in loads]
+    maes = [(online.get(load) or {}).get("mae_deg") for load in loads]
     return {
         "stable_everywhere": all(v["failures"] == 0 for v in online.values()),
         "failures": sum(v["failures"] for v in online.values()),
@@ -633,9 +682,8 @@ def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
         "worst_ratio": None if None in ratios or not ratios else max(ratios),
         "grid_mean_mae_deg": None if None in maes else float(np.mean(maes)),
         "recovery_s_max": {k: v.get("recovery_s_max") for k, v in changes.items()},
-        "step_ms_median": float(np.median([v["step_ms_median"] for v in online.values()
-                                           if v["step_ms_median"] is not None])),
-    }  # fmt: skip
+        "step_ms_median": float(np.median(steps)) if steps else None,
+    }
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -649,8 +697,14 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
     loads = [f"{p:g}" for p in camp.spec.payloads]
     changes = [f"{a:g}->{b:g}" for a, b in camp.spec.load_changes]
     s = camp.spec
+    expected = camp.timing.get("cells_expected", len(camp.records))
+    runs = (
+        f"{len(camp.records)} runs"
+        if len(camp.records) == expected
+        else (f"**{len(camp.records)} of {expected} runs: the campaign is incomplete**")
+    )
     lines = [
-        f"Measured with `{command}` ({len(camp.records)} runs: {len(s.payloads)} payloads x "
+        f"Measured with `{command}` ({runs}: {len(s.payloads)} payloads x "
         f"{len(s.seeds)} seeds x tasks {', '.join(s.tasks)}, plus the load changes on "
         f"{CHANGE_TASK}; held-out payloads in *italics*). Mean absolute tracking error, deg, "
         "mean over tasks and seeds; `F` = runs that failed (diverged / joint limit / error).",
@@ -660,7 +714,7 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
         "|---" * (len(loads) + len(changes) + 3) + "|",
     ]  # fmt: skip
     for name in camp.controllers:
-        row = table[name]
+        row = table.get(name, {})
         cells = []
         for load in loads + changes:
             v = row.get(load)
@@ -742,7 +796,7 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
     ]
     mae = np.array(
         [
-            [(table[n].get(x) or {}).get("mae_deg") or np.nan for x in loads]
+            [(table.get(n, {}).get(x) or {}).get("mae_deg") or np.nan for x in loads]
             for n in camp.controllers
         ]
     )
@@ -752,7 +806,7 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
     im = ax.imshow(mae, cmap="viridis_r", norm=norm, aspect="auto")
     for i, n in enumerate(camp.controllers):
         for j, x in enumerate(loads):
-            v = table[n].get(x) or {}
+            v = table.get(n, {}).get(x) or {}
             txt = "-" if not np.isfinite(mae[i, j]) else f"{mae[i, j]:.2f}"
             if v.get("failures"):
                 txt += f"\n{v['failures']}x"

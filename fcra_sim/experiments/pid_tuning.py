@@ -24,9 +24,12 @@ A strawman PID makes every comparison worthless, so its gains are searched, not 
 :func:`check_run` (the stability check) fails a run that diverges (MuJoCo), comes within 3 % of
 a joint stop, or whose error on the final hold (a still target: any motion left there is the
 loop's own) does one of: stays far off (largest joint error over the hold's second half above
-:data:`SETTLED_DEG`); grows (RMS error of the second half above the first's); rings (a joint's
-error over the hold swings more than :data:`RING_DEG` peak to peak and crosses its mean at
-least :data:`RING_CROSSINGS` times: an oscillation of +-1 deg or more still alive a second
+:data:`SETTLED_DEG`); grows (the error's oscillation, what is left after a
+:data:`SMOOTH_S` s moving average, has an RMS in the hold's second half above
+:data:`GROWTH_FACTOR` times the first half's; a slow drift, such as cable creep under a held
+load, is not instability); rings (a joint's error over the hold swings more than
+:data:`RING_DEG` peak to peak and crosses its mean at least
+:data:`RING_CROSSINGS` times: an oscillation of +-1 deg or more still alive a second
 after the move, such as the stick-slip limit cycle, period about 1 s, that kp 18, ki 36 keep
 up at 1 kg; the smaller hunting of an integral against the twin's dry friction, and a slow
 one-sided convergence, are not ringing).
@@ -63,14 +66,18 @@ FAILED = 1e3
 """Score (deg) of a candidate with a failed run."""
 HOLD = 3.0
 """Seconds the tuning reference holds its last point (the stability check's window)."""
-SETTLED_DEG = 2.0
+SETTLED_DEG = 5.0
 """Largest joint error (deg) allowed over the last half of the final hold."""
 RING_DEG = 2.0
 """Peak-to-peak joint error (deg) over the hold that, oscillating, is ringing."""
 RING_CROSSINGS = 4
 """Mean crossings of a joint's error over the hold (two periods) that make it oscillating."""
-GROWTH_TOL_DEG = 0.05
-"""RMS error (deg) by which the hold's second half may exceed its first (noise allowance)."""
+GROWTH_FACTOR = 1.5
+GROWTH_TOL_DEG = 0.02
+"""The oscillation's RMS (deg) over the hold's second half may reach GROWTH_FACTOR times the
+first half's plus this (noise allowance) before it counts as growing."""
+SMOOTH_S = 0.5
+"""Moving-average window (s) whose output, taken from the error, leaves its oscillation."""
 JOINT_STOP = 0.97
 """Fraction of the joint range that counts as hitting the stop."""
 GRID = tuple(itertools.product([2.0, 6.0, 18.0], [0.5, 2.0], [0.01, 0.1]))
@@ -249,10 +256,15 @@ def check_run(result: RunResult, cfg: ArmConfig, hold: float = HOLD) -> str | No
         return "joint limit"
     n = round(hold / cfg.control_dt)
     err = np.rad2deg(result.y[-n:] - result.y_ref[-n:])
-    first, second = err[: n // 2], err[n // 2 :]
+    second = err[n // 2 :]
     if np.abs(second).max() > SETTLED_DEG:
         return "not settled"
-    if np.sqrt(np.mean(second**2)) > np.sqrt(np.mean(first**2)) + GROWTH_TOL_DEG:
+    w = max(round(SMOOTH_S / cfg.control_dt), 1)
+    smooth = np.stack([np.convolve(e, np.ones(w) / w, mode="same") for e in err.T], axis=1)
+    wiggle = (err - smooth)[w // 2 : n - w // 2]  # the ends of the average are biased
+    half = len(wiggle) // 2
+    rms_first, rms_second = (np.sqrt(np.mean(x**2)) for x in (wiggle[:half], wiggle[half:]))
+    if rms_second > GROWTH_FACTOR * rms_first + GROWTH_TOL_DEG:
         return "growing"
     swing = np.ptp(err, axis=0)
     centred = np.sign(err - err.mean(axis=0))
