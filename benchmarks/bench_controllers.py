@@ -7,10 +7,13 @@ Run by hand (not by CI)::
 
 Prints medians and ratios and writes ``benchmarks/results/controllers.json``. It measures
 
-1. the whole controller step of :class:`controllers.SelectingController` (DSA selection,
-   reference window and inverse-model feed-forward, QP, bookkeeping) and the DDMPC QP alone,
-   in closed loop, with the input box only and with soft output and output-rate bounds too;
-2. one DSA call (:meth:`DataSelector.scores`) over 6 datasets of N = 120000;
+1. the whole controller step of :class:`controllers.SelectingController` (online selection
+   by ``--criterion``, its vote, reference window and inverse-model feed-forward, QP,
+   bookkeeping) and the DDMPC QP alone, in closed loop, with the input box only and with soft
+   output and output-rate bounds too (``--paper``: eq. (12)'s DDMPC instead of the velocity
+   form);
+2. one eq. (15) call (:meth:`DataSelector.scores`, ``||K_j||``, and
+   :meth:`DataSelector.objectives`) over 6 datasets of N = 120000;
 3. the offline build of the 6 G matrices and selection factors from 6 x 120000 samples
    (wall time, tracemalloc peak, and the process's peak RSS);
 4. side by side on the same QP: ours (OSQP set up once, vectors updated), the same condensed
@@ -50,14 +53,18 @@ import numpy as np
 
 from controllers.ddmpc import DDMPC
 from controllers.deepc import DeePC
-from controllers.selection import DataSelector, SelectingController, slack_weight_for_noise
+from controllers.selection import (
+    CRITERIA,
+    DataSelector,
+    SelectingController,
+    slack_weight_for_noise,
+)
 from controllers.trajectory import quintic_via
+from controllers.weights import MPCWeights
 
 M_IN, C_OUT, N_INI, HORIZON, WINDOW = 9, 6, 2, 6, 8
 DT = 0.02
-DEG2 = (180.0 / np.pi) ** 2
-# The paper's weights with outputs in degrees, here in SI (see fcra_sim.closed_loop).
-WEIGHTS = {"Q": 1e4 * DEG2, "R": 70.0, "S": 0.01 * DEG2, "F": 0.01, "P": 0.1 * DEG2}
+WEIGHTS = MPCWeights.paper()  # the paper's weights (outputs in degrees there), in SI
 U_MAX = 10.0  # rad/s motor velocity limit
 SOFT = {"y_min": -1.2, "y_max": 1.2, "dy_min": -0.05, "dy_max": 0.05}  # rad, rad/step
 NOISE = 2e-4  # rad
@@ -181,7 +188,7 @@ def selecting_step(ctl: SelectingController, chosen: list[int], iterations: list
 def single_step(mpc: DDMPC, plant: Plant):
     def step(u_past, y_past, y_win, y_now):
         motor = plant.inverse_model(np.vstack([y_now, y_win]))
-        res = mpc.solve(u_past[-N_INI:], y_past[-N_INI:], y_win, u_ref=np.diff(motor, axis=0) / DT)
+        res = mpc.solve(u_past, y_past, y_win, u_ref=np.diff(motor, axis=0) / DT)
         return res.command, res.solve_time
 
     return step
@@ -204,11 +211,11 @@ def cvxpy_condensed(G: np.ndarray, soft: bool):
     dy = cp.vstack([cp.reshape(y[0] - y0, (1, c), order="C"), y[1:] - y[:-1]])
     W = WEIGHTS
     cost = (
-        W["Q"] * cp.sum_squares(y - y_tar)
-        + W["R"] * cp.sum_squares(u - u_tar)
-        + W["F"] * cp.sum_squares(du)
-        + W["P"] * cp.sum_squares(dy)
-        + W["S"] * cp.sum_squares(y[l - 1] - y_ter)
+        W.Q * cp.sum_squares(y - y_tar)
+        + W.R * cp.sum_squares(u - u_tar)
+        + W.F * cp.sum_squares(du)
+        + W.P * cp.sum_squares(dy)
+        + W.S * cp.sum_squares(y[l - 1] - y_ter)
     )
     cons = [u <= U_MAX, u >= -U_MAX]
     if soft:
@@ -242,19 +249,23 @@ def time_cvxpy(prob, params, values: Sequence[tuple], repeats: int) -> float:
 
 
 # ---------------------------------------------------------------- main
-def build(datasets: list[Dataset], soft: bool) -> SelectingController:
+def build(datasets: list[Dataset], soft: bool, criterion: str, paper: bool):
     plants = [arm_like_plant(p) for p in range(len(datasets))]
     return SelectingController(
         datasets,
         n_ini=N_INI,
         horizon=HORIZON,
+        paper=paper,
+        criterion=criterion,
         window=WINDOW,
+        vote_steps=25,
+        switch_margin=0.1,
         slack_weight=slack_weight_for_noise(NOISE, datasets[0][0].shape[0], WINDOW),
         inverse_models=[p.inverse_model for p in plants],
         dt=DT,
+        weights=WEIGHTS,
         u_min=-U_MAX,
         u_max=U_MAX,
-        **WEIGHTS,
         **(SOFT if soft else {}),
     )
 
@@ -275,6 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=120_000, help="samples per dataset")
     ap.add_argument("--steps", type=int, default=1000, help="closed-loop steps per case")
     ap.add_argument("--quick", action="store_true", help="N = 5000, 300 steps, small DeePC")
+    ap.add_argument("--criterion", choices=CRITERIA, default="prediction", help="selection")
+    ap.add_argument("--paper", action="store_true", help="eq. (12) DDMPC, not the velocity form")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "controllers.json"))
     args = ap.parse_args(argv)
     n, steps = (5000, 300) if args.quick else (args.samples, args.steps)
@@ -286,6 +299,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "horizon": HORIZON,
             "n_ini": N_INI,
             "window": WINDOW,
+            "criterion": args.criterion,
+            "paper": args.paper,
             "N": n,
             "datasets": 6,
             "dt": DT,
@@ -307,10 +322,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # 3. offline build: wall time, then tracemalloc peak in a second build.
     t0 = time.perf_counter()
-    ctl = build(datasets, soft=False)
+    ctl = build(datasets, False, args.criterion, args.paper)
     build_s = time.perf_counter() - t0
     tracemalloc.start()
-    build(datasets, soft=False)
+    build(datasets, False, args.criterion, args.paper)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     out["offline_build"] = {
@@ -326,30 +341,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{out['offline_build']['max_rss_MB']:.0f} MB   [targets 20 s, 2 GB]"
     )
 
-    # 2. one DSA call.
+    # 2. one eq. (15) call.
     rng = np.random.default_rng(1)
     u_w, y_w = (
         datasets[2][0][500:508],
         datasets[2][1][500:508] + NOISE * rng.standard_normal((8, 6)),
     )
-    dsa = median_time(lambda: ctl.selector.scores(u_w, y_w), 2000)
+    selector = DataSelector(
+        datasets, WINDOW, slack_weight_for_noise(NOISE, datasets[0][0].shape[0], WINDOW)
+    )
+    dsa = median_time(lambda: selector.scores(u_w, y_w), 2000)
+    objective = median_time(lambda: selector.objectives(u_w, y_w), 2000)
     out["dsa_call"] = {
         "ms_median": dsa * 1e3,
+        "objective_ms_median": objective * 1e3,
         "datasets": len(datasets),
         "target_ms": 0.1,
-        "selected": ctl.selector.select(u_w, y_w),
+        "selected": selector.select(u_w, y_w),
+        "selected_by_objective": int(np.argmin(selector.objectives(u_w, y_w))),
         "true": 2,
     }
     print(
-        f"DSA call over {len(datasets)} datasets: {dsa * 1e3:.4f} ms median   [target 0.1 ms]"
-        f"  (window from dataset 2 selects {out['dsa_call']['selected']})"
+        f"eq. (15) over {len(datasets)} datasets: ||K_j|| {dsa * 1e3:.4f} ms, objective "
+        f"{objective * 1e3:.4f} ms median   [target 0.1 ms]  (window from dataset 2 selects "
+        f"{out['dsa_call']['selected']} / {out['dsa_call']['selected_by_objective']})"
     )
 
     # 1. closed loop, whole controller step and QP alone.
     plant = arm_like_plant(2)
     out["controller_step"] = {}
     for soft in (False, True):
-        c = ctl if not soft else build(datasets, soft=True)
+        c = ctl if not soft else build(datasets, True, args.criterion, args.paper)
         chosen, iters = [], []
         r = closed_loop(plant, selecting_step(c, chosen, iters), steps, c.n_past)
         r["osqp_iterations_median"] = float(np.median(iters))
@@ -359,15 +381,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         out["controller_step"][key] = r
         print(
             f"controller step ({key}): whole {r['step_ms_median']:.3f} ms median "
-            f"(p99 {r['step_ms_p99']:.3f}), QP {r['qp_ms_median']:.3f} ms   [target 0.2 ms]; "
+            f"(p99 {r['step_ms_p99']:.3f}), QP {r['qp_ms_median']:.3f} ms   [target 0.25 ms]; "
             f"MAE {r['mae_deg']:.3f} deg; OSQP iterations median "
             f"{r['osqp_iterations_median']:.0f}, max {r['osqp_iterations_max']}; "
             f"steps per selected dataset {r['selected_counts']} (plant 2)"
         )
 
     # 5. pooled "all data" G against the DSA's G on plant 2.
-    pooled = DDMPC(datasets, n_ini=N_INI, horizon=HORIZON, u_min=-U_MAX, u_max=U_MAX, **WEIGHTS)
-    r_pool = closed_loop(plant, single_step(pooled, plant), steps, N_INI)
+    pooled = DDMPC(
+        datasets, n_ini=N_INI, horizon=HORIZON, paper=args.paper, u_min=-U_MAX, u_max=U_MAX
+    )
+    r_pool = closed_loop(plant, single_step(pooled, plant), steps, pooled.n_past)
     r_dsa = out["controller_step"]["input_box_only"]
     out["pooled_vs_dsa"] = {
         "pooled": r_pool,
@@ -383,7 +407,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # DSA on closed-loop windows of plant 2 against the window length (20000-sample prefixes
     # of the datasets keep the depth-32 factors quick).
     trace: list = []
-    closed_loop(plant, single_step(ctl.mpcs[2], plant), steps, N_INI, trace=trace)
+    closed_loop(plant, single_step(ctl.mpcs[2], plant), steps, ctl.mpcs[2].n_past, trace=trace)
     u_cl = np.array([t[0] for t in trace])
     y_cl = np.array([t[1] for t in trace])
     prefix = [(u[:20000], y[:20000]) for u, y in datasets]
@@ -399,8 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         print(f"DSA on closed-loop windows of plant 2, window {L}: {frac:.0%} pick dataset 2")
 
-    # 4. the same QP in CVXPY, and DeePC with K as variables, against ours.
-    mpc = ctl.mpcs[2]
+    # 4. the same QP in CVXPY, and DeePC with K as variables, against ours (all eq. 12's form).
+    u2, y2 = datasets[2]
+    mpc = DDMPC(u2, y2, N_INI, HORIZON, paper=True, u_min=-U_MAX, u_max=U_MAX)
     u_ini, y_ini = datasets[2][0][:N_INI], datasets[2][1][:N_INI]
     y_ref = reference(10, 3)[1 : 1 + HORIZON]
     ours = median_time(lambda: mpc.solve(u_ini, y_ini, y_ref), 500)
@@ -414,10 +439,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "deepc": {},
     }
     print(f"same QP: ours {ours * 1e3:.3f} ms, plain CVXPY {cvx * 1e3:.2f} ms ({cvx / ours:.0f}x)")
-    u2, y2 = datasets[2]
     for nd in deepc_sizes:
         t0 = time.perf_counter()
-        deepc = DeePC(u2[:nd], y2[:nd], N_INI, HORIZON, u_min=-U_MAX, u_max=U_MAX, **WEIGHTS)
+        deepc = DeePC(u2[:nd], y2[:nd], N_INI, HORIZON, u_min=-U_MAX, u_max=U_MAX)
         setup = time.perf_counter() - t0
         dt_solve = median_time(lambda d=deepc: d.solve(u_ini, y_ini, y_ref), 3)
         out["qp_side_by_side"]["deepc"][str(nd)] = {

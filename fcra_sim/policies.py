@@ -60,7 +60,7 @@ def selecting_mpc(
     initial_index: int = 0,
     reselect_every: int | None = 1,
     *,
-    criterion: str = "prediction",
+    criterion: str | None = None,
     vote_steps: int = 25,
     switch_margin: float = 0.1,
     window: int = 16,
@@ -83,13 +83,16 @@ def selecting_mpc(
         criterion: ``"prediction"`` (each dataset's ``horizon``-step prediction error on the
             recent closed loop), ``"objective"`` (the eq. (15) objective value) or
             ``"k_norm"`` (eq. (15) as written, ``||K_j||``); see
-            :data:`controllers.selection.CRITERIA`.
+            :data:`controllers.selection.CRITERIA`. None: ``"k_norm"`` with ``paper``,
+            else ``"prediction"`` (the best tracking of the three on the twin).
         vote_steps: scorings summed per choice (25 = 0.5 s at 50 Hz).
         switch_margin: hysteresis of a switch (see :class:`controllers.selection.Vote`).
         window: eq. (15) window for ``"objective"`` / ``"k_norm"``.
-        paper: the paper's DDMPC (eq. 12 on ``(u, y)``) instead of the offset-free velocity
-            form.
+        paper: the paper's method: DDMPC on eq. (12) (``(u, y)``) instead of the offset-free
+            velocity form, and eq. (15)'s ``||K_j||`` as the default criterion.
     """
+    if criterion is None:
+        criterion = "k_norm" if paper else "prediction"
     used = [limit(d, samples) for d in datasets]
     controller = SelectingController(
         [io_pairs(d.u, d.y) for d in used],

@@ -5,17 +5,19 @@ scored against every stored dataset with eq. (15); the dataset with the smallest
 is the one that best explains the behaviour. Scores are averaged over sliding windows of the
 probe (each window is one eq. (15) problem).
 
-Smooth closed-loop motion (a quintic move tracked by the MPC) carries little information on
-the payload: on the twin its windows are explained about equally well by every dataset, and
-the selection does not follow the payload. So the controllers here select from a short
-excitation probe before a task (:func:`identify`), and :func:`payload_switch` measures how fast
-the selection follows a payload that changes during excitation.
+:func:`identify` is the paper's probe before a task, :func:`payload_switch` measures how fast
+the selection follows a payload that changes during excitation. During a task the controllers
+select online from the closed loop instead (:class:`controllers.SelectingController`; its
+default criterion scores each dataset's prediction error, what the MPC needs, rather than the
+load). :func:`predictor_fit` and :func:`tracking_by_dataset` measure why the dataset of the
+matching load is not always the one that tracks best.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from controllers.ddmpc import DDMPC
 from controllers.selection import DataSelector
 from fcra_sim.arm import Arm
 from fcra_sim.closed_loop import io_pairs
@@ -172,3 +174,76 @@ def payload_switch(
         "choice": choice.tolist(),
         "time_s": (end_of_window * cfg.control_dt).tolist(),
     }
+
+
+def predictor_fit(
+    datasets: list[Dataset],
+    n_ini: int = 2,
+    horizon: int = 6,
+    holdout: float = 0.25,
+    rest_points: int = 200,
+) -> list[dict]:
+    """How well a linear predictor explains each dataset, in both DDMPC formulations.
+
+    Each dataset's DDMPC predictor is fitted on its first ``1 - holdout`` share and scored
+    on the rest (windows one sample apart, the inputs that were applied):
+
+    * ``rms_mdeg``: RMS error of the ``horizon``-step prediction, millidegrees, per form
+      (``"paper"``: eq. 12 on (u, y); ``"velocity"``: on (u, dy));
+    * ``rest_drift_mdeg``: the paper form's predicted motion at rest, ``|y_l - y_0|`` for
+      ``u = 0`` and the outputs held at ``rest_points`` positions of the dataset (mean over
+      joints and positions, millidegrees): a real arm at rest stays put, so this is the part
+      of the fit that follows the output *level* (the velocity form's is 0 by construction).
+
+    Returns one dict per dataset: ``payload_kg``, ``rms_mdeg`` {form: value},
+    ``rest_drift_mdeg``.
+    """
+    out = []
+    for d in datasets:
+        u, y = io_pairs(d.u, d.y)
+        split = round(len(u) * (1 - holdout))
+        row: dict = {"payload_kg": d.payload, "rms_mdeg": {}}
+        for form, paper in (("paper", True), ("velocity", False)):
+            mpc = DDMPC(u[:split], y[:split], n_ini, horizon, paper=paper)
+            n = mpc.n_past
+            errs = [
+                mpc.predict(u[t - n : t], y[t - n : t], u[t : t + horizon]) - y[t : t + horizon]
+                for t in range(split + n, len(u) - horizon + 1)
+            ]
+            row["rms_mdeg"][form] = float(np.degrees(np.sqrt(np.mean(np.square(errs)))) * 1e3)
+            if paper:
+                rng = np.random.default_rng(0)
+                still = y[rng.choice(split, rest_points, replace=False)]
+                zero_u, zero_f = np.zeros((n, u.shape[1])), np.zeros((horizon, u.shape[1]))
+                drift = [mpc.predict(zero_u, np.tile(y0, (n, 1)), zero_f)[-1] - y0 for y0 in still]
+                row["rest_drift_mdeg"] = float(np.degrees(np.mean(np.abs(drift))) * 1e3)
+        out.append(row)
+    return out
+
+
+def tracking_by_dataset(
+    datasets: list[Dataset],
+    payload: float,
+    task: str = "five",
+    n_ini: int = 2,
+    paper: bool = False,
+    seed: int = 5,
+    cfg: ArmConfig | None = None,
+) -> list[dict]:
+    """DDMPC on each single dataset tracking ``task`` on the twin at ``payload``: which data
+    track best (the oracle an online selection is measured against).
+
+    Returns one dict per dataset: ``data_kg`` and the run's
+    :meth:`~fcra_sim.closed_loop.RunResult.metrics`.
+    """
+    from fcra_sim.closed_loop import run
+    from fcra_sim.policies import single_mpc, task_reference
+
+    cfg = cfg or ArmConfig()
+    out = []
+    for d in datasets:
+        with SimArm(cfg, payload=payload, seed=seed) as arm:
+            policy = single_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, paper=paper)
+            result = run(arm, policy, task_reference(task, cfg, arm.get_observation().joint_angles))
+        out.append({"data_kg": d.payload, **result.metrics()})
+    return out
