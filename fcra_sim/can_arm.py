@@ -169,6 +169,7 @@ class CanArm(Arm):
         self._enabled = False
         self._answering = False
         self._heartbeat_seen: dict[int, float] = {}
+        self._consuming: set[int] = set()
         self._operational: set[int] = set()
         self._closing = False
         self._next_beat = 0.0
@@ -198,8 +199,12 @@ class CanArm(Arm):
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE  # a quick disconnect
         drives, joints = self.hw.drives, self.hw.joint_encoders
-        self.drives = [canopen.RemoteNode(i, str(drives.eds)) for i in drives.node_ids]
-        self.board = canopen.RemoteNode(joints.node_id, str(joints.eds))
+        self.drives = [
+            canopen.RemoteNode(i, od.object_dictionary(drives.eds, i)) for i in drives.node_ids
+        ]
+        self.board = canopen.RemoteNode(
+            joints.node_id, od.object_dictionary(joints.eds, joints.node_id)
+        )
         for node in (*self.drives, self.board):
             self.network.add_node(node)
         try:
@@ -278,7 +283,7 @@ class CanArm(Arm):
                         dead.add(node.id)
         self.network.nmt.state = "PRE-OPERATIONAL"
         for node in self.drives:  # a polite goodbye: no heartbeat fault in the drives
-            if node.id not in dead:
+            if node.id in self._consuming and node.id not in dead:
                 try:
                     self._sdo_set(node, od.HEARTBEAT_CONSUMER_1, 0)
                 except ArmError as e:
@@ -478,6 +483,7 @@ class CanArm(Arm):
         if self._sdo_get(node, od.HEARTBEAT_CONSUMER_1) not in (0, consumer):
             self._sdo_set(node, od.HEARTBEAT_CONSUMER_1, 0)  # CiA 301: off before a change
         self._sdo_set_checked(node, od.HEARTBEAT_CONSUMER_1, consumer)
+        self._consuming.add(node.id)
         modes = self._sdo_get(node, od.SUPPORTED_DRIVE_MODES)
         if not modes & od.PROFILE_VELOCITY_SUPPORTED:
             raise ArmError(

@@ -27,6 +27,7 @@ deterministically; on wall-clock time a thread polls the drives every millisecon
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import threading
@@ -143,9 +144,15 @@ class _ClockedNmt(NmtSlave):
         return self._heartbeat_time_ms / 1000
 
 
+@functools.lru_cache(maxsize=256)
+def _dictionary(eds: str, node_id: int):
+    """The EDS for ``node_id``, parsed once (the drives only read it)."""
+    return import_od(eds, node_id)
+
+
 class _Node(canopen.LocalNode):
     def __init__(self, node_id: int, eds: str | Path):
-        super().__init__(node_id, str(eds))
+        super().__init__(node_id, _dictionary(str(eds), node_id))
         self._write_callbacks.remove(self.nmt.on_write)
         self.nmt = _ClockedNmt(self.id, self)
         self.add_write_callback(self.nmt.on_write)

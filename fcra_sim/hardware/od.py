@@ -9,8 +9,11 @@ meaning of the error register and of SDO abort codes for error messages.
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
 from typing import NamedTuple
 
+from canopen import ObjectDictionary, import_od
 from canopen.emcy import EmcyError
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError
@@ -105,6 +108,18 @@ ERROR_REGISTER_BITS = (
 """The meaning of bits 0..7 of 0x1001 (CiA 301)."""
 
 
+def object_dictionary(eds: str | Path, node_id: int) -> ObjectDictionary:
+    """The EDS ``eds`` for node ``node_id`` ($NODEID resolved), parsed once per process and
+    file version: nodes share it, so read it and do not change it."""
+    path = Path(eds).resolve()
+    return _parse(path, path.stat().st_mtime_ns, node_id)
+
+
+@functools.lru_cache(maxsize=256)
+def _parse(path: Path, mtime_ns: int, node_id: int) -> ObjectDictionary:
+    return import_od(str(path), node_id)
+
+
 def state_of(statusword: int) -> str:
     """The CiA 402 state a statusword shows (``NOT READY TO SWITCH ON`` for 0)."""
     for state, (mask, value) in State402.SW_MASK.items():
@@ -118,9 +133,8 @@ def describe_error(code: int, register: int) -> str:
     (0x603F / EMCY) and the error register (0x1001) for a message."""
     bits = [name for k, name in enumerate(ERROR_REGISTER_BITS) if register >> k & 1]
     desc = EmcyError(code, register, b"", 0.0).get_desc() or "unknown"
-    return (
-        f"0x{code:04X} ({desc}), error register 0x{register:02X}"
-        + (f" ({', '.join(bits)})" if bits else "")
+    return f"0x{code:04X} ({desc}), error register 0x{register:02X}" + (
+        f" ({', '.join(bits)})" if bits else ""
     )
 
 

@@ -168,12 +168,15 @@ class TwinOnBus:
         self._joint_offset = np.asarray(self.hw.joint_encoders.offset)
         self._last_motor_angles = np.zeros(self.hw.n_motors)
         self.drives = [
-            _Drive(self.network.create_node(node_id, str(drives.eds)), motor)
+            _Drive(
+                self.network.create_node(node_id, od.object_dictionary(drives.eds, node_id)), motor
+            )
             for motor, node_id in enumerate(drives.node_ids)
         ]
         self._by_id = {d.node.id: d for d in self.drives}
+        board = self.hw.joint_encoders.node_id
         self.board = self.network.create_node(
-            self.hw.joint_encoders.node_id, str(self.hw.joint_encoders.eds)
+            board, od.object_dictionary(self.hw.joint_encoders.eds, board)
         )
         self.nodes = [d.node for d in self.drives] + [self.board]
         for node in self.nodes:
@@ -321,7 +324,9 @@ class TwinOnBus:
                 self.network.subscribe(0x700 + producer, self._on_heartbeat)
             return
         if drive is None or index not in (
-            od.CONTROLWORD.index, od.MODES_OF_OPERATION.index, od.TARGET_VELOCITY.index
+            od.CONTROLWORD.index,
+            od.MODES_OF_OPERATION.index,
+            od.TARGET_VELOCITY.index,
         ):
             return
         value = variable.decode_raw(data)
@@ -336,6 +341,7 @@ class TwinOnBus:
             drive.target = value if drive.enabled else 0
             stamp = self._rx_time or time.time()
             self.command_log.append((stamp, drive.motor, value / self._drive_velocity[drive.motor]))
+            self._hold_if_stopped(drive)
 
     def _on_controlword(self, drive: _Drive, controlword: int) -> None:
         rising = controlword & ~drive.controlword
@@ -350,7 +356,14 @@ class TwinOnBus:
             drive.state = next_402_state(drive.state, controlword)
         if not drive.enabled:
             drive.target = 0
+        self._hold_if_stopped(drive)
         self._publish_status(drive)
+
+    def _hold_if_stopped(self, drive: _Drive) -> None:
+        """A drive with target 0 stands still at once (the twin's motors follow their
+        targets at once): its velocity actual reads 0 until the next SYNC measures it."""
+        if drive.target == 0:
+            drive.node.sdo[od.VELOCITY_ACTUAL.index].raw = 0
 
     def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
         self._heartbeat_seen[can_id - 0x700] = time.monotonic()
