@@ -32,13 +32,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from cia402_drives import Behaviour, DriveRack, vendor_eds  # noqa: E402
+from cia402_drives import Behaviour, DriveRack, vendor_eds
 
-from fcra_sim.arm import ArmError  # noqa: E402
-from fcra_sim.can_arm import CanArm  # noqa: E402
-from fcra_sim.hardware import HwConfig, load_hw_config  # noqa: E402
-from fcra_sim.hardware.hw_config import PACKAGE_DIR  # noqa: E402
-from fcra_sim.hardware.timebase import SYSTEM_TIME  # noqa: E402
+from fcra_sim.arm import ArmError
+from fcra_sim.can_arm import CanArm
+from fcra_sim.hardware import HwConfig, load_hw_config
+from fcra_sim.hardware.hw_config import PACKAGE_DIR
+from fcra_sim.hardware.timebase import SYSTEM_TIME
 
 CONNECTS = 20
 SILENCES = 5
