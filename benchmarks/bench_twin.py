@@ -1,8 +1,11 @@
 """Speed of the twin: one 20 ms control period (send_action + get_observation), median.
 
-Goal (issue 2): at most 0.15 ms per period, i.e. at least 130x real time. The baseline in the
-same process is the bare ``mj_step`` of the same model for the same number of substeps, so
-the ratio shows what the Arm layer (checks, latency split, encoder model) costs.
+Goals: at most 0.15 ms per period (issue 2), at least 150x real time with the mechanics of
+issue 10 (2 ms timestep, hard stops, capstan friction and creep updated from Python twice and
+once per period). Baselines in the same process: the bare ``mj_step`` of the same model for
+the same number of substeps (what the Arm layer costs), and the settings before issue 10
+(4 ms timestep, no hinge armature, no capstan or creep updates) for what the new mechanics
+cost.
 
 Run: ``.venv/bin/python benchmarks/bench_twin.py`` (writes benchmarks/results/twin.json).
 """
@@ -58,7 +61,17 @@ def time_bare_steps(cfg: ArmConfig, u: np.ndarray) -> float:
 
 def main() -> None:
     results = {"machine": platform.processor() or platform.machine(), "periods": PERIODS}
-    for name, cfg in (("default", ArmConfig()), ("ideal", ArmConfig.ideal())):
+    # for speed only: the old constant hinge friction stands in for the capstan law
+    before = ArmConfig(
+        timestep=0.004,
+        joint_armature=0.0,
+        guide_friction=0.0,
+        joint_friction=0.6,
+        creep_recoverable=0.0,
+        creep_permanent_rate=0.0,
+    )
+    cases = (("default", ArmConfig()), ("ideal", ArmConfig.ideal()), ("before_issue_10", before))
+    for name, cfg in cases:
         u = probe_excitation(cfg, duration=PERIODS * cfg.control_dt)
         arm_s = time_periods(cfg, u)
         bare_s = time_bare_steps(cfg, u)
@@ -73,6 +86,10 @@ def main() -> None:
             f"{name:8s} period {arm_s * 1e3:.3f} ms (bare mj_step {bare_s * 1e3:.3f} ms, "
             f"x{arm_s / bare_s:.2f}), {cfg.control_dt / arm_s:.0f}x real time"
         )
+    results["default_over_before_issue_10"] = (
+        results["default"]["period_ms_median"] / results["before_issue_10"]["period_ms_median"]
+    )
+    print(f"default / before issue 10: x{results['default_over_before_issue_10']:.2f}")
     out = Path(__file__).parent / "results" / "twin.json"
     out.write_text(json.dumps(results, indent=2))
     print(f"wrote {out}")

@@ -26,10 +26,11 @@ Structure (base frame: x along the straight arm, z up):
   on the joint's two hinges as dry friction (:func:`guide_friction_torque`), on top of the pin
   friction ``joint_friction``. MuJoCo has no tension-dependent friction for spatial tendons,
   so :class:`fcra_sim.sim_arm.SimArm` recomputes the hinges' ``frictionloss`` from the
-  measured cable tensions and joint bends before every ``mj_step`` call (twice per control
-  period); the MJCF holds the value at pretension on the straight pose. Friction therefore
-  grows with pretension, payload (the load-bearing cables pull harder) and posture, and
-  proximal joints, crossed by more cables, have more; this is the hysteresis between motor
+  measured cable tensions and joint bends at the start of every control period (20 ms,
+  within which the tensions of a slow arm change little); the MJCF holds the value at
+  pretension on the straight pose. Friction therefore grows with pretension, payload (the
+  load-bearing cables pull harder) and posture, and proximal joints, crossed by more cables,
+  have more; this is the hysteresis between motor
   and joint angles. The friction constraint is made stiff (time constant two timesteps,
   impedance 0.99-0.999) so a loaded joint sticks instead of creeping as MuJoCo's default soft
   dry friction would.
@@ -113,7 +114,7 @@ def guide_friction_torque(
     """
     crossing = crossing_matrix(cfg) if crossing is None else crossing
     loss = 1.0 - np.exp(-cfg.guide_friction * (cfg.guide_wrap + np.abs(bends)))
-    return cfg.joint_friction + cfg.disc_radius * loss * (crossing @ tensions)
+    return cfg.joint_friction + cfg.disc_radius * (loss * (crossing @ tensions))
 
 
 def hinge_friction(cfg: ArmConfig) -> np.ndarray:

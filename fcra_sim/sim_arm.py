@@ -3,11 +3,12 @@
 Each :meth:`SimArm.send_action` advances one control period (``cfg.control_dt``): the
 previous command stays on the drives for ``cfg.latency`` seconds, then the new one acts for
 the rest of the period (one ``mj_step`` call with ``nstep`` each, no Python per physics step).
-Before each of the two calls the hinges' guide-hole friction is recomputed from the cable
-tensions and joint bends (capstan law, :func:`fcra_sim.model.guide_friction_torque`); after
-the period the cables creep (:class:`CableCreep`), which lengthens their unstretched lengths
-(the upper end of each tendon's spring dead band). Observations carry the encoder models of
-the config: Gaussian noise, then quantization to the encoder resolution.
+At the start of each period the hinges' guide-hole friction is recomputed from the cable
+tensions and joint bends (capstan law, :func:`fcra_sim.model.guide_friction_torque`); every
+``CREEP_PERIODS`` periods the cables creep (:class:`CableCreep`), which lengthens their
+unstretched lengths (the upper end of each tendon's spring dead band). Observations carry
+the encoder models of the config: Gaussian noise, then quantization to the encoder
+resolution.
 """
 
 from __future__ import annotations
@@ -37,6 +38,19 @@ def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
     return np.round(x / resolution) * resolution
 
 
+CREEP_PERIODS = 5
+"""The cables creep every this many control periods (0.1 s), on the tension at that instant:
+creep time constants are tens of seconds and more, and updating less often keeps the twin
+fast."""
+
+
+def _as_slice(index: np.ndarray) -> slice:
+    """``index`` (consecutive integers) as a slice, so array[...] is a view."""
+    if not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        raise ValueError(f"expected consecutive indices, got {index.tolist()}")
+    return slice(int(index[0]), int(index[0]) + len(index))
+
+
 class CableCreep:
     """Viscoelastic creep of the cables: a recoverable and a permanent strain per cable.
 
@@ -56,7 +70,8 @@ class CableCreep:
     constructional stretch quoted for new wire rope, the cables being pre-stretched at
     assembly) reached over hours make a pretensioned cable lose roughly 10 N in the first ten
     minutes, the slow slackening the paper blames for its repeatability error. Both update
-    exactly for a tension held over the step (exponential solutions), once per control period.
+    exactly for a tension held over the step (exponential solutions), every
+    ``CREEP_PERIODS`` control periods.
 
     Attributes:
         recoverable, permanent: [3n] strains (dimensionless).
@@ -132,6 +147,10 @@ class SimArm(Arm):
         self._crossing = crossing_matrix(self.cfg)
         self._capstan = self.cfg.guide_friction > 0
         self._friction0 = m.dof_frictionloss[self._hinge_dof].copy()
+        # contiguous hinge blocks of qpos and dof arrays as slices (views: cheap per period)
+        self._hinge_q = _as_slice(self._hinge_adr)
+        self._frictionloss = m.dof_frictionloss[_as_slice(self._hinge_dof)]
+        self._periods = 0
         self.creep = CableCreep(self.cfg)
         self._joint_res = (
             2 * np.pi / 2**self.cfg.joint_encoder_bits if self.cfg.joint_encoder_bits else 0.0
@@ -173,11 +192,11 @@ class SimArm(Arm):
     def _write(self, u: np.ndarray) -> None:
         m, d = self.model, self.data
         start = d.time
-        if self._lead_steps:
+        if self._capstan:
             self._update_friction()
+        if self._lead_steps:
             mujoco.mj_step(m, d, nstep=self._lead_steps)
         self._ctrl[:] = u[:, None]
-        self._update_friction()
         mujoco.mj_step(m, d, nstep=self._rest_steps)
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             self._ctrl[:] = 0.0
@@ -186,17 +205,17 @@ class SimArm(Arm):
                 "bad acceleration, state reset by MuJoCo); reset() the arm"
             )
         if self.creep.active:
-            self.creep.step(self.cable_tensions(), self.cfg.control_dt)
-            self._set_rest_lengths(self._rest0 * (1.0 + self.creep.strain))
+            self._periods += 1
+            if self._periods % CREEP_PERIODS == 0:
+                self.creep.step(self.cable_tensions(), CREEP_PERIODS * self.cfg.control_dt)
+                self._set_rest_lengths(self._rest0 * (1.0 + self.creep.strain))
 
     def _update_friction(self) -> None:
         """Capstan guide-hole friction of the hinges from the current tensions and bends."""
-        if not self._capstan:
-            return
-        beta = self.data.qpos[self._hinge_adr]
-        bends = np.arccos(np.clip(np.cos(beta[0::2]) * np.cos(beta[1::2]), -1.0, 1.0))
+        cos = np.cos(self.data.qpos[self._hinge_q])
+        bends = np.arccos(np.minimum(cos[0::2] * cos[1::2], 1.0))  # angle between the links
         torque = guide_friction_torque(self.cfg, self.cable_tensions(), bends, self._crossing)
-        self.model.dof_frictionloss[self._hinge_dof] = np.repeat(torque, 2)
+        self._frictionloss[0::2] = self._frictionloss[1::2] = torque
 
     def _set_rest_lengths(self, rest: np.ndarray) -> None:
         self._rest = rest
@@ -239,7 +258,8 @@ class SimArm(Arm):
         m, d = self.model, self.data
         self.creep.reset()
         self._set_rest_lengths(self._rest0.copy())
-        m.dof_frictionloss[self._hinge_dof] = self._friction0
+        self._frictionloss[:] = self._friction0
+        self._periods = 0
         mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters
         if settle:
             state = self._settled.get(self._payload)
