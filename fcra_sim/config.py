@@ -113,7 +113,7 @@ class ArmConfig:
 
     creep_recoverable: float = 0.1
     creep_recoverable_time: float = 20.0
-    creep_permanent_rate: float = 1.0e-4
+    creep_permanent_rate: float = 3.0e-5
     creep_permanent_max: float = 2.0e-3
 
     joint_damping: float = 0.05
