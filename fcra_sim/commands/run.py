@@ -21,6 +21,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="ddmpc: DSA-selected dataset; ddmpc-all: one G from all data; pid",
     )
     p.add_argument("--task", choices=TASKS, default="es-ee", help="reference (default es-ee)")
+    p.add_argument(
+        "--text", default="SMC",
+        help="--task letters: what to write, capitals A-Z, digits and spaces (default SMC)",
+    )  # fmt: skip
     p.add_argument("--payload", type=float, default=1.0, help="twin payload, kg (default 1.0)")
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
     p.add_argument(
@@ -60,6 +64,14 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim import datasets
     from fcra_sim.hardware import make_arm
 
+    if args.task == "letters":
+        from fcra_sim.experiments.tasks import letters
+
+        try:
+            letters(args.text)
+        except ValueError as exc:
+            print(f"fcra run: error: --text: {exc}", file=sys.stderr)
+            return 2
     data = datasets.load_all(args.data) if args.controller != "pid" else []
     if args.controller != "pid" and not data:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
@@ -89,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
         )
         return 1
     metrics = result.metrics()
+    drawn = info.pop("letters", None)
+    if drawn is not None:
+        info["letters"] = _letter_report(result, **drawn)
     report = {
         "controller": args.controller,
         "task": args.task,
@@ -105,8 +120,29 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.controller} on {args.task} {where}, {len(result.u)} steps:")
     for key, value in metrics.items():
         print(f"  {key:16s} {value:.4g}")
+    if drawn is not None:
+        let = info["letters"]
+        print(f"  path error on the strokes of {let['text']!r} ({let['ee_from']}), mm:")
+        for e in [let, *let["per_letter"]]:
+            name = f"letter {e['letter']}" if "letter" in e else "all"
+            print(f"    {name:10s} RMS {e['path_rms_mm']:7.3f}  max {e['path_max_mm']:7.3f}")
     print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
     return 0
+
+
+def _letter_report(result, path, first: int, cfg) -> dict:
+    """Path errors of ``fcra run --task letters``, over the text and per letter (mm), from
+    the twin's end effector, else from the measured joint angles through the kinematics."""
+    import dataclasses
+
+    from fcra_sim.experiments.task_space import letter_errors
+    from fcra_sim.kinematics import Kinematics
+
+    ee_from = "twin end effector"
+    if result.ee is None:
+        result = dataclasses.replace(result, ee=Kinematics(cfg).forward(result.y))
+        ee_from = "forward kinematics of y"
+    return {**letter_errors(result, path, first), "ee_from": ee_from}
 
 
 def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
@@ -114,6 +150,7 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
     from fcra_sim import closed_loop
     from fcra_sim.config import ArmConfig
     from fcra_sim.experiments import dsa
+    from fcra_sim.experiments.task_space import letters_reference
     from fcra_sim.policies import pid_policy, pooled_mpc, selecting_mpc, task_reference
     from fcra_sim.sim_arm import SimArm
 
@@ -148,7 +185,12 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
             policy = pid_policy(args.pid_gains, arm.dt, arm.u_max)
         # task geometry: the twin's own config, else the arm the datasets were recorded on
         cfg = arm.cfg if isinstance(arm, SimArm) else (data[0].arm_config if data else ArmConfig())
-        ref = task_reference(args.task, cfg, arm.get_observation().joint_angles)
+        start = arm.get_observation().joint_angles
+        if args.task == "letters":
+            ref, path, first = letters_reference(cfg, start, args.text)
+            info["letters"] = {"path": path, "first": first, "cfg": cfg}
+        else:
+            ref = task_reference(args.task, cfg, start)
         make_recorder = recorder_factory(args)
         if args.rerun is not None or make_recorder is not Recorder:
             recorder = make_recorder(

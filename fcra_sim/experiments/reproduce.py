@@ -470,15 +470,15 @@ def letters(ctx: Context) -> dict:
     parts: list = []
 
     def reference(start):
-        ref, points, drawing, first = ts.letters_reference(ctx.cfg, start)
-        parts.extend([points, drawing, first])
+        ref, path, first = ts.letters_reference(ctx.cfg, start)
+        parts.extend([path, first])
         return ref
 
     res = closed_loop(ctx, "letters", dsa_policy(ctx), reference)
-    points, drawing, first = parts
-    out = ts.letter_errors(res, points, drawing, first) | {"text": "SMC"}
+    path, first = parts
+    out = ts.letter_errors(res, path, first)
     out["joint"] = res.metrics()
-    ts.plot_letters(res, points, drawing, first, ctx.out / "letters.png")
+    ts.plot_letters(res, path, first, ctx.out / "letters.png")
     rows = [
         [
             "path (nearest reference point)",
@@ -490,6 +490,9 @@ def letters(ctx: Context) -> dict:
             f"{out['tracking_rms_mm']:.3f}",
             f"{out['tracking_max_mm']:.3f}",
         ],
+    ] + [
+        [f"path, letter {e['letter']}", f"{e['path_rms_mm']:.3f}", f"{e['path_max_mm']:.3f}"]
+        for e in out["per_letter"]
     ]
     write_table(ctx, "letters", ["error on the strokes", "RMS [mm]", "max [mm]"], rows)
     return out

@@ -1,6 +1,7 @@
 """Task-space experiments of the paper on the twin: position repeatability (Sec. V-C, Table
-III) and the letters "SMC" (Sec. V-D, Fig. 10), both with DDMPC tracking IK joint targets and
-the end effector measured on the twin (``SimArm.end_effector_position``).
+III) and the letters "SMC" (Sec. V-D, Fig. 10; any text of the stroke font with ``fcra run
+--task letters --text ...``), both with DDMPC tracking IK joint targets and the end effector
+measured on the twin (``SimArm.end_effector_position``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import numpy as np
 
 from fcra_sim.closed_loop import Reference, RunResult
 from fcra_sim.config import ArmConfig
-from fcra_sim.experiments.tasks import FIVE_POINTS, letters
+from fcra_sim.experiments.tasks import FIVE_POINTS, LetterPath, letters
 from fcra_sim.kinematics import Kinematics
 
 MOVE_S, DWELL_S = 2.0, 2.0
@@ -60,36 +61,58 @@ def repeatability(reached: np.ndarray) -> dict:
     }
 
 
-def letters_reference(cfg: ArmConfig, start: np.ndarray):
-    """The "letters" task of :func:`fcra_sim.policies.task_reference` from ``start`` [c] rad,
-    with its task-space path [T, 3] m, drawing mask [T], and the index of the reference
-    sample of the path's first point."""
-    from fcra_sim.policies import task_reference
+def letters_reference(
+    cfg: ArmConfig, start: np.ndarray, text: str = "SMC"
+) -> tuple[Reference, LetterPath, int]:
+    """Writing ``text`` from the joint angles ``start`` [c] (rad): 3 s to the first stroke's
+    start, 1 s still, then the strokes and moves at 10 mm/s through the IK (for "SMC" the
+    ``letters`` task of :func:`fcra_sim.policies.task_reference`).
 
-    ref = task_reference("letters", cfg, start)
-    path = letters(dt=cfg.control_dt)
-    return ref, path.points, path.drawing, len(ref.y) - len(path.points)
+    Returns:
+        The joint reference, the task-space path (points [T, 3] m, drawing mask, letter
+        index), and the index of the reference sample of the path's first point.
+    """
+    dt = cfg.control_dt
+    path = letters(text, dt=dt)
+    joints = Kinematics(cfg).inverse_path(path.points)
+    lead = Reference.via_points(np.vstack([start, joints[0]]), 3.0, dt, dwell_time=1.0)
+    ref = Reference.path(np.vstack([lead.y, joints[1:]]), dt)
+    return ref, path, len(ref.y) - len(path.points)
 
 
-def letter_errors(result: RunResult, points: np.ndarray, drawing: np.ndarray, first: int) -> dict:
-    """Path errors of the drawn strokes, mm.
+def letter_errors(result: RunResult, path: LetterPath, first: int) -> dict:
+    """Path errors of the drawn strokes, mm, over all letters and per letter.
 
     ``path``: distance of each end-effector position on a stroke to the nearest reference
-    point (the reference is sampled every 0.2 mm); ``tracking``: distance to the reference
-    point of the same time step. RMS and max of both.
+    point of the strokes (of every letter for the whole text, of its own in ``per_letter``;
+    the reference is sampled every 0.2 mm);
+    ``tracking``: distance to the reference point of the same time step. RMS and max of
+    both; ``per_letter``: each character of ``path.text`` (spaces skipped).
     """
-    ee = result.ee[first : first + len(points)]
-    drawn = ee[drawing]
-    strokes = points[drawing]
-    nearest = np.array([np.min(np.linalg.norm(strokes - p, axis=1)) for p in drawn]) * 1e3
-    timed = np.linalg.norm(drawn - strokes, axis=1) * 1e3
-    return {
-        "path_rms_mm": float(np.sqrt(np.mean(nearest**2))),
-        "path_max_mm": float(nearest.max()),
-        "tracking_rms_mm": float(np.sqrt(np.mean(timed**2))),
-        "tracking_max_mm": float(timed.max()),
-        "stroke_samples": int(drawing.sum()),
-    }
+    from scipy.spatial import cKDTree
+
+    ee = result.ee[first : first + len(path.points)]
+
+    def errors(mask: np.ndarray) -> dict:
+        drawn, strokes = ee[mask], path.points[mask]
+        nearest = cKDTree(strokes).query(drawn)[0] * 1e3
+        timed = np.linalg.norm(drawn - strokes, axis=1) * 1e3
+        return {
+            "path_rms_mm": float(np.sqrt(np.mean(nearest**2))),
+            "path_max_mm": float(nearest.max()),
+            "tracking_rms_mm": float(np.sqrt(np.mean(timed**2))),
+            "tracking_max_mm": float(timed.max()),
+            "stroke_samples": int(mask.sum()),
+        }
+
+    per_letter = [
+        {"letter": ch, "index": i, **errors(path.letter == i)}
+        for i, ch in enumerate(path.text)
+        if ch != " "
+    ]
+    whole = errors(path.drawing)  # nearest over every letter's strokes
+    return {**whole, "text": path.text, "letter_height_mm": path.height * 1e3,
+            "per_letter": per_letter}  # fmt: skip
 
 
 def plot_repeatability(reached: np.ndarray, path: Path) -> None:
@@ -111,23 +134,26 @@ def plot_repeatability(reached: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_letters(
-    result: RunResult, points: np.ndarray, drawing: np.ndarray, first: int, path: Path
-):
+def plot_letters(result: RunResult, path: LetterPath, first: int, out: Path) -> None:
     """The drawn letters over the reference, in the letter plane (y-z, mm)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ee = result.ee[first : first + len(points)] * 1e3
-    ref = np.where(drawing[:, None], points * 1e3, np.nan)
-    drawn = np.where(drawing[:, None], ee, np.nan)
+    ee = result.ee[first : first + len(path.points)] * 1e3
+    ref = np.where(path.drawing[:, None], path.points * 1e3, np.nan)
+    drawn = np.where(path.drawing[:, None], ee, np.nan)
     fig, ax = plt.subplots(figsize=(9, 3.6))
     ax.plot(ref[:, 1], ref[:, 2], "g-", lw=2.5, alpha=0.5, label="reference")
     ax.plot(drawn[:, 1], drawn[:, 2], "r-", lw=1, label="DDMPC (twin end effector)")
-    ax.set(xlabel="y [mm]", ylabel="z [mm]", aspect="equal", title="SMC in the plane x = const")
+    ax.set(
+        xlabel="y [mm]",
+        ylabel="z [mm]",
+        aspect="equal",
+        title=f"{path.text} in the plane x = const",
+    )
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(out, dpi=110)
     plt.close(fig)

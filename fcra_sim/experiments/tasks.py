@@ -1,7 +1,8 @@
-"""Task-space targets of the paper's experiments (Sec. V): five points, and "SMC" in a plane.
+"""Task-space targets of the paper's experiments (Sec. V): five points, and text in a plane.
 
 All positions are metres in the base frame (x along the straight arm, z up). The five points
-sit around the paper's E_s / E_e workspace; the letters are drawn in the vertical plane
+sit around the paper's E_s / E_e workspace; the letters (the paper's "SMC", or any capitals
+and digits of :mod:`fcra_sim.experiments.stroke_font`) are drawn in the vertical plane
 ``x = LETTER_PLANE_X`` facing the arm.
 """
 
@@ -27,19 +28,9 @@ LETTER_ORIGIN = np.array([LETTER_PLANE_X, -0.075, -0.06])
 """Bottom-left corner of the first letter, m."""
 LETTER_HEIGHT = 0.05
 """Letter height, m (letters are 0.6 of it wide, 0.3 of it apart)."""
-
-
-def _arc(cx: float, cy: float, rx: float, ry: float, a0: float, a1: float, n: int = 60):
-    a = np.deg2rad(np.linspace(a0, a1, n))
-    return np.column_stack([cx + rx * np.cos(a), cy + ry * np.sin(a)])
-
-
-_GLYPHS = {
-    # strokes in a unit box: width 0.6, height 1, origin bottom-left
-    "S": np.vstack([_arc(0.3, 0.75, 0.27, 0.25, 20, 270), _arc(0.3, 0.25, 0.3, 0.25, 90, -160)]),
-    "M": np.array([[0.0, 0.0], [0.0, 1.0], [0.3, 0.45], [0.6, 1.0], [0.6, 0.0]]),
-    "C": _arc(0.3, 0.5, 0.3, 0.5, 45, 315),
-}
+LETTER_SPAN = 0.12
+"""Widest text, m ("SMC" at ``LETTER_HEIGHT``); longer texts are written smaller, centred on
+the same line, so they stay in the workspace."""
 
 
 @dataclass(frozen=True)
@@ -48,11 +39,17 @@ class LetterPath:
 
     Attributes:
         points: [T, 3] positions, m, one per control step.
-        drawing: [T] True on letter strokes, False on the moves between letters.
+        drawing: [T] True on letter strokes, False on the moves between strokes and letters.
+        letter: [T] index into ``text`` of the character each stroke sample draws, -1 on moves.
+        text: what is written (upper case).
+        height: letter height, m.
     """
 
     points: np.ndarray
     drawing: np.ndarray
+    letter: np.ndarray
+    text: str
+    height: float
 
 
 def _resample(polyline: np.ndarray, spacing: float) -> np.ndarray:
@@ -69,27 +66,49 @@ def letters(
     dt: float = 0.02,
     origin: np.ndarray = LETTER_ORIGIN,
     height: float = LETTER_HEIGHT,
+    span: float = LETTER_SPAN,
 ) -> LetterPath:
-    """The path that writes ``text`` at ``speed`` m/s, sampled every ``dt`` s.
+    """The path that writes ``text`` (capitals, digits, spaces) at ``speed`` m/s, sampled
+    every ``dt`` s: the strokes of the stroke font, joined by straight moves.
+
+    Args:
+        text: what to write; lower-case letters are written as capitals.
+        speed: pen speed along strokes and moves, m/s.
+        dt: sampling period, s.
+        origin: bottom-left corner of the first letter at full ``height``, m.
+        height: letter height, m, reduced so the text is at most ``span`` wide (m).
 
     Raises:
-        ValueError: a character without a glyph (S, M, C exist).
+        ValueError: nothing to draw, or a character without a glyph (the message lists them).
     """
-    missing = sorted(set(text) - set(_GLYPHS))
-    if missing:
-        raise ValueError(f"letters: no glyph for {missing}; available: {sorted(_GLYPHS)}")
+    from fcra_sim.experiments.stroke_font import ADVANCE, CHARACTERS, GLYPHS, WIDTH
+
+    text = text.upper()
+    missing = sorted(set(text) - set(GLYPHS) - {" "})
+    if missing or not text.strip():
+        raise ValueError(
+            f"letters: cannot write {text!r}"
+            + (f": no glyph for {missing}" if missing else ": nothing to draw")
+            + f"; available: {CHARACTERS} and space"
+        )
+    full_width = ((len(text) - 1) * ADVANCE + WIDTH) * height
+    h = min(height, height * span / full_width)
+    corner = np.asarray(origin, dtype=float) + np.array([0.0, 0.0, (height - h) / 2])
     spacing = speed * dt
-    pieces, flags = [], []
+    pieces: list[np.ndarray] = []
+    index: list[np.ndarray] = []
     last = None
     for i, ch in enumerate(text):
-        stroke2d = (_GLYPHS[ch] + [0.9 * i, 0.0]) * height
-        stroke = origin + np.column_stack([np.zeros(len(stroke2d)), stroke2d])
-        if last is not None:
-            move = _resample(np.vstack([last, stroke[0]]), spacing)[1:-1]
-            pieces.append(move)
-            flags.append(np.zeros(len(move), bool))
-        path = _resample(stroke, spacing)
-        pieces.append(path)
-        flags.append(np.ones(len(path), bool))
-        last = stroke[-1]
-    return LetterPath(np.vstack(pieces), np.concatenate(flags))
+        for glyph_stroke in GLYPHS.get(ch, ()):
+            stroke2d = (glyph_stroke + np.array([ADVANCE * i, 0.0])) * h
+            stroke = corner + np.column_stack([np.zeros(len(stroke2d)), stroke2d])
+            if last is not None:
+                move = _resample(np.vstack([last, stroke[0]]), spacing)[1:-1]
+                pieces.append(move)
+                index.append(np.full(len(move), -1))
+            path = _resample(stroke, spacing)
+            pieces.append(path)
+            index.append(np.full(len(path), i))
+            last = stroke[-1]
+    letter = np.concatenate(index)
+    return LetterPath(np.vstack(pieces), letter >= 0, letter, text, h)
