@@ -11,10 +11,15 @@ Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
 - batch throughput (samples/s) for B = 6 (an MPC horizon) and B = 10000;
 - ``motor_velocity_reference`` for a 6-step horizon;
 - equality: max |numpy - torch| in the model's output units and relative to the output std;
-- with ``--train``: seconds for one epoch of the paper's training (3 x 256, batch 128) on
-  N = 120000 samples (96000 in the training split) and the extrapolation to the paper's
-  100 epochs x 2 models x 6 datasets (``--threads``: torch threads, default 1; on a busy
-  2-core machine two threads were ten times slower than one).
+- with ``--train``: the paper-size training set (6 datasets x forward + inverse = 12 models,
+  3 x 256, batch 128, N = 120000 samples each, 96000 in the training split): seconds per
+  epoch of the 12 models trained together (:func:`fcra_sim.training.train_all`, stacked
+  network) against the sequential training of before (:func:`sequential_epoch`: one
+  ``nn.Sequential`` model after the other, the loop ``fit`` ran until the models were
+  batched), both measured here, in this process, on ``--epochs`` epochs (default 1) and
+  extrapolated to the paper's 100 epochs (stated as such in the output); ``--full`` trains
+  the whole set for 100 epochs instead (measured, not extrapolated). ``--threads``: torch
+  threads (default 1); ``--device``: where the batched training runs (default cpu).
 
 Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
 weights and motor-radian-scale outputs; the speed does not depend on the weights.
@@ -30,12 +35,13 @@ import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
 
 from controllers.mlp import MLPModel, motor_velocity_reference
-from fcra_sim.training import TrainConfig, fit, to_torch
+from fcra_sim.training import TrainConfig, split_indices, to_torch, train_all
 
 RESULTS = Path(__file__).parent / "results" / "bench_mlp.json"
 
@@ -119,22 +125,76 @@ def bench_inference(model: MLPModel, repeats: int) -> dict:
     return {"single_call": single, "batch": batch, "equality": equality, **reference}
 
 
-def bench_training_epoch(n: int = 120_000) -> dict:
-    """One epoch of the paper's training on n synthetic samples; extrapolated."""
+def paper_datasets(n: int = 120_000, count: int = 6) -> list[SimpleNamespace]:
+    """``count`` synthetic datasets of the paper's size: joint angles [n, 6] rad and motor
+    angles [n, 9] rad of a smooth map (the speed does not depend on the values)."""
     rng = np.random.default_rng(0)
-    beta = rng.uniform(-0.6, 0.6, size=(n, 6))
-    theta = 20 * beta @ rng.normal(size=(9, 6)).T
+    out = []
+    for d in range(count):
+        beta = rng.uniform(-0.6, 0.6, size=(n, 6))
+        theta = 20 * beta @ rng.normal(size=(9, 6)).T + 2 * np.sin(beta @ rng.normal(size=(9, 6)).T)
+        out.append(SimpleNamespace(motor_angles=theta, y=beta, payload=0.5 * d, meta={}))
+    return out
+
+
+def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> float:
+    """Seconds of one epoch of one model as ``fit`` trained before the batching: an
+    ``nn.Sequential`` MLP, Adam, the normalized RMSE, a validation pass (the baseline)."""
+    from torch import nn
+
+    train, val, _ = split_indices(len(x), config.split, config.seed)
+    xs = torch.as_tensor((x - x[train].mean(0)) / x[train].std(0), dtype=torch.float32)
+    ys = torch.as_tensor((y - y[train].mean(0)) / y[train].std(0), dtype=torch.float32)
+    widths = [x.shape[1], *config.hidden, y.shape[1]]
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(itertools.pairwise(widths)):
+        layers += [nn.Linear(a, b)] + ([nn.ReLU()] if i < len(widths) - 2 else [])
+    net = nn.Sequential(*layers)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
+    x_train, y_train = xs[train], ys[train]
+    order = torch.Generator().manual_seed(config.seed)
     t0 = time.perf_counter()
-    result = fit(beta, theta, kind="inverse", config=TrainConfig(epochs=1))
-    seconds = time.perf_counter() - t0
-    total = seconds * 100 * 2 * 6
+    for batch in torch.randperm(len(x_train), generator=order).split(config.batch_size):
+        optimizer.zero_grad(set_to_none=True)
+        loss = torch.sqrt(torch.mean((net(x_train[batch]) - y_train[batch]) ** 2))
+        loss.backward()
+        optimizer.step()
+        loss.item()
+    with torch.no_grad():
+        torch.sqrt(torch.mean((net(xs[val]) - ys[val]) ** 2)).item()
+    return time.perf_counter() - t0
+
+
+def bench_training(epochs: int, full: bool, device: str) -> dict:
+    """The paper's 12-model set: batched (measured) against sequential (measured per epoch)."""
+    data = paper_datasets()
+    n_models = 2 * len(data)
+    config = TrainConfig(epochs=100 if full else epochs)
+    # baseline: every model one after the other, one epoch each (the same per epoch later)
+    seq = [
+        sequential_epoch(x, y, config)
+        for ds in data
+        for x, y in ((ds.motor_angles, ds.y), (ds.y, ds.motor_angles))
+    ]
+    seq_epoch = float(np.sum(seq))
+    t0 = time.perf_counter()
+    trained = train_all(data, config=config, device=device)
+    batched = time.perf_counter() - t0
+    batched_epoch = batched / config.epochs
     return {
-        "n_samples": n,
-        "n_train": result.metrics["n_train"],
+        "n_models": n_models,
+        "n_train_per_model": trained[0].forward.metrics["n_train"],
         "torch_threads": torch.get_num_threads(),
-        "one_epoch_s": seconds,
-        "paper_training_estimate_s": total,
-        "paper_training_estimate_h": total / 3600,
+        "device": device,
+        "sequential_one_epoch_all_models_s": seq_epoch,
+        "batched_epochs_measured": config.epochs,
+        "batched_measured_s": batched,
+        "batched_one_epoch_all_models_s": batched_epoch,
+        "speedup_per_epoch": seq_epoch / batched_epoch,
+        "paper_100_epochs_sequential_s": 100 * seq_epoch,
+        "paper_100_epochs_batched_s": batched if full else 100 * batched_epoch,
+        "paper_100_epochs_batched": "measured" if full else f"extrapolated from {epochs} epoch(s)",
+        "paper_100_epochs_sequential": "extrapolated from 1 epoch per model",
     }
 
 
@@ -142,8 +202,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, help="a model .npz (default: random, paper size)")
     parser.add_argument("--repeats", type=int, default=21)
-    parser.add_argument("--train", action="store_true", help="also time one training epoch")
+    parser.add_argument("--train", action="store_true", help="also time the paper's training")
+    parser.add_argument("--epochs", type=int, default=1, help="batched epochs timed (--train)")
+    parser.add_argument("--full", action="store_true", help="--train: all 100 epochs, batched")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for --train")
+    parser.add_argument("--device", default="cpu", help="device of the batched training")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = MLPModel.load(args.model) if args.model else paper_size_model()
@@ -178,12 +241,16 @@ def main() -> None:
         print(f"{k:<36} {v:.3e}")
     if args.train:
         torch.set_num_threads(args.threads)
-        results["training"] = bench_training_epoch()
-        t = results["training"]
+        results["training"] = t = bench_training(args.epochs, args.full, args.device)
         print(
-            f"training: one epoch on {t['n_train']} samples = {t['one_epoch_s']:.1f} s "
-            f"({t['torch_threads']} threads); 100 epochs x 2 models x 6 datasets ~ "
-            f"{t['paper_training_estimate_h']:.2f} h"
+            f"training, {t['n_models']} models x {t['n_train_per_model']} samples, batch 128, "
+            f"{t['torch_threads']} thread(s), batched on {t['device']}:\n"
+            f"  one epoch of all models: sequential {t['sequential_one_epoch_all_models_s']:.1f} s,"
+            f" batched {t['batched_one_epoch_all_models_s']:.1f} s "
+            f"({t['speedup_per_epoch']:.2f}x)\n"
+            f"  100 epochs: sequential {t['paper_100_epochs_sequential_s'] / 60:.1f} min "
+            f"({t['paper_100_epochs_sequential']}), batched "
+            f"{t['paper_100_epochs_batched_s'] / 60:.1f} min ({t['paper_100_epochs_batched']})"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")

@@ -11,15 +11,27 @@ deviation of the training split; the loss is the RMSE of the normalized outputs.
 
 The result is a :class:`controllers.mlp.MLPModel` (numpy inference, saved as ``.npz``), so
 only training needs torch. Metrics are in degrees for joint-angle outputs and in motor
-radians for motor-angle outputs. Training is deterministic for a given seed and thread count.
+radians for motor-angle outputs. Training is deterministic for a given seed, device and
+thread count.
+
+Models train together: :func:`fit_many` stacks K networks into one (a batched matrix product
+per layer, ``torch.baddbmm`` over [K, batch, width]) and steps them with one Adam. Each model
+keeps its own weights, initialisation, loss, validation and best-epoch checkpoint: Adam is
+elementwise and the models share no parameter, so this is K independent trainings, with the
+same batch order as training each alone (models with the same sample count draw the same
+permutations from the same seed). Inputs and outputs of different widths (forward 3n -> 2n,
+inverse 2n -> 3n) are zero-padded; padded inputs meet zero weights and padded outputs are
+left out of the loss, so their weights get no gradient. :func:`train_all` trains every
+dataset's pair at once (the paper's 12 models), on ``device`` (``"cuda"`` when present).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -31,6 +43,8 @@ from controllers.mlp import MLPModel
 
 EpochCallback = Callable[[int, float, float], None]
 """Called after each epoch with (epoch from 1, train RMSE, validation RMSE), normalized units."""
+ManyCallback = Callable[[int, int, float, float], None]
+""":data:`EpochCallback` of :func:`fit_many`, with the model's index in front."""
 
 _UNITS = {"forward": "deg", "inverse": "rad"}  # RMSE unit of each kind's outputs
 _MIN_STD = 1e-12  # a (near-)constant column is normalized by 1 instead of its std
@@ -86,7 +100,8 @@ class FitResult:
         metrics: ``train_rmse``, ``val_rmse``, ``test_rmse`` and ``baseline_test_rmse``
             (predicting the training mean) in ``unit`` (deg or rad); ``best_epoch``,
             ``epochs``, ``val_history`` (normalized validation RMSE per epoch), ``n_train``,
-            ``n_val``, ``n_test``, ``seconds``.
+            ``n_val``, ``n_test``, ``seconds`` (wall time of the training it was part of:
+            the models of one :func:`fit_many` call share it), ``device``.
     """
 
     model: MLPModel
@@ -164,6 +179,26 @@ def split_indices(
     )
 
 
+@dataclass(frozen=True)
+class FitTask:
+    """One model to train: paired samples and what the model file records.
+
+    Attributes:
+        x: [N, n_in] inputs: motor angles [N, 3n] (forward) or joint angles [N, 2n]
+            (inverse), rad.
+        y: [N, n_out] targets, the other of the two.
+        kind: ``"forward"`` or ``"inverse"``.
+        payload: the dataset's payload, kg (recorded in the model).
+        meta: extra metadata recorded in the model file (dataset path, seed, ...).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    kind: str
+    payload: float = 0.0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
 def fit(
     x: np.ndarray,
     y: np.ndarray,
@@ -173,45 +208,87 @@ def fit(
     config: TrainConfig | None = None,
     on_epoch: EpochCallback | None = None,
     meta: dict[str, Any] | None = None,
+    device: str | torch.device = "cpu",
 ) -> FitResult:
-    """Train one model on paired samples.
+    """Train one model on paired samples (:func:`fit_many` with one task).
 
     Args:
-        x: [N, n_in] inputs: motor angles [N, 3n] (forward) or joint angles [N, 2n]
-            (inverse), rad.
-        y: [N, n_out] targets, the other of the two.
-        kind: ``"forward"`` or ``"inverse"``.
-        payload: the dataset's payload, kg (recorded in the model).
+        x, y, kind, payload, meta: see :class:`FitTask`.
         config: training settings (default: the paper's).
         on_epoch: progress callback, see :data:`EpochCallback`.
-        meta: extra metadata recorded in the model file (dataset path, seed, ...).
+        device: where to train (``"cpu"``, ``"cuda"``...).
 
     Returns:
         the best-validation model, its torch twin and its metrics.
     """
+    callback = None
+    if on_epoch is not None:
+
+        def callback(model: int, epoch: int, train: float, val: float) -> None:
+            on_epoch(epoch, train, val)
+
+    task = FitTask(x, y, kind, payload, meta or {})
+    return fit_many([task], config=config, on_epoch=callback, device=device)[0]
+
+
+def fit_many(
+    tasks: list[FitTask],
+    *,
+    config: TrainConfig | None = None,
+    on_epoch: ManyCallback | None = None,
+    device: str | torch.device = "cpu",
+) -> list[FitResult]:
+    """Train every task's model together (one stacked network per sample count, see the
+    module docstring); each as :func:`fit` would alone, up to float rounding.
+
+    Args:
+        tasks: the models to train.
+        config: training settings of every model (default: the paper's).
+        on_epoch: called after each epoch of each model with (task index, epoch, train
+            RMSE, validation RMSE), normalized units.
+        device: where to train.
+
+    Returns:
+        one result per task, in order.
+    """
     config = config or TrainConfig()
-    x, y, n_segments = _check_pairs(x, y, kind)
-    t0 = time.perf_counter()
-    parts = split_indices(len(x), config.split, config.seed)
-    train = parts[0]
-    x_mean, x_std = _mean_std(x[train])
-    y_mean, y_std = _mean_std(y[train])
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        net = NormalizedMLP(x.shape[1], y.shape[1], config.hidden, x_mean, x_std, y_mean, y_std)
-    xs = torch.as_tensor((x - x_mean) / x_std, dtype=torch.float32)
-    ys = torch.as_tensor((y - y_mean) / y_std, dtype=torch.float32)
-    history = _train(net.net, xs, ys, parts, config, on_epoch)
-    best_epoch = int(np.argmin(history)) + 1
-    metrics = _metrics(net, x, y, parts, kind)
-    metrics.update(
-        best_epoch=best_epoch,
-        epochs=config.epochs,
-        val_history=history,
-        seconds=time.perf_counter() - t0,
-    )
-    model = _export(net, kind, n_segments, payload, x[train], config, metrics, meta or {})
-    return FitResult(model, net, metrics)
+    checked = [_check_pairs(t.x, t.y, t.kind) for t in tasks]
+    results: list[FitResult | None] = [None] * len(tasks)
+    groups: dict[int, list[int]] = {}
+    for i, (x, _, _) in enumerate(checked):
+        groups.setdefault(len(x), []).append(i)
+    for members in groups.values():
+        t0 = time.perf_counter()
+        group = _Group([checked[i] for i in members], config, torch.device(device))
+        callback = None
+        if on_epoch is not None:
+            callback = functools.partial(_group_epoch, on_epoch, members)
+        histories = group.train(callback)
+        seconds = time.perf_counter() - t0
+        for k, i in enumerate(members):
+            x, y, n_segments = checked[i]
+            task = tasks[i]
+            net = group.network(k)
+            metrics = _metrics(net, x, y, group.parts, task.kind)
+            metrics.update(
+                best_epoch=int(np.argmin(histories[k])) + 1,
+                epochs=config.epochs,
+                val_history=histories[k],
+                seconds=seconds,
+                device=str(device),
+            )
+            train = group.parts[0]
+            model = _export(
+                net, task.kind, n_segments, task.payload, x[train], config, metrics, task.meta
+            )
+            results[i] = FitResult(model, net, metrics)
+    return results  # type: ignore[return-value]
+
+
+def _group_epoch(
+    on_epoch: ManyCallback, members: list[int], k: int, epoch: int, train: float, val: float
+) -> None:
+    on_epoch(members[k], epoch, train, val)
 
 
 def train_models(
@@ -221,6 +298,7 @@ def train_models(
     config: TrainConfig | None = None,
     on_epoch: Callable[[str, int, float, float], None] | None = None,
     meta: dict[str, Any] | None = None,
+    device: str | torch.device = "cpu",
 ) -> TrainedModels:
     """The forward and inverse models of one dataset (motor angles <-> joint angles).
 
@@ -231,21 +309,51 @@ def train_models(
         config: training settings (default: the paper's).
         on_epoch: progress callback called with (kind, epoch, train RMSE, val RMSE).
         meta: extra metadata recorded in both model files.
+        device: where to train.
     """
     config = config or TrainConfig()
     if epochs is not None:
         config = config.replace(epochs=epochs)
-    meta = {**(meta or {}), "dataset_meta": getattr(dataset, "meta", {})}
-    results = {}
-    for kind, x, y in (
-        ("forward", dataset.motor_angles, dataset.y),
-        ("inverse", dataset.y, dataset.motor_angles),
-    ):
-        callback = None if on_epoch is None else _tagged(on_epoch, kind)
-        results[kind] = fit(
-            x, y, kind=kind, payload=dataset.payload, config=config, on_epoch=callback, meta=meta
-        )
-    return TrainedModels(**results)
+    callback = None
+    if on_epoch is not None:
+
+        def callback(model: int, epoch: int, train: float, val: float) -> None:
+            on_epoch(("forward", "inverse")[model], epoch, train, val)
+
+    (pair,) = train_all([dataset], config=config, on_epoch=callback, metas=[meta], device=device)
+    return pair
+
+
+def train_all(
+    datasets: Sequence[DatasetLike],
+    *,
+    config: TrainConfig | None = None,
+    on_epoch: ManyCallback | None = None,
+    metas: Sequence[dict[str, Any] | None] | None = None,
+    device: str | torch.device = "cpu",
+) -> list[TrainedModels]:
+    """The forward and inverse models of every dataset, all trained together.
+
+    Args:
+        datasets: as :func:`train_models` takes.
+        config: training settings of every model (default: the paper's).
+        on_epoch: called with (model index, epoch, train RMSE, val RMSE); model ``2 d`` is
+            dataset d's forward model, ``2 d + 1`` its inverse.
+        metas: extra metadata per dataset, recorded in both its model files.
+        device: where to train.
+    """
+    metas = list(metas) if metas is not None else [None] * len(datasets)
+    if len(metas) != len(datasets):
+        raise ValueError(f"train_all: {len(metas)} metas for {len(datasets)} datasets")
+    tasks = []
+    for ds, meta in zip(datasets, metas, strict=True):
+        meta = {**(meta or {}), "dataset_meta": getattr(ds, "meta", {})}
+        tasks += [
+            FitTask(ds.motor_angles, ds.y, "forward", ds.payload, meta),
+            FitTask(ds.y, ds.motor_angles, "inverse", ds.payload, meta),
+        ]
+    fitted = fit_many(tasks, config=config, on_epoch=on_epoch, device=device)
+    return [TrainedModels(fitted[2 * d], fitted[2 * d + 1]) for d in range(len(datasets))]
 
 
 def to_torch(model: MLPModel, dtype: torch.dtype = torch.float64) -> NormalizedMLP:
@@ -306,44 +414,126 @@ def _rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(torch.mean((pred - target) ** 2))
 
 
-def _train(
-    net: nn.Module,
-    xs: torch.Tensor,
-    ys: torch.Tensor,
-    parts: tuple[np.ndarray, np.ndarray, np.ndarray],
-    config: TrainConfig,
-    on_epoch: EpochCallback | None,
-) -> list[float]:
-    """Adam on the normalized RMSE; loads the best-validation weights into net at the end.
+class _Group:
+    """K same-size models as one stacked network on ``device``: layer i holds weights
+    [K, a_i, b_i] (``x @ W``) and biases [K, 1, b_i]; inputs and outputs zero-padded to the
+    widest model."""
 
-    Returns:
-        the normalized validation RMSE after each epoch.
-    """
-    train, val = torch.as_tensor(parts[0]), torch.as_tensor(parts[1])
-    x_train, y_train, x_val, y_val = xs[train], ys[train], xs[val], ys[val]
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
-    order = torch.Generator().manual_seed(config.seed)
-    best, best_state, history = np.inf, None, []
-    for epoch in range(1, config.epochs + 1):
-        net.train()
-        total = 0.0
-        for batch in torch.randperm(len(x_train), generator=order).split(config.batch_size):
-            optimizer.zero_grad(set_to_none=True)
-            loss = _rmse(net(x_train[batch]), y_train[batch])
-            loss.backward()
-            optimizer.step()
-            total += loss.item() * len(batch)
-        net.eval()
+    def __init__(
+        self,
+        pairs: list[tuple[np.ndarray, np.ndarray, int]],
+        config: TrainConfig,
+        device: torch.device,
+    ):
+        self.config, self.device = config, device
+        n = len(pairs[0][0])
+        self.parts = split_indices(n, config.split, config.seed)
+        self.nets: list[NormalizedMLP] = []
+        for x, y, _ in pairs:
+            x_mean, x_std = _mean_std(x[self.parts[0]])
+            y_mean, y_std = _mean_std(y[self.parts[0]])
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(config.seed)  # each model's init as if trained alone
+                self.nets.append(
+                    NormalizedMLP(
+                        x.shape[1], y.shape[1], config.hidden, x_mean, x_std, y_mean, y_std
+                    )
+                )
+        self.n_in = [x.shape[1] for x, _, _ in pairs]
+        self.n_out = [y.shape[1] for _, y, _ in pairs]
+        widths = [max(self.n_in), *config.hidden, max(self.n_out)]
+        k = len(pairs)
+        self.weights = [torch.zeros(k, a, b) for a, b in itertools.pairwise(widths)]
+        self.biases = [torch.zeros(k, 1, b) for b in widths[1:]]
         with torch.no_grad():
-            val_rmse = _rmse(net(x_val), y_val).item()
-        history.append(val_rmse)
-        if val_rmse < best:
-            best = val_rmse
-            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        if on_epoch is not None:
-            on_epoch(epoch, total / len(x_train), val_rmse)
-    net.load_state_dict(best_state)
-    return history
+            for j, net in enumerate(self.nets):
+                for w, b, lin in zip(self.weights, self.biases, net.linears(), strict=True):
+                    w[j, : lin.in_features, : lin.out_features] = lin.weight.T
+                    b[j, 0, : lin.out_features] = lin.bias
+        self.weights = [w.to(device).requires_grad_() for w in self.weights]
+        self.biases = [b.to(device).requires_grad_() for b in self.biases]
+        xs = torch.zeros(k, n, widths[0])
+        ys = torch.zeros(k, n, widths[-1])
+        for j, (net, (x, y, _)) in enumerate(zip(self.nets, pairs, strict=True)):
+            xs[j, :, : x.shape[1]] = torch.as_tensor(
+                (x - net.x_mean.double().numpy()) / net.x_std.double().numpy()
+            )
+            ys[j, :, : y.shape[1]] = torch.as_tensor(
+                (y - net.y_mean.double().numpy()) / net.y_std.double().numpy()
+            )
+        self.xs, self.ys = xs.to(device), ys.to(device)
+        self.mask = torch.zeros(k, 1, widths[-1])
+        for j, m in enumerate(self.n_out):
+            self.mask[j, 0, :m] = 1.0
+        self.mask = self.mask.to(device)
+        self.n_outputs = torch.as_tensor(self.n_out, dtype=torch.float32, device=device)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[K, B, in] normalized inputs -> [K, B, out] normalized outputs."""
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    def rmse(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """[K] RMSE of each model over its own outputs (normalized units)."""
+        err = (self.forward(x) - y) * self.mask
+        return torch.sqrt(err.square().sum(dim=(1, 2)) / (x.shape[1] * self.n_outputs))
+
+    def train(self, on_epoch: ManyCallback | None) -> list[list[float]]:
+        """Adam on each model's normalized RMSE; keeps each model's best-validation weights.
+
+        Returns:
+            [K] lists of the normalized validation RMSE after each epoch.
+        """
+        config = self.config
+        train = torch.as_tensor(self.parts[0], device=self.device)
+        val = torch.as_tensor(self.parts[1], device=self.device)
+        x_train, y_train = self.xs[:, train], self.ys[:, train]
+        x_val, y_val = self.xs[:, val], self.ys[:, val]
+        params = self.weights + self.biases
+        optimizer = torch.optim.Adam(params, lr=config.lr)
+        order = torch.Generator().manual_seed(config.seed)
+        k = len(self.nets)
+        best_val = torch.full((k,), np.inf, device=self.device)
+        best = [p.detach().clone() for p in params]
+        histories: list[list[float]] = [[] for _ in range(k)]
+        n_train = x_train.shape[1]
+        for epoch in range(1, config.epochs + 1):
+            total = torch.zeros(k, device=self.device)
+            perm = torch.randperm(n_train, generator=order).to(self.device)
+            for batch in perm.split(config.batch_size):
+                optimizer.zero_grad(set_to_none=True)
+                losses = self.rmse(x_train[:, batch], y_train[:, batch])
+                losses.sum().backward()  # the models share nothing: each gets its own gradient
+                optimizer.step()
+                total += losses.detach() * len(batch)
+            with torch.no_grad():
+                val_rmse = self.rmse(x_val, y_val)
+                improved = val_rmse < best_val
+                best_val = torch.where(improved, val_rmse, best_val)
+                for kept, p in zip(best, params, strict=True):
+                    kept.copy_(torch.where(improved[:, None, None], p, kept))
+            train_rmse = (total / n_train).tolist()
+            for j, v in enumerate(val_rmse.tolist()):
+                histories[j].append(v)
+                if on_epoch is not None:
+                    on_epoch(j, epoch, train_rmse[j], v)
+        with torch.no_grad():
+            for p, kept in zip(params, best, strict=True):
+                p.copy_(kept)
+        return histories
+
+    def network(self, j: int) -> NormalizedMLP:
+        """Model j's best weights in its own (unpadded, CPU) :class:`NormalizedMLP`."""
+        net = self.nets[j]
+        with torch.no_grad():
+            for w, b, lin in zip(self.weights, self.biases, net.linears(), strict=True):
+                lin.weight.copy_(w[j, : lin.in_features, : lin.out_features].T.cpu())
+                lin.bias.copy_(b[j, 0, : lin.out_features].cpu())
+        return net.eval()
 
 
 def _metrics(

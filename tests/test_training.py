@@ -17,7 +17,17 @@ from test_mlp import random_model
 from controllers.mlp import MLPModel
 from fcra_sim import datasets
 from fcra_sim.commands import train as train_command
-from fcra_sim.training import FitResult, TrainConfig, fit, split_indices, to_torch, train_models
+from fcra_sim.training import (
+    FitResult,
+    FitTask,
+    TrainConfig,
+    fit,
+    fit_many,
+    split_indices,
+    to_torch,
+    train_all,
+    train_models,
+)
 
 torch.set_num_threads(1)
 
@@ -166,7 +176,44 @@ def test_train_models_on_a_dataset():
     assert (out.inverse.model.n_inputs, out.inverse.model.n_outputs) == (6, 9)
     assert out.forward.model.payload == out.inverse.model.payload == 2.0
     assert out.inverse.model.meta["dataset_meta"] == {"seed": 0}
-    assert calls == [("forward", 1), ("forward", 2), ("inverse", 1), ("inverse", 2)]
+    assert calls == [("forward", 1), ("inverse", 1), ("forward", 2), ("inverse", 2)]  # together
+
+
+def test_models_trained_together_are_the_models_trained_alone():
+    """Stacked training (padded widths, one Adam) = each model on its own, up to rounding;
+    a task of another sample count trains in its own group."""
+    cfg = SMALL.replace(epochs=3)
+    theta2, beta2 = smooth_pairs(400, seed=5)
+    tasks = [
+        FitTask(THETA[:300], BETA[:300], "forward", 0.0),
+        FitTask(BETA[:300], THETA[:300], "inverse", 0.0),
+        FitTask(theta2, beta2, "forward", 1.0, {"tag": "other N"}),
+    ]
+    calls: list[tuple[int, int]] = []
+    together = fit_many(tasks, config=cfg, on_epoch=lambda k, e, *_: calls.append((k, e)))
+    assert sorted(calls) == [(k, e) for k in range(3) for e in (1, 2, 3)]
+    for task, joint in zip(tasks, together, strict=True):
+        alone = fit(task.x, task.y, kind=task.kind, payload=task.payload, config=cfg)
+        assert joint.model.kind == task.kind and joint.metrics["n_train"] == len(task.x) * 0.8
+        np.testing.assert_allclose(
+            joint.metrics["val_history"], alone.metrics["val_history"], rtol=1e-4
+        )
+        for wj, wa in zip(joint.model.params.weights, alone.model.params.weights, strict=True):
+            np.testing.assert_allclose(wj, wa, rtol=0, atol=1e-4)
+        assert joint.metrics["best_epoch"] == alone.metrics["best_epoch"]
+    assert together[2].model.meta["tag"] == "other N"
+
+
+def test_train_all_pairs_every_dataset():
+    sets = [_dataset(0.0, n=200, seed=1), _dataset(2.5, n=200, seed=2)]
+    pairs = train_all(sets, config=SMALL.replace(epochs=1), metas=[{"i": 0}, {"i": 1}])
+    assert [(p.forward.model.payload, p.inverse.model.kind) for p in pairs] == [
+        (0.0, "inverse"), (2.5, "inverse"),
+    ]  # fmt: skip
+    assert [p.forward.model.meta["i"] for p in pairs] == [0, 1]
+    assert pairs[1].inverse.metrics["device"] == "cpu"
+    with pytest.raises(ValueError, match="1 metas for 2 datasets"):
+        train_all(sets, config=SMALL, metas=[{}])
 
 
 def test_bad_training_input():
@@ -224,6 +271,11 @@ def test_fcra_train_writes_models_table_and_json(tmp_path: Path, capsys):
     table = capsys.readouterr().out
     assert "load_1.0kg" in table and "baseline" in table
     assert f"{rows[0]['test_rmse']:.4f}" in table
+
+
+def test_fcra_train_bad_device(tmp_path: Path, capsys):
+    assert _run_cli("--data", str(tmp_path), "--device", "nonsense") == 2
+    assert "--device nonsense is not usable" in capsys.readouterr().out
 
 
 def test_fcra_train_bad_folder(tmp_path: Path, capsys):

@@ -4,7 +4,9 @@ For each dataset file in ``--data`` (one per payload) it trains a forward model 
 -> joint angles) and an inverse model (joint angles -> motor angles) with the paper's
 settings, writes ``<dataset stem>_forward.npz`` and ``<dataset stem>_inverse.npz`` to
 ``--out``, prints a table of train / validation / test RMSE per model (degrees for joint
-outputs, motor radians for motor outputs) and writes the same as ``train.json`` there.
+outputs, motor radians for motor outputs) and writes the same as ``train.json`` there. All
+models train together (one stacked network, see :mod:`fcra_sim.training`), each with a
+progress bar, on ``--device`` (default: cuda when torch sees a GPU, else cpu).
 """
 
 from __future__ import annotations
@@ -34,9 +36,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--threads",
         type=int,
-        default=1,
-        help="torch CPU threads (default 1: small batches gain little from more, and on a "
-        "busy machine extra threads slow training down)",
+        default=None,
+        help="torch CPU threads (default: torch's, one per core)",
+    )
+    p.add_argument(
+        "--device",
+        default=None,
+        help="torch device, e.g. cpu, cuda, cuda:1 (default: cuda when available, else cpu)",
     )
     p.set_defaults(func=run)
 
@@ -44,10 +50,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch  # here, not at import: every `fcra` command imports this module
 
-    from fcra_sim.training import TrainConfig, train_models
+    from fcra_sim.training import TrainConfig, train_all
 
     config = TrainConfig(epochs=args.epochs, seed=args.seed)
-    torch.set_num_threads(args.threads)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        torch.empty(0, device=device)
+    except (RuntimeError, AssertionError) as e:
+        print(f"fcra train: --device {device} is not usable here: {e}")
+        return 2
     paths = sorted(Path(args.data).glob("*.npz"))
     if not paths:
         print(f"fcra train: no .npz dataset files in {args.data}")
@@ -61,22 +74,36 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    with tqdm(total=2 * len(loaded) * config.epochs, unit="epoch", desc="fcra train") as bar:
-        for ds, path in loaded:
+    names = [f"{path.stem} {kind}" for _, path in loaded for kind in ("forward", "inverse")]
+    width = max(len(n) for n in names)
+    bars = [
+        tqdm(total=config.epochs, unit="epoch", desc=name.ljust(width), position=i, leave=True)
+        for i, name in enumerate(names)
+    ]
 
-            def progress(kind: str, epoch: int, train: float, val: float, name=path.stem) -> None:
-                bar.set_description(f"{name} {kind}")
-                bar.set_postfix(train=f"{train:.4f}", val=f"{val:.4f}")
-                bar.update(1)
+    def progress(model: int, epoch: int, train: float, val: float) -> None:
+        bars[model].set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
+        bars[model].update(1)
 
-            trained = train_models(
-                ds, config=config, on_epoch=progress, meta={"dataset": str(path)}
-            )
-            for result in (trained.forward, trained.inverse):
-                model_path = result.model.save(out / f"{path.stem}_{result.model.kind}.npz")
-                rows.append(_row(path, ds.payload, result.model.kind, model_path, result.metrics))
+    print(f"fcra train: {len(names)} models together on {device}, {config.epochs} epochs")
+    try:
+        trained = train_all(
+            [ds for ds, _ in loaded],
+            config=config,
+            on_epoch=progress,
+            metas=[{"dataset": str(path)} for _, path in loaded],
+            device=device,
+        )
+    finally:
+        for bar in bars:
+            bar.close()
+    for (ds, path), pair in zip(loaded, trained, strict=True):
+        for result in (pair.forward, pair.inverse):
+            model_path = result.model.save(out / f"{path.stem}_{result.model.kind}.npz")
+            rows.append(_row(path, ds.payload, result.model.kind, model_path, result.metrics))
     report = {
         "config": dataclasses.asdict(config),
+        "device": device,
         "data": str(args.data),
         "seconds": time.perf_counter() - t0,
         "models": rows,
