@@ -1,0 +1,428 @@
+"""Learning baseline of ``FCRA-v1``: TD3 or PPO (stable-baselines3) against zero action and
+DDMPC, and the environment's speed.
+
+Run by hand (not by CI)::
+
+    .venv/bin/python benchmarks/bench_rl.py                  # everything (see --help)
+    .venv/bin/python benchmarks/bench_rl.py --part speed     # step cost and make_vec only
+    .venv/bin/python benchmarks/bench_rl.py --quick          # tiny budget, a smoke test
+
+Writes ``benchmarks/results/rl.json`` (a part that is not run keeps its earlier entry) and
+``docs/rl_learning_curve.png``. It measures
+
+1. learning curves (``--part learn``): ``--algo`` over several seeds, each evaluated every
+   ``--eval-every`` environment steps on the same held-out episodes (goals and seeds from a
+   generator the training never uses; deterministic policy; one full 250-step episode
+   each). The score is the final joint error ``||beta - beta*||_2`` (deg) at the end of the
+   episode, averaged over the episodes. Two task variants: the payload fixed at 0.5 kg, and
+   drawn per episode over 0-2.5 kg (``payload_range``; the held-out episodes then carry
+   held-out payloads too). Each run's wall time and CPU time (the training process's own,
+   evaluation included) are recorded; seeds run in ``--jobs`` processes;
+2. on the same held-out episodes: the zero-action policy (the arm stays home), and DDMPC on
+   twin datasets (6 payloads 0-2.5 kg, ``--samples`` each, collected into ``--data`` once)
+   through the project's builders: ``fcra_sim.policies.selecting_mpc`` with the dataset
+   nearest the true payload (the DSA's pick when it picks right) and
+   ``fcra_sim.policies.pooled_mpc`` (one G from all datasets), each following a 2 s quintic
+   move to the goal and then holding it, for the same 250 steps on the same twin state;
+3. speed (``--part speed``): one ``FCRA-v1`` and one ``FCRA-v0`` step against the Arm layer's
+   20 ms period (``send_action`` + ``get_observation``) in the same process, interleaved
+   repeats, medians; and steps per second of ``gymnasium.make_vec`` (sync with 1 env, async
+   with 2 and 4 worker processes) on random actions.
+
+TD3 hyper-parameters (the default; ``TD3_KWARGS``, SB3 defaults otherwise): one environment,
+learning rate 1e-3 (actor and critic), replay buffer 1e5, 1000 random steps first, batch
+256, gamma 0.98, tau 0.005, one gradient step per environment step (actor every second),
+Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU layers of 64, no
+observation normalization (the observation is of order one by design). TD3 is the default
+because on this machine's share of CPU a run has to learn within tens of thousands of
+steps; an off-policy agent reuses each step many times.
+
+PPO hyper-parameters (``--algo ppo``; ``PPO_KWARGS``): 8 environments in one process
+(``DummyVecEnv``) behind ``VecNormalize`` (observations and rewards, the usual wrapper for
+MuJoCo tasks; its statistics are frozen and applied at evaluation), n_steps 256 (2048
+samples per update), batch 256, 10 epochs, learning rate 3e-4, gamma 0.98, GAE lambda 0.95,
+clip 0.2, initial action std exp(-2) = 0.14 (about 7 deg of target), two tanh layers of
+64, torch on one thread.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+import fcra_sim  # noqa: F401  (registers FCRA-v0 and FCRA-v1)
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "rl.json"
+FIGURE = ROOT / "docs" / "rl_learning_curve.png"
+ENV_ID = "FCRA-v1"
+EVAL_SEED = 20_261_216  # held-out goals, payloads and noise: a generator training never uses
+FIXED_PAYLOAD = 0.5  # kg
+VARIANTS = {"fixed": None, "range": (0.0, 2.5)}  # payload_range per variant (None: fixed)
+N_ENVS = 8
+PPO_KWARGS = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 0.98,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "policy_kwargs": {"log_std_init": -2.0, "net_arch": [64, 64]},
+}
+TD3_KWARGS = {
+    "learning_rate": 1e-3,
+    "buffer_size": 100_000,
+    "learning_starts": 1000,
+    "batch_size": 256,
+    "gamma": 0.98,
+    "tau": 0.005,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+TD3_ACTION_NOISE = 0.1  # std of the Gaussian exploration noise, in normalized action
+HYPER_PARAMETERS = {
+    "ppo": PPO_KWARGS | {"n_envs": N_ENVS, "VecNormalize": True},
+    "td3": TD3_KWARGS | {"n_envs": 1, "action_noise_std": TD3_ACTION_NOISE},
+}
+
+
+def env_kwargs(variant: str) -> dict:
+    """``gymnasium.make`` keywords of a task variant."""
+    prange = VARIANTS[variant]
+    return {"payload": FIXED_PAYLOAD} if prange is None else {"payload_range": prange}
+
+
+def held_out_episodes(n: int, variant: str) -> list[dict]:
+    """``n`` reset seeds and options (goal [2n] rad, payload kg) no training episode uses."""
+    env = gymnasium.make(ENV_ID)
+    base = env.unwrapped
+    rng = np.random.default_rng(EVAL_SEED)
+    prange = VARIANTS[variant]
+    episodes = []
+    for i in range(n):
+        goal = rng.uniform(-base.goal_range, base.goal_range, base.arm.n_joints)
+        payload = FIXED_PAYLOAD if prange is None else float(rng.uniform(*prange))
+        episodes.append({"seed": EVAL_SEED + i, "goal": goal, "payload": payload})
+    env.close()
+    return episodes
+
+
+def reset_to(env: gymnasium.Env, episode: dict) -> np.ndarray:
+    """Reset ``env`` to a held-out episode; its first observation."""
+    options = {"goal": episode["goal"], "payload": episode["payload"]}
+    return env.reset(seed=episode["seed"], options=options)[0]
+
+
+def final_errors(env: gymnasium.Env, act, episodes: list[dict]) -> np.ndarray:
+    """[n] final joint error (deg) of ``act(obs) -> action`` on each held-out episode."""
+    errors = []
+    for episode in episodes:
+        obs, done = reset_to(env, episode), False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            done = terminated or truncated
+        errors.append(np.rad2deg(info["tracking_error"]))
+    return np.array(errors)
+
+
+def make_agent(algo: str, variant: str, seed: int):
+    """The SB3 model of ``algo`` on ``variant`` and its observation preprocessing."""
+    from stable_baselines3 import PPO, TD3
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    kwargs = env_kwargs(variant)
+    if algo == "ppo":
+        vec = VecNormalize(
+            make_vec_env(ENV_ID, n_envs=N_ENVS, seed=seed, env_kwargs=kwargs),
+            gamma=PPO_KWARGS["gamma"],
+        )
+        model = PPO("MlpPolicy", vec, seed=seed, device="cpu", **PPO_KWARGS)
+        return model, vec.normalize_obs
+    env = make_vec_env(ENV_ID, n_envs=1, seed=seed, env_kwargs=kwargs)
+    m = env.action_space.shape[0]
+    noise = NormalActionNoise(np.zeros(m), np.full(m, TD3_ACTION_NOISE))
+    model = TD3("MlpPolicy", env, seed=seed, device="cpu", action_noise=noise, **TD3_KWARGS)
+    return model, lambda obs: obs
+
+
+def run_file(algo: str, variant: str, seed: int) -> Path:
+    """Where one training run keeps its learning curve (rewritten after every evaluation)."""
+    return RESULTS.parent / f"rl_run_{algo}_{variant}_seed{seed}.json"
+
+
+def train(algo: str, variant: str, seed: int, steps: int, eval_every: int, n_goals: int) -> dict:
+    """One training run: its learning curve on the held-out episodes, wall and CPU time,
+    saved to :func:`run_file` after every evaluation (so a stopped run keeps its curve)."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    episodes = held_out_episodes(n_goals, variant)
+    model, prepare = make_agent(algo, variant, seed)
+    eval_env = gymnasium.make(ENV_ID, **env_kwargs(variant))
+    curve: list[dict] = []
+
+    def evaluate() -> None:
+        errors = final_errors(
+            eval_env, lambda o: model.predict(prepare(o), deterministic=True)[0], episodes
+        )
+        curve.append(
+            {
+                "steps": int(model.num_timesteps),
+                "wall_s": time.perf_counter() - wall0,
+                "cpu_s": time.process_time() - cpu0,
+                "final_error_deg": errors.tolist(),
+                "final_error_deg_mean": float(errors.mean()),
+            }
+        )
+        record = {"algorithm": algo, "variant": variant, "seed": seed, "steps_planned": steps}
+        run_file(algo, variant, seed).write_text(json.dumps(record | {"curve": curve}, indent=1))
+        print(
+            f"  {algo} {variant} seed {seed}: {model.num_timesteps:>7} steps, "
+            f"final error {errors.mean():6.2f} deg ({time.perf_counter() - wall0:.0f} s)",
+            flush=True,
+        )
+
+    class EvaluateEvery(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps - curve[-1]["steps"] >= eval_every:
+                evaluate()
+            return True
+
+    evaluate()
+    model.learn(total_timesteps=steps, callback=EvaluateEvery())
+    if curve[-1]["steps"] != model.num_timesteps:
+        evaluate()
+    model.get_env().close()
+    eval_env.close()
+    return {"seed": seed, "curve": curve}
+
+
+def baselines(variant: str, n_goals: int, data_dir: Path, samples: int) -> dict:
+    """Final joint errors (deg) of zero action and DDMPC on the held-out episodes."""
+    from fcra_sim import datasets
+    from fcra_sim.closed_loop import Reference, run
+    from fcra_sim.collect import PAPER_PAYLOADS, collect_payloads
+    from fcra_sim.policies import nearest, pooled_mpc, selecting_mpc
+
+    episodes = held_out_episodes(n_goals, variant)
+    env = gymnasium.make(ENV_ID, **env_kwargs(variant))
+    zero = np.zeros(env.action_space.shape, np.float32)
+    out = {"zero_action": final_errors(env, lambda _: zero, episodes).tolist()}
+    collect_payloads(PAPER_PAYLOADS, samples, data_dir, seed=0, jobs=1, show_progress=False)
+    data = [d[:samples] for d in datasets.load_all(data_dir)]
+    arm = env.unwrapped.arm
+    selecting: dict[int, object] = {}
+    pooled = pooled_mpc(data, arm.u_max, arm.dt)
+    for name in ("ddmpc_dsa_nearest", "ddmpc_pooled"):
+        errors = []
+        for episode in episodes:
+            reset_to(env, episode)
+            if name == "ddmpc_pooled":
+                policy = pooled
+            else:
+                index = nearest(data, episode["payload"])
+                if index not in selecting:
+                    selecting[index] = selecting_mpc(data, arm.u_max, arm.dt, initial_index=index)
+                policy = selecting[index]
+            start = arm.get_observation().joint_angles
+            steps = env.spec.max_episode_steps
+            ref = Reference.point_to_point(start, episode["goal"], 2.0, steps * arm.dt, arm.dt)
+            run(arm, policy, ref, steps=steps)
+            errors.append(
+                float(np.rad2deg(np.linalg.norm(arm.true_joint_angles() - episode["goal"])))
+            )
+        out[name] = errors
+    env.close()
+    print(f"  {variant}: " + ", ".join(f"{k} {np.mean(v):.2f} deg" for k, v in out.items()))
+    return {"episodes": len(episodes), "samples_per_dataset": samples, "final_error_deg": out}
+
+
+def step_cost(repeats: int = 9, steps: int = 500) -> dict:
+    """Median ms of one env step (v1, v0) and of the Arm period on the same physics.
+
+    Each repeat runs ``steps`` env steps on random actions, then replays the motor commands
+    the env sent through ``send_action`` + ``get_observation`` on the same twin from the
+    same start: the same motion, so the ratio is what the env layer adds.
+    """
+    from fcra_sim.env import FCRAEnv, FCRAEnvV1
+
+    rng = np.random.default_rng(0)
+    times: dict[str, list[float]] = {}
+    for name, env, low in (("v1", FCRAEnvV1(payload=1.0), 0.3), ("v0", FCRAEnv(payload=1.0), 0.1)):
+        actions = rng.uniform(-low, low, (steps, *env.action_space.shape)).astype(np.float32)
+        arm = env.arm
+        for _ in range(repeats):
+            env.reset(seed=0)
+            sent = np.empty((steps, arm.n_motors))
+            t0 = time.perf_counter()
+            for a, row in zip(actions, sent, strict=True):
+                env.step(a)
+                row[:] = arm.last_command
+            times.setdefault(f"{name}_step", []).append((time.perf_counter() - t0) / steps * 1e3)
+            env.reset(seed=0)
+            t0 = time.perf_counter()
+            for u in sent:
+                arm.send_action(u)
+                arm.get_observation()
+            times.setdefault(f"{name}_arm_period", []).append(
+                (time.perf_counter() - t0) / steps * 1e3
+            )
+        env.close()
+    med = {f"{k}_ms_median": float(np.median(v)) for k, v in times.items()}
+    for name in ("v1", "v0"):
+        med[f"{name}_over_arm"] = (
+            med[f"{name}_step_ms_median"] / med[f"{name}_arm_period_ms_median"]
+        )
+    return med
+
+
+def vector_throughput(steps: int = 2000) -> dict:
+    """Environment steps per second of ``gymnasium.make_vec`` on random actions."""
+    out = {}
+    for mode, n in (("sync", 1), ("async", 2), ("async", 4)):
+        envs = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode=mode)
+        envs.reset(seed=0)
+        envs.action_space.seed(0)
+        actions = [envs.action_space.sample() for _ in range(steps // n)]
+        t0 = time.perf_counter()
+        for a in actions:
+            envs.step(a)
+        out[f"{mode}_{n}"] = n * len(actions) / (time.perf_counter() - t0)
+        envs.close()
+    return out
+
+
+BASELINE_STYLE = {
+    "zero_action": {"color": "k", "linestyle": "--"},
+    "ddmpc_dsa_nearest": {"color": "C3", "linestyle": ":"},
+    "ddmpc_pooled": {"color": "C4", "linestyle": "-."},
+}
+
+
+def plot(results: dict) -> None:
+    """The learning curves with the baselines, one panel per task variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    learn = results["learn"]
+    fig, axes = plt.subplots(1, len(learn), figsize=(5.5 * len(learn), 4), sharey=True)
+    for ax, (variant, res) in zip(np.atleast_1d(axes), learn.items(), strict=True):
+        for run in res["runs"]:
+            steps = [p["steps"] for p in run["curve"]]
+            errors = [p["final_error_deg_mean"] for p in run["curve"]]
+            ax.plot(steps, errors, marker=".", label=f"{res['algorithm']} seed {run['seed']}")
+        for name, errors in results["baselines"][variant]["final_error_deg"].items():
+            ax.axhline(np.mean(errors), label=name, **BASELINE_STYLE[name])
+        ax.set_yscale("log")
+        ax.set_xlabel("environment steps")
+        title = f"payload {FIXED_PAYLOAD} kg" if VARIANTS[variant] is None else "payload 0-2.5 kg"
+        ax.set_title(f"{ENV_ID}, {title}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    goals = len(results["baselines"][variant]["final_error_deg"]["zero_action"])
+    np.atleast_1d(axes)[0].set_ylabel(f"final joint error, deg ({goals} held-out goals)")
+    fig.tight_layout()
+    fig.savefig(FIGURE, dpi=110)
+    print(f"wrote {FIGURE}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument(
+        "--part",
+        choices=["learn", "speed", "report", "all"],
+        default="all",
+        help="report: the JSON and figure from the run files already there",
+    )
+    parser.add_argument("--variant", choices=[*VARIANTS, "both"], default="both")
+    parser.add_argument("--algo", choices=list(HYPER_PARAMETERS), default="td3")
+    parser.add_argument("--steps", type=int, default=30_000, help="env steps per run")
+    parser.add_argument("--seeds", type=int, default=3, help="PPO runs per variant")
+    parser.add_argument("--eval-every", type=int, default=20_000, help="env steps")
+    parser.add_argument("--goals", type=int, default=10, help="held-out episodes")
+    parser.add_argument("--jobs", type=int, default=2, help="PPO runs at a time (processes)")
+    parser.add_argument("--data", type=Path, default=ROOT / "out" / "rl" / "data")
+    parser.add_argument("--samples", type=int, default=6000, help="per DDMPC dataset")
+    parser.add_argument("--quick", action="store_true", help="2k steps, 1 seed, 2 goals")
+    args = parser.parse_args()
+    if args.quick:
+        args.steps, args.seeds, args.eval_every, args.goals = 2048, 1, 1024, 2
+    variants = list(VARIANTS) if args.variant == "both" else [args.variant]
+    results: dict = {}
+    machine = {
+        "cpu": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_1min_at_start": os.getloadavg()[0],
+    }
+    if args.part in ("speed", "all"):
+        results["speed"] = {
+            "machine": machine,
+            "step_cost": step_cost(),
+            "make_vec_steps_per_s": vector_throughput(),
+        }
+        print(json.dumps(results["speed"], indent=2))
+    if args.part in ("learn", "all"):
+        jobs = [(v, s) for v in variants for s in range(args.seeds)]
+        with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+            futures = [
+                pool.submit(train, args.algo, v, s, args.steps, args.eval_every, args.goals)
+                for v, s in jobs
+            ]
+            base = {v: baselines(v, args.goals, args.data, args.samples) for v in variants}
+            update_results({"baselines": base})
+            for f in futures:
+                f.result()
+    if args.part in ("learn", "report", "all"):
+        update_results(report(args.algo, variants, machine))
+        plot(json.loads(RESULTS.read_text()))
+    update_results(results)
+    print(f"wrote {RESULTS}")
+
+
+def update_results(parts: dict) -> None:
+    """Merge ``parts`` into the results file as it is now (another part may be running)."""
+    merged = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    RESULTS.write_text(json.dumps(merged | parts, indent=2))
+
+
+def report(algo: str, variants: list[str], machine: dict) -> dict:
+    """The ``learn`` part from the run files of ``algo`` (finished or stopped runs)."""
+    learn = {}
+    for v in variants:
+        runs = [
+            json.loads(path.read_text())
+            for path in sorted(RESULTS.parent.glob(f"rl_run_{algo}_{v}_seed*.json"))
+        ]
+        learn[v] = {
+            "machine": machine,
+            "env": ENV_ID,
+            "env_kwargs": env_kwargs(v),
+            "algorithm": algo,
+            "hyper_parameters": HYPER_PARAMETERS[algo],
+            "runs": runs,
+        }
+    return {"learn": learn}
+
+
+if __name__ == "__main__":
+    main()
