@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     if not data:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
         return 2
-    stale = [d for d in data if d.meta.get("arm_config") != cp.ArmConfig().to_dict()]
+    today = cp.ArmConfig().to_dict() | {"payload": None}
+    stale = [d for d in data if (d.meta.get("arm_config") or {}) | {"payload": None} != today]
     if stale:
         print(
             f"warning: {len(stale)} of {len(data)} datasets in {args.data} were collected on a "

@@ -105,7 +105,7 @@ class Spec:
     nominal_payload: float = 1.0
     range_payloads: tuple[float, ...] = (0.0, 1.25, 2.5)
     schedule_loads: tuple[float, ...] = (0.0, 1.25, 2.5)
-    pid_evaluations: int = 40
+    pid_evaluations: int = 30
     tuning_seeds: tuple[int, ...] = (100,)
 
     @classmethod
@@ -419,12 +419,19 @@ CODE = (
 """The sources a cell's result depends on (the twin, the controllers, the loop, the tasks)."""
 
 
-def code_fingerprint() -> str:
-    """Digest of the :data:`CODE` sources, so a cell made before a change to the twin or a
-    controller is run again on resuming."""
+PID_CODE = (
+    *(p for p in CODE if p not in ("controllers/*.py", "fcra_sim/policies.py")),
+    "controllers/pid.py",
+)
+"""The sources a PID's tuning and cells depend on (the DDMPC's are not among them)."""
+
+
+def code_fingerprint(patterns: Sequence[str] = CODE) -> str:
+    """Digest of the sources matching ``patterns``, so a cell made before a change to the
+    twin or a controller is run again on resuming."""
     root = Path(__file__).resolve().parents[2]
     h = hashlib.sha1()
-    for pattern in CODE:
+    for pattern in patterns:
         for path in sorted(root.glob(pattern)):
             h.update(path.relative_to(root).as_posix().encode() + path.read_bytes())
     return h.hexdigest()[:16]
@@ -490,7 +497,7 @@ def tune_pids(
     }
     settings = _digest(
         [asdict(spec)[k] for k in _PID_FIELDS]
-        + [data_fingerprint([nominal]), code_fingerprint(), cfg.to_dict()]
+        + [data_fingerprint([nominal]), code_fingerprint(PID_CODE), cfg.to_dict()]
     )
     result: dict[str, Any] = {}
     for name in names:
@@ -564,57 +571,65 @@ def compare(
     backend = backend or {}
     out = Path(out)
     names = controller_names(spec, datasets)
-    timing: dict[str, float] = {}
-    start = time.perf_counter()
-    pid = tune_pids(
-        spec, datasets, cfg, out / "pid", names, partial(map_jobs, **backend), run_cells
-    )
-    timing["pid_tuning_s"] = time.perf_counter() - start
-
-    data_id = data_fingerprint(datasets) + code_fingerprint()
-    fingerprints = {}
-    for name in names:
-        if name.startswith("pid-"):
-            file = pid.get(name, {}).get("file")
-            extra: Any = Path(file).read_text() if file else None
-        else:
-            extra = [asdict(spec)[k] for k in _MPC_FIELDS]
-        fingerprints[name] = _digest([name, data_id, cfg.to_dict(), extra])
     cells_dir = out / "cells"
     cells = cells_of(spec, names)
+    data_id = data_fingerprint(datasets)
     done: dict[str, dict] = {}
-    for cell in cells:
-        path = cells_dir / f"{cell.key}.json"
-        if path.exists():
+    timing: dict[str, float] = {"cells_s": 0.0, "cells_run": 0, "cells_expected": len(cells)}
+    bar = tqdm(total=len(cells), disable=not progress, desc="compare", unit="cell")
+
+    def phase(group: list[str], fingerprints: dict[str, str], pid_files: dict[str, str]):
+        """Run (or reuse) the cells of the controllers ``group``."""
+        mine = [c for c in cells if c.controller in group]
+        for cell in mine:
+            path = cells_dir / f"{cell.key}.json"
             try:
-                record = json.loads(path.read_text())
+                record = json.loads(path.read_text()) if path.exists() else None
             except json.JSONDecodeError:
-                continue
-            if record.get("fingerprint") == fingerprints[cell.controller]:
+                record = None
+            if record and record.get("fingerprint") == fingerprints[cell.controller]:
                 done[cell.key] = record
-    todo = [c for c in cells if c.key not in done] if run_cells else []
-    groups: dict[tuple, list[Cell]] = {}
-    for c in todo:
-        groups.setdefault((c.controller, c.task, c.seed, c.change_to is None), []).append(c)
-    jobs = [Job(k[0], tuple(v)) for k, v in groups.items()]
-    # Seed by seed, so a campaign cut short has every controller on the same cells; within
-    # a seed the long task first, so the pool's last jobs are short.
-    jobs.sort(key=lambda j: (j.cells[0].seed, j.cells[0].change_to is not None,
-                             j.cells[0].task != "letters"))  # fmt: skip
-    shared = Shared(tuple(datasets), cfg, spec, {
-        k: v["file"] for k, v in pid.items() if v["file"]
-    }, str(cells_dir), fingerprints)  # fmt: skip
-    start = time.perf_counter()
-    bar = tqdm(total=len(todo), disable=not progress, desc="compare", unit="cell")
-    try:
+                bar.update(1)
+        todo = [c for c in mine if c.key not in done] if run_cells else []
+        groups: dict[tuple, list[Cell]] = {}
+        for c in todo:
+            groups.setdefault((c.controller, c.task, c.seed, c.change_to is None), []).append(c)
+        jobs = [Job(k[0], tuple(v)) for k, v in groups.items()]
+        # Seed by seed, so a campaign cut short has every controller on the same cells;
+        # within a seed the long task first, so the pool's last jobs are short.
+        jobs.sort(key=lambda j: (j.cells[0].seed, j.cells[0].change_to is not None,
+                                 j.cells[0].task != "letters"))  # fmt: skip
+        shared = Shared(tuple(datasets), cfg, spec, pid_files, str(cells_dir), fingerprints)
+        start = time.perf_counter()
         for _, records in run_jobs(run_job, jobs, shared=shared, progress=bar.update, **backend):
             for r in records:
                 done[r["key"]] = r
+        timing["cells_s"] += time.perf_counter() - start
+        timing["cells_run"] += len(todo)
+
+    mpc_names = [n for n in names if not n.startswith("pid-")]
+    pid_names = [n for n in names if n.startswith("pid-")]
+    mpc_code = code_fingerprint(CODE)
+    try:
+        # The DDMPCs first (the main result), then the PID tunings and the PIDs' cells.
+        settings = [asdict(spec)[k] for k in _MPC_FIELDS]
+        phase(mpc_names, {
+            n: _digest([n, data_id, mpc_code, cfg.to_dict(), settings]) for n in mpc_names
+        }, {})  # fmt: skip
+        start = time.perf_counter()
+        pid = tune_pids(
+            spec, datasets, cfg, out / "pid", pid_names, partial(map_jobs, **backend), run_cells
+        )
+        timing["pid_tuning_s"] = time.perf_counter() - start
+        files = {k: v["file"] for k, v in pid.items() if v["file"]}
+        pid_code = code_fingerprint(PID_CODE)
+        phase(pid_names, {
+            n: _digest([n, data_id, pid_code, cfg.to_dict(),
+                        Path(files[n]).read_text() if n in files else pid[n]["error"]])
+            for n in pid_names
+        }, files)  # fmt: skip
     finally:
         bar.close()
-    timing["cells_s"] = time.perf_counter() - start
-    timing["cells_run"] = len(todo)
-    timing["cells_expected"] = len(cells)
     records = [done[c.key] for c in cells if c.key in done]
     timing["cells_cpu_s"] = float(sum(r.get("cpu_s", 0.0) for r in records))
     return Campaign(spec, names, records, pid, out, timing)
