@@ -426,7 +426,7 @@ class FCRAEnvV1(FCRAEnv):
     ``beta_tgt = a * target_range`` (rad; ``target_range = joint_range - 1 deg`` = 49 deg)
     of a low-level joint loop that runs in the same 20 ms period: the joint velocity
     ``v = clip(loop_gain * (beta_tgt - beta), -joint_speed, joint_speed)`` (rad/s, from the
-    measured joint angles ``beta``; ``loop_gain`` 2 /s, ``joint_speed`` 0.5 rad/s) turned into
+    measured joint angles ``beta``; ``loop_gain`` 4 /s, ``joint_speed`` 0.5 rad/s) turned into
     motor velocities ``u = M v`` by the geometric cable map ``M``
     (:func:`fcra_sim.model.motor_joint_map`, [3n, 2n]), clipped to the motor limit by the twin
     and held for the period. Values outside [-1, 1] are clipped.
@@ -443,11 +443,12 @@ class FCRAEnvV1(FCRAEnv):
     that later takes many steps to unwind. Here ``M`` undoes the routing coupling and keeps
     every cable's tension on the straight pose, the targets stay inside the joint range so
     the loop never winds up against a limit, and a = 0 holds the home pose. The loop is
-    deliberately gentle (time constant 0.5 s, well inside the stability margin that latency
-    and cable lag leave) and kinematic: it ignores cable stretch and the payload's sag, and
-    it needs about 2 s to settle. What is left to learn is choosing targets that reach the
-    goal fast and hold it under each payload (lead the target, then settle); ``a = goal /
-    target_range`` is the simple, slow solution.
+    gentle (time constant 0.25 s; 6 /s with 1 rad/s already oscillates at 2.5 kg, from the
+    latency and the cable lag) and kinematic: it ignores cable stretch, friction and the
+    payload's sag, so the constant target ``a = goal / target_range`` is 0.5-2.5 deg off
+    after 1 s and 0.1-0.3 deg after 5 s (twin, 0 and 2.5 kg). What is left to learn is to
+    find the goal's target from the observation, and to lead it so the arm gets there
+    sooner and holds it under each payload.
 
     ## Observation Space
     ``Box((11n,), float64)``, in this order (n = 3: 6 + 6 + 6 + 6 + 9 = 33 elements):
@@ -527,7 +528,7 @@ class FCRAEnvV1(FCRAEnv):
     | `goal_range`        | 20 deg        | goal drawn from [-goal_range, goal_range]^2n, rad |
     | `goal_tolerance`    | 1 deg         | success: every joint this close, rad              |
     | `hold_steps`        | 25            | steps it must be held for `is_success`            |
-    | `loop_gain`         | 2.0           | low-level loop gain, 1/s                          |
+    | `loop_gain`         | 4.0           | low-level loop gain, 1/s                          |
     | `joint_speed`       | 0.5           | the loop's joint velocity limit, rad/s            |
     | `tracking_weight`   | 1.0           | weight of the tracking term, 1/rad                |
     | `smoothness_weight` | 0.01          | weight of the target-change term                  |
@@ -561,7 +562,7 @@ class FCRAEnvV1(FCRAEnv):
         goal_range: float = float(np.deg2rad(20.0)),
         goal_tolerance: float = float(np.deg2rad(1.0)),
         hold_steps: int = 25,
-        loop_gain: float = 2.0,
+        loop_gain: float = 4.0,
         joint_speed: float = 0.5,
         tracking_weight: float = 1.0,
         smoothness_weight: float = 0.01,

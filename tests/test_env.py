@@ -291,8 +291,8 @@ def test_v1_spaces_blocks_and_low_level_loop():
     np.testing.assert_allclose(obs[24:], 0.0, atol=0.01)  # sliders at home
     a = np.array([0.5, 0, 0, 0, 0, -0.01], np.float32)
     new, *_ = env.step(a)
-    # the loop: 2 /s times the target error, at most 0.5 rad/s, through the cable map
-    velocity = np.clip(2.0 * (a * np.deg2rad(49.0) - obs[:6]), -0.5, 0.5)
+    # the loop: 4 /s times the target error, at most 0.5 rad/s, through the cable map
+    velocity = np.clip(4.0 * (a * np.deg2rad(49.0) - obs[:6]), -0.5, 0.5)
     assert abs(velocity[0]) == 0.5 and abs(velocity[5]) < 0.5
     np.testing.assert_allclose(base.arm.last_command, motor_joint_map(base.cfg) @ velocity)
     np.testing.assert_allclose(new[6:12], (new[:6] - obs[:6]) / 0.02)
@@ -349,14 +349,14 @@ def test_v1_limit_term_grows_without_ending_the_episode(env_v1):
 
 @pytest.mark.parametrize("payload", [0.0, 2.5])
 def test_v1_task_is_solvable_by_a_linear_policy(payload):
-    """Targets that lead the goal by the observed error (a linear policy) hold every joint
+    """The goal read from the observation as the target (a linear policy) holds every joint
     within 1 deg at the time limit, with and without the heaviest payload."""
     env = gymnasium.make("FCRA-v1")
     for seed in range(2):
         obs, _ = env.reset(seed=seed, options={"payload": payload})
         done = False
         while not done:
-            target = obs[:6] + 2.0 * obs[12:18]  # the goal plus the error once more
+            target = obs[:6] + obs[12:18]  # joint angles + goal error
             action = np.clip(target / np.deg2rad(49.0), -1, 1).astype(np.float32)
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
