@@ -5,7 +5,7 @@ class owns the safety rules every implementation shares (shape and NaN checks, c
 the motor limits, stopping the motors when a command is refused), so an implementation only
 writes the command and reads the sensors.
 
-Conventions (DESIGN.md): SI units, radians. Motors theta_1..theta_3n, motors 3k..3k+2
+Conventions (docs/architecture.md): SI units, radians. Motors theta_1..theta_3n, motors 3k..3k+2
 (0-based) drive joint k; joint angles beta_1..beta_2n, beta_2k and beta_2k+1 are the two
 hinge angles of joint k.
 """

@@ -5,7 +5,7 @@ value is an error naming the file, the field and the value. Units: seconds, radi
 encoder values in counts. See ``docs/hardware.md`` for each field and
 ``fcra_sim/hardware/twin_virtual.toml`` for a complete example.
 
-Scaling (motor ``i``, DESIGN.md units):
+Scaling (motor ``i``, units of docs/architecture.md):
     motor angle [rad] = direction * (0x6064 - offset) * 2 pi / (counts_per_rev * gear_ratio)
     0x60FF target velocity = round(direction * u [rad/s] * gear_ratio
                                    * velocity_units_per_rev_s / (2 pi))
@@ -106,7 +106,7 @@ class DrivesConfig:
         counts_per_rev: encoder counts per revolution of the encoder shaft (0x6064 units).
         gear_ratio: encoder-shaft revolutions per revolution of the motor angle the
             controllers see (1 when the motor drives the leadscrew directly).
-        direction: +1 or -1: sign from drive counts to the DESIGN.md motor angle.
+        direction: +1 or -1: sign from drive counts to the motor angle of docs/architecture.md.
         offset: 0x6064 counts at motor angle zero (used when zero_at_connect is false).
         velocity_units_per_rev_s: 0x60FF / 0x606C units per encoder-shaft rev/s
             (counts_per_rev for counts/s, 60 for rpm).
