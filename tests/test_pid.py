@@ -262,6 +262,25 @@ def test_tuner_ships_only_gains_stable_with_margin(monkeypatch) -> None:
         pt.tune_pid(ds, max_evaluations=12, mapper=_fake_mapper(1.0))
 
 
+def test_gain_schedule_tunes_a_midpoint_whose_interpolated_gains_fail() -> None:
+    from fcra_sim.experiments import pid_tuning as pt
+
+    def mapper(fn, jobs):  # stable up to kp 10 below 0.9 kg, up to kp 4.5 above
+        limit = {True: 10.0, False: 4.5}
+        return [(1.0 / j.gains[0], "rings" if j.gains[0] > limit[j.payload < 0.9] else None)
+                for j in jobs]  # fmt: skip
+
+    res = pt.tune_schedule([_dataset()], (0.0, 2.0), max_evaluations=12, mapper=mapper)
+    # 0 kg: kp 6 (7.5 with the margin is stable); 2 kg: kp 2. Their midpoint (kp 4, 5 with
+    # the margin) fails at 1 kg, so 1 kg is tuned too (kp 2) and the new midpoints pass.
+    assert res.schedule.payloads == (0.0, 1.0, 2.0)
+    assert [float(g.kp) for g in res.schedule.gains] == [6.0, 2.0, 2.0]
+    assert res.validated_at == (0.0, 0.5, 1.0, 1.5, 2.0)
+    with pytest.raises(pt.TuningError, match="after 0 refinements"):
+        pt.tune_schedule([_dataset()], (0.0, 2.0), max_evaluations=12, mapper=mapper,
+                         refinements=0)  # fmt: skip
+
+
 def _dataset():
     from fcra_sim.config import ArmConfig
     from fcra_sim.datasets import Dataset

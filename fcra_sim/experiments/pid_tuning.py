@@ -457,15 +457,18 @@ def tune_schedule(
     margin: float = 1.25,
     mapper: Mapper = _serial,
     joint_to_motor: np.ndarray | None = None,
+    refinements: int = 2,
 ) -> ScheduleResult:
     """Gain schedule: PID gains tuned at each of ``loads`` (kg), then validated, interpolated,
-    at the midpoints between them (the gains there are ones no tuning run saw).
+    at the midpoints between neighbouring loads (gains no tuning run saw). A midpoint whose
+    interpolated gains fail is tuned itself and joins the schedule, for up to
+    ``refinements`` rounds.
 
     The map ``M`` is one for all loads: ``joint_to_motor``, or identified on the dataset
     nearest the middle of ``loads``.
 
     Raises:
-        TuningError: a load's tuning fails, or the interpolated gains fail at a midpoint.
+        TuningError: a load's tuning fails, or a midpoint still fails after the refinements.
     """
     loads = tuple(sorted(float(p) for p in loads))
     if not datasets:
@@ -478,16 +481,29 @@ def tune_schedule(
         if joint_to_motor is None
         else np.asarray(joint_to_motor, dtype=float)
     )
-    parts = tuple(
-        tune_pid(ref, cfg, max_evaluations, payloads=(p,), seeds=seeds, margin=margin,
-                 mapper=mapper, joint_to_motor=M)
-        for p in loads
-    )  # fmt: skip
-    schedule = GainSchedule(loads, tuple(p.gains for p in parts))
-    mids = tuple(0.5 * (a + b) for a, b in itertools.pairwise(loads))
-    for p in mids:
-        g = schedule.at(p)
-        gains = [float(np.mean(g.kp)), float(np.mean(g.ki)), float(np.mean(g.kd))]
-        if _validate([gains], M, cfg, (p,), seeds, margin, mapper, scored=False) is None:
-            raise TuningError(f"the gain schedule's interpolated gains fail the check at {p} kg")
-    return ScheduleResult(schedule, M, parts, loads + mids)
+
+    def tune_at(p: float) -> TuningResult:
+        return tune_pid(ref, cfg, max_evaluations, payloads=(p,), seeds=seeds, margin=margin,
+                        mapper=mapper, joint_to_motor=M)  # fmt: skip
+
+    parts = {p: tune_at(p) for p in loads}
+    checked: set[float] = set()
+    for round_ in range(refinements + 1):
+        schedule = GainSchedule(tuple(parts), tuple(r.gains for r in parts.values()))
+        failing = []
+        for a, b in itertools.pairwise(schedule.payloads):
+            p = 0.5 * (a + b)
+            g = schedule.at(p)
+            gains = [float(np.mean(g.kp)), float(np.mean(g.ki)), float(np.mean(g.kd))]
+            checked.add(p)
+            if _validate([gains], M, cfg, (p,), seeds, margin, mapper, scored=False) is None:
+                failing.append(p)
+        if not failing:
+            validated = tuple(sorted(set(parts) | checked))
+            return ScheduleResult(schedule, M, tuple(parts.values()), validated)
+        if round_ < refinements:
+            parts = dict(sorted((parts | {p: tune_at(p) for p in failing}).items()))
+    raise TuningError(
+        f"the gain schedule's interpolated gains fail the check at {failing} kg after "
+        f"{refinements} refinements"
+    )
