@@ -798,7 +798,7 @@ def report_json(camp: Campaign, summary: dict[str, Any], command: str) -> str:
 
 
 def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
-    """Controller x payload heatmap of the MAE (log colour scale; x: a failed run)."""
+    """Controller x payload heatmap of the MAE (log colour scale; grey: every run failed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -815,21 +815,26 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
             for n in camp.controllers
         ]
     )
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers)))
+    fig, ax = plt.subplots(figsize=(1.6 + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers)))
     finite = mae[np.isfinite(mae)]
     norm = LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()) if finite.size else None
-    im = ax.imshow(mae, cmap="viridis_r", norm=norm, aspect="auto")
+    cmap = plt.get_cmap("viridis_r").with_extremes(bad="lightgrey")
+    im = ax.imshow(np.ma.masked_invalid(mae), cmap=cmap, norm=norm, aspect="auto")
     for i, n in enumerate(camp.controllers):
         for j, x in enumerate(loads):
             v = table.get(n, {}).get(x) or {}
-            txt = "-" if not np.isfinite(mae[i, j]) else f"{mae[i, j]:.2f}"
-            if v.get("failures"):
+            if not v:
+                continue
+            ok = np.isfinite(mae[i, j])
+            txt = f"{mae[i, j]:.2f}" if ok else "failed"
+            if ok and v.get("failures"):
                 txt += f"\n{v['failures']}x"
-            ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w")
+            dark = ok and norm is not None and norm(mae[i, j]) > 0.5
+            ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w" if dark else "k")
     ax.set_xticks(range(len(loads)), [f"{x}" for x in loads], rotation=45, ha="right")
     ax.set_yticks(range(len(camp.controllers)), camp.controllers)
     ax.set_xlabel("payload, kg (held out: 0.25, 0.75, 1.25, 1.75, 2.25)")
-    ax.set_title("mean absolute tracking error, deg (Nx: N failed runs)")
+    ax.set_title("mean absolute tracking error, deg (Nx: N of its runs failed)")
     fig.colorbar(im, ax=ax, label="MAE, deg")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
