@@ -226,7 +226,10 @@ def baselines(variant: str, n_goals: int, data_dir: Path, samples: int) -> dict:
     env = gymnasium.make(ENV_ID, **env_kwargs(variant))
     zero = np.zeros(env.action_space.shape, np.float32)
     out = {"zero_action": final_errors(env, lambda _: zero, episodes).tolist()}
-    collect_payloads(PAPER_PAYLOADS, samples, data_dir, seed=0, jobs=1, show_progress=False)
+    # the benchmark's own cache: data of another twin version is collected again
+    collect_payloads(
+        PAPER_PAYLOADS, samples, data_dir, seed=0, jobs=1, overwrite=True, show_progress=False
+    )
     data = [d[:samples] for d in datasets.load_all(data_dir)]
     arm = env.unwrapped.arm
     selecting: dict[int, object] = {}
@@ -350,9 +353,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument(
         "--part",
-        choices=["learn", "speed", "report", "all"],
+        choices=["learn", "speed", "baselines", "report", "all"],
         default="all",
-        help="report: the JSON and figure from the run files already there",
+        help="baselines: zero action and DDMPC only; report: the JSON and figure from the "
+        "run files and baselines already there",
     )
     parser.add_argument("--variant", choices=[*VARIANTS, "both"], default="both")
     parser.add_argument("--algo", choices=list(HYPER_PARAMETERS), default="td3")
@@ -388,15 +392,23 @@ def main() -> None:
                 pool.submit(train, args.algo, v, s, args.steps, args.eval_every, args.goals)
                 for v, s in jobs
             ]
-            base = {v: baselines(v, args.goals, args.data, args.samples) for v in variants}
-            update_results({"baselines": base})
+            update_baselines(variants, args)
             for f in futures:
                 f.result()
+    if args.part == "baselines":
+        update_baselines(variants, args)
     if args.part in ("learn", "report", "all"):
         update_results(report(args.algo, variants, machine))
         plot(json.loads(RESULTS.read_text()))
     update_results(results)
     print(f"wrote {RESULTS}")
+
+
+def update_baselines(variants: list[str], args: argparse.Namespace) -> None:
+    """Compute the baselines of ``variants`` and merge them into the results file."""
+    previous = json.loads(RESULTS.read_text()).get("baselines", {}) if RESULTS.exists() else {}
+    base = {v: baselines(v, args.goals, args.data, args.samples) for v in variants}
+    update_results({"baselines": previous | base})
 
 
 def update_results(parts: dict) -> None:
