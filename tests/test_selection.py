@@ -151,7 +151,7 @@ def _run(ctl: SelectingController, plants: list[LTI], switch_at: int, steps: int
 
 def _controller(reselect_every: int | None, criterion: str = "k_norm", **kwargs):
     rng = np.random.default_rng(4)
-    datasets = [_record(_family(p), 1500, rng) for p in range(4)]
+    datasets = [_record(_family(p), 1000, rng) for p in range(4)]
     return SelectingController(
         datasets,
         n_ini=6,
