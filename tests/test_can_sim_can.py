@@ -22,7 +22,7 @@ LOOSE = {
     "sync_timeout = 0.25": "sync_timeout = 2.0",
     "drive_consumer_time = 1.0": "drive_consumer_time = 5.0",
     "pc_consumer_time = 1.0": "pc_consumer_time = 5.0",
-    "max_missed_deadlines = 10": "max_missed_deadlines = 100000",
+    "max_missed_deadlines = 50": "max_missed_deadlines = 100000",
 }
 """Timing limits for two processes on a loaded 2-core machine: this test is about serving
 the twin across processes; the timing rules are tested on a simulated clock
