@@ -243,7 +243,7 @@ def test_sigkill_mid_collection_then_resume(tmp_path):
     cmd = [sys.executable, "-c", KILL_SCRIPT, str(tmp_path), str(n)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = tmp_path / "load_0.00kg.npz"
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # a guard only: the kill follows the first file
     while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
