@@ -421,6 +421,17 @@ class DDMPC(HankelMPCBase):
         w[u.size :] = y.ravel()
         return w
 
+    def past_vector(self, u_past: np.ndarray, y_past: np.ndarray) -> np.ndarray:
+        """``w`` [n_w] of ``y = G1 w + G2 u`` (see :attr:`prediction_matrices`): the last
+        ``n_ini`` inputs and the last ``n_past`` (paper: ``n_ini``) outputs, flattened."""
+        return self._w(u_past, y_past).copy()
+
+    @property
+    def prediction_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(G1 [l c, n_w], G2 [l c, l m])`` of the predicted outputs ``y = G1 w + G2 u``
+        (both forms; the velocity form's running sum included)."""
+        return self._G1, self._G2
+
     def predict(self, u_past: np.ndarray, y_past: np.ndarray, u_future: np.ndarray) -> np.ndarray:
         """Predicted outputs [horizon, c] (eq. 12; velocity form: ``y_0`` plus the summed
         predicted changes) for the past inputs u_past and outputs y_past (at least

@@ -347,8 +347,8 @@ class SelectingController:
         )
         n_past = self.mpcs[0].n_past
         if criterion == "prediction":
-            self._G1 = np.stack([p._G1 for p in self.mpcs])  # [M, l c, n_w]
-            self._G2 = np.stack([p._G2 for p in self.mpcs])  # [M, l c, l m]
+            self._G1 = np.stack([p.prediction_matrices[0] for p in self.mpcs])  # [M, lc, n_w]
+            self._G2 = np.stack([p.prediction_matrices[1] for p in self.mpcs])  # [M, lc, lm]
             self.n_past = n_past + horizon
         else:
             self.n_past = max(window, n_past)
@@ -378,7 +378,7 @@ class SelectingController:
         the last ``n_past`` inputs [T, m] and outputs [T, c] (oldest first)."""
         if self.criterion == "prediction":
             l, mpc = self.mpc.horizon, self.mpc
-            w = mpc._w(u_past[:-l], y_past[:-l])  # the past window l steps ago
+            w = mpc.past_vector(u_past[:-l], y_past[:-l])  # the past window l steps ago
             u_f = u_past[-l:].ravel()
             pred = self._G1 @ w + self._G2 @ u_f  # [M, l c]
             return np.sum((pred - y_past[-l:].ravel()) ** 2, axis=1)
