@@ -137,9 +137,10 @@ def paper_datasets(n: int = 120_000, count: int = 6) -> list[SimpleNamespace]:
     return out
 
 
-def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> float:
-    """Seconds of one epoch of one model as ``fit`` trained before the batching: an
-    ``nn.Sequential`` MLP, Adam, the normalized RMSE, a validation pass (the baseline)."""
+def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> tuple[float, float]:
+    """Wall and CPU seconds of one epoch of one model as ``fit`` trained before the
+    batching: an ``nn.Sequential`` MLP, Adam, the normalized RMSE, a validation pass (the
+    baseline)."""
     from torch import nn
 
     train, val, _ = split_indices(len(x), config.split, config.seed)
@@ -153,7 +154,7 @@ def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> float
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     x_train, y_train = xs[train], ys[train]
     order = torch.Generator().manual_seed(config.seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for batch in torch.randperm(len(x_train), generator=order).split(config.batch_size):
         optimizer.zero_grad(set_to_none=True)
         loss = torch.sqrt(torch.mean((net(x_train[batch]) - y_train[batch]) ** 2))
@@ -162,25 +163,24 @@ def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> float
         loss.item()
     with torch.no_grad():
         torch.sqrt(torch.mean((net(xs[val]) - ys[val]) ** 2)).item()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def bench_training(epochs: int, full: bool, device: str) -> dict:
-    """The paper's 12-model set: batched (measured) against sequential (measured per epoch)."""
+def bench_training(epochs: int, full: bool, device: str, baseline_models: int = 12) -> dict:
+    """The paper's 12-model set: batched (measured) against sequential (one epoch of the
+    first ``baseline_models`` models measured, scaled to 12: forward and inverse alternate)."""
     data = paper_datasets()
     n_models = 2 * len(data)
     config = TrainConfig(epochs=100 if full else epochs)
     # baseline: every model one after the other, one epoch each (the same per epoch later)
-    seq = [
-        sequential_epoch(x, y, config)
-        for ds in data
-        for x, y in ((ds.motor_angles, ds.y), (ds.y, ds.motor_angles))
-    ]
-    seq_epoch = float(np.sum(seq))
-    t0 = time.perf_counter()
+    pairs = [xy for ds in data for xy in ((ds.motor_angles, ds.y), (ds.y, ds.motor_angles))]
+    seq = np.array([sequential_epoch(x, y, config) for x, y in pairs[:baseline_models]])
+    seq_epoch, seq_cpu = seq.sum(axis=0) * n_models / baseline_models
+    t0, c0 = time.perf_counter(), time.process_time()
     trained = train_all(data, config=config, device=device)
-    batched = time.perf_counter() - t0
+    batched, batched_cpu = time.perf_counter() - t0, time.process_time() - c0
     batched_epoch = batched / config.epochs
+    batched_cpu_epoch = batched_cpu / config.epochs
     return {
         "n_models": n_models,
         "n_train_per_model": trained[0].forward.metrics["n_train"],
@@ -191,10 +191,16 @@ def bench_training(epochs: int, full: bool, device: str) -> dict:
         "batched_measured_s": batched,
         "batched_one_epoch_all_models_s": batched_epoch,
         "speedup_per_epoch": seq_epoch / batched_epoch,
+        "sequential_one_epoch_all_models_cpu_s": seq_cpu,
+        "batched_one_epoch_all_models_cpu_s": batched_cpu_epoch,
+        "speedup_per_epoch_cpu": seq_cpu / batched_cpu_epoch,
+        "paper_100_epochs_batched_cpu_s": 100 * batched_cpu_epoch,
+        "load_average_1min_after": os.getloadavg()[0],
         "paper_100_epochs_sequential_s": 100 * seq_epoch,
         "paper_100_epochs_batched_s": batched if full else 100 * batched_epoch,
         "paper_100_epochs_batched": "measured" if full else f"extrapolated from {epochs} epoch(s)",
-        "paper_100_epochs_sequential": "extrapolated from 1 epoch per model",
+        "paper_100_epochs_sequential": f"extrapolated from 1 epoch of {baseline_models} of the "
+        f"{n_models} models",
     }
 
 
@@ -207,6 +213,10 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="--train: all 100 epochs, batched")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for --train")
     parser.add_argument("--device", default="cpu", help="device of the batched training")
+    parser.add_argument(
+        "--baseline-models", type=int, default=12,
+        help="--train: models of the sequential baseline timed (scaled to 12; default all)",
+    )  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = MLPModel.load(args.model) if args.model else paper_size_model()
@@ -241,16 +251,21 @@ def main() -> None:
         print(f"{k:<36} {v:.3e}")
     if args.train:
         torch.set_num_threads(args.threads)
-        results["training"] = t = bench_training(args.epochs, args.full, args.device)
+        results["training"] = t = bench_training(
+            args.epochs, args.full, args.device, args.baseline_models
+        )
         print(
             f"training, {t['n_models']} models x {t['n_train_per_model']} samples, batch 128, "
             f"{t['torch_threads']} thread(s), batched on {t['device']}:\n"
             f"  one epoch of all models: sequential {t['sequential_one_epoch_all_models_s']:.1f} s,"
             f" batched {t['batched_one_epoch_all_models_s']:.1f} s "
-            f"({t['speedup_per_epoch']:.2f}x)\n"
+            f"({t['speedup_per_epoch']:.2f}x); CPU time: sequential "
+            f"{t['sequential_one_epoch_all_models_cpu_s']:.1f} s, batched "
+            f"{t['batched_one_epoch_all_models_cpu_s']:.1f} s ({t['speedup_per_epoch_cpu']:.2f}x)\n"
             f"  100 epochs: sequential {t['paper_100_epochs_sequential_s'] / 60:.1f} min "
             f"({t['paper_100_epochs_sequential']}), batched "
-            f"{t['paper_100_epochs_batched_s'] / 60:.1f} min ({t['paper_100_epochs_batched']})"
+            f"{t['paper_100_epochs_batched_s'] / 60:.1f} min ({t['paper_100_epochs_batched']}); "
+            f"batched CPU time {t['paper_100_epochs_batched_cpu_s'] / 60:.1f} min"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")

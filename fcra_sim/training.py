@@ -494,7 +494,8 @@ class _Group:
         x_train, y_train = self.xs[:, train], self.ys[:, train]
         x_val, y_val = self.xs[:, val], self.ys[:, val]
         params = self.weights + self.biases
-        optimizer = torch.optim.Adam(params, lr=config.lr)
+        # the fused kernel: the same Adam update in one pass over the stacked parameters
+        optimizer = torch.optim.Adam(params, lr=config.lr, fused=True)
         order = torch.Generator().manual_seed(config.seed)
         k = len(self.nets)
         best_val = torch.full((k,), np.inf, device=self.device)
