@@ -215,22 +215,36 @@ def train(algo: str, variant: str, seed: int, steps: int, eval_every: int, n_goa
     return {"seed": seed, "curve": curve}
 
 
-def baselines(variant: str, n_goals: int, data_dir: Path, samples: int) -> dict:
-    """Final joint errors (deg) of zero action and DDMPC on the held-out episodes."""
+def twin_datasets(data_dir: Path, samples: int) -> list:
+    """The DDMPC datasets (6 payloads, ``samples`` each) of today's twin, collected into the
+    benchmark's own cache ``data_dir`` when missing or made by another twin version."""
     from fcra_sim import datasets
+    from fcra_sim.collect import PAPER_PAYLOADS, CollectError, collect_payloads
+
+    def collect(overwrite: bool) -> None:
+        collect_payloads(
+            PAPER_PAYLOADS, samples, data_dir, seed=0, jobs=1, overwrite=overwrite,
+            show_progress=False,
+        )  # fmt: skip
+
+    try:
+        collect(overwrite=False)
+    except CollectError:
+        collect(overwrite=True)
+    return [d[:samples] for d in datasets.load_all(data_dir)]
+
+
+def baselines(variant: str, n_goals: int, data: list) -> dict:
+    """Final joint errors (deg) of zero action and DDMPC (on ``data``) on the held-out
+    episodes."""
     from fcra_sim.closed_loop import Reference, run
-    from fcra_sim.collect import PAPER_PAYLOADS, collect_payloads
     from fcra_sim.policies import nearest, pooled_mpc, selecting_mpc
 
     episodes = held_out_episodes(n_goals, variant)
     env = gymnasium.make(ENV_ID, **env_kwargs(variant))
     zero = np.zeros(env.action_space.shape, np.float32)
     out = {"zero_action": final_errors(env, lambda _: zero, episodes).tolist()}
-    # the benchmark's own cache: data of another twin version is collected again
-    collect_payloads(
-        PAPER_PAYLOADS, samples, data_dir, seed=0, jobs=1, overwrite=True, show_progress=False
-    )
-    data = [d[:samples] for d in datasets.load_all(data_dir)]
+    samples = len(data[0])
     arm = env.unwrapped.arm
     selecting: dict[int, object] = {}
     pooled = pooled_mpc(data, arm.u_max, arm.dt)
@@ -334,7 +348,8 @@ def plot(results: dict) -> None:
             steps = [p["steps"] for p in run["curve"]]
             errors = [p["final_error_deg_mean"] for p in run["curve"]]
             ax.plot(steps, errors, marker=".", label=f"{res['algorithm']} seed {run['seed']}")
-        for name, errors in results["baselines"][variant]["final_error_deg"].items():
+        base = results.get("baselines", {}).get(variant, {"final_error_deg": {}})
+        for name, errors in base["final_error_deg"].items():
             ax.axhline(np.mean(errors), label=name, **BASELINE_STYLE[name])
         ax.set_yscale("log")
         ax.set_xlabel("environment steps")
@@ -342,7 +357,7 @@ def plot(results: dict) -> None:
         ax.set_title(f"{ENV_ID}, {title}")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    goals = len(results["baselines"][variant]["final_error_deg"]["zero_action"])
+    goals = len(res["runs"][0]["curve"][0]["final_error_deg"])
     np.atleast_1d(axes)[0].set_ylabel(f"final joint error, deg ({goals} held-out goals)")
     fig.tight_layout()
     fig.savefig(FIGURE, dpi=110)
@@ -407,7 +422,8 @@ def main() -> None:
 def update_baselines(variants: list[str], args: argparse.Namespace) -> None:
     """Compute the baselines of ``variants`` and merge them into the results file."""
     previous = json.loads(RESULTS.read_text()).get("baselines", {}) if RESULTS.exists() else {}
-    base = {v: baselines(v, args.goals, args.data, args.samples) for v in variants}
+    data = twin_datasets(args.data, args.samples)
+    base = {v: baselines(v, args.goals, data) for v in variants}
     update_results({"baselines": previous | base})
 
 
