@@ -101,7 +101,8 @@ def test_resume_reuses_finished_cells(campaign, data):
     stale = cells / "ddmpc-0kg__five__0-to-2kg__s0.json"
     stale.write_text(json.dumps(json.loads(stale.read_text()) | {"fingerprint": "old"}))
     report = cp.compare(SPEC, data, campaign.out, progress=False, run_cells=False)
-    assert report.timing["cells_run"] == 0 and len(report.records) == len(campaign.records) - 3
+    assert report.timing["cells_run"] == 0 and len(report.records) == len(campaign.records) - 2
+    assert report.timing["cells_stale"] == 1  # reported, and counted as made otherwise
     assert "incomplete" in cp.markdown(report, cp.summarize(report), "fcra compare")
     third = cp.compare(SPEC, data, campaign.out, backend=SERIAL, progress=False)
     assert third.timing["cells_run"] == 3

@@ -555,8 +555,9 @@ def compare(
         cfg: the twin; ``ArmConfig()`` when None.
         backend: :func:`fcra_sim.parallel.run_jobs` keywords (backend, address, workers).
         progress: a tqdm bar over the cells.
-        run_cells: False tunes and runs nothing: the campaign of the cells already on disk
-            (those whose fingerprint matches), e.g. to report a campaign cut short.
+        run_cells: False tunes and runs nothing: the campaign of the cells already on disk,
+            e.g. to report a campaign cut short, *whatever their fingerprint* (the report
+            counts those made with other code or settings: ``timing["cells_stale"]``).
     """
     from tqdm import tqdm
 
@@ -575,7 +576,12 @@ def compare(
     cells = cells_of(spec, names)
     data_id = data_fingerprint(datasets)
     done: dict[str, dict] = {}
-    timing: dict[str, float] = {"cells_s": 0.0, "cells_run": 0, "cells_expected": len(cells)}
+    timing: dict[str, float] = {
+        "cells_s": 0.0,
+        "cells_run": 0,
+        "cells_expected": len(cells),
+        "cells_stale": 0,
+    }
     bar = tqdm(total=len(cells), disable=not progress, desc="compare", unit="cell")
 
     def phase(group: list[str], fingerprints: dict[str, str], pid_files: dict[str, str]):
@@ -587,8 +593,12 @@ def compare(
                 record = json.loads(path.read_text()) if path.exists() else None
             except json.JSONDecodeError:
                 record = None
-            if record and record.get("fingerprint") == fingerprints[cell.controller]:
+            if record is None:
+                continue
+            fresh = record.get("fingerprint") == fingerprints[cell.controller]
+            if fresh or not run_cells:
                 done[cell.key] = record
+                timing["cells_stale"] += not fresh
                 bar.update(1)
         todo = [c for c in mine if c.key not in done] if run_cells else []
         groups: dict[tuple, list[Cell]] = {}
@@ -718,6 +728,9 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
         if len(camp.records) == expected
         else (f"**{len(camp.records)} of {expected} runs: the campaign is incomplete**")
     )
+    stale = camp.timing.get("cells_stale", 0)
+    if stale:
+        runs += f"; {stale} of them made with other code or settings than today's"
     lines = [
         f"Measured with `{command}` ({runs}: {len(s.payloads)} payloads x "
         f"{len(s.seeds)} seeds x tasks {', '.join(s.tasks)}, plus the load changes on "
@@ -869,7 +882,8 @@ def plot_load_changes(camp: Campaign, path: Path) -> Path:
             xlabel="t, s",
             ylabel="mean |y - y_ref| over joints, deg",
         )
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
