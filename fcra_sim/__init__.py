@@ -38,6 +38,9 @@ _SUBMODULES = {
     "collect",
     "policies",
     "twin_report",
+    "parallel",
+    "calibration",
+    "stress",
 }
 
 __all__ = ["Arm", "ArmConfig", "ArmError", "Observation", *_LAZY]
