@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from arm_contract import ArmContract
 
-from controllers import DDMPC
+from controllers import DDMPC, MPCWeights
 from fcra_sim import ArmConfig, ArmError, SimArm
 from fcra_sim.can_arm import CanArm
 from fcra_sim.collect import collect_dataset
@@ -186,12 +186,13 @@ def proportional() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
 def ddmpc() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """DDMPC (l = 6, n_ini = 2) on 1500 samples of PRBS data from the twin, paired as the
     controller expects (the output measured after each input). No inverse-model reference
-    here, so a small input weight R."""
+    here, so a small input weight R (weights read with the outputs in rad)."""
     with SimArm(payload=1.0, seed=11) as sim:
         ds = collect_dataset(
             sim, make_excitation("prbs"), 1500, payload=1.0, rng=np.random.default_rng(0)
         )
-    mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, R=0.01, u_min=-200, u_max=200)
+    weights = MPCWeights(Q=1e4, R=0.01, S=0.01, F=0.01, P=0.1)
+    mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, weights=weights, u_min=-200, u_max=200)
     return lambda u_past, y_past: mpc.solve(u_past, y_past, TARGET).command
 
 
