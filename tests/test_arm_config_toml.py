@@ -66,3 +66,23 @@ def test_arm_config_option(tmp_path: Path):
     path = ArmConfig(cable_damping=55.0).to_toml(tmp_path / "arm.toml")
     args = parser.parse_args(["--arm-config", str(path)])
     assert arm_config_from_args(args).cable_damping == 55.0
+
+
+TWIN_COMMANDS = (
+    "demo", "run", "collect", "compare", "reproduce", "twin-report", "sim-can", "calibrate",
+)  # fmt: skip
+"""Every command that builds a twin."""
+
+
+def test_every_twin_command_takes_an_arm_file():
+    from fcra_sim.cli import build_parser
+
+    subparsers = next(
+        a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
+    )
+    lacking = [
+        name
+        for name in TWIN_COMMANDS
+        if "--arm-config" not in subparsers.choices[name]._option_string_actions
+    ]
+    assert lacking == []

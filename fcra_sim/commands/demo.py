@@ -16,6 +16,7 @@ PAYLOADS = (0.0, 1.25, 2.5)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from fcra_sim.config import add_arm_config_argument
     from fcra_sim.parallel import add_backend_arguments
 
     p = subparsers.add_parser(
@@ -41,6 +42,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_backend_arguments(p)
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
@@ -48,10 +50,12 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim import datasets
     from fcra_sim.collect import PAPER_PAYLOADS, collect_payloads
     from fcra_sim.commands.compare import replace_block
+    from fcra_sim.config import arm_config_from_args
     from fcra_sim.experiments import compare as cp
     from fcra_sim.parallel import backend_options
 
     out: Path = args.out
+    cfg = arm_config_from_args(args)
     backend = backend_options(args)
     print(
         f"1/3 collecting {len(PAPER_PAYLOADS)} datasets of {args.samples} samples "
@@ -65,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         jobs=backend["workers"],
         backend=backend["backend"],
         address=backend["address"],
+        cfg=cfg,
         show_progress=not args.quiet,
     )
     data = datasets.load_all(out / "data")
@@ -81,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         f"{', '.join(f'{p:g}' for p in spec.range_payloads)} kg; schedule at "
         f"{', '.join(f'{p:g}' for p in spec.schedule_loads)} kg), then 3/3 the runs"
     )
-    camp = cp.compare(spec, data, out, backend=backend, progress=not args.quiet)
+    camp = cp.compare(spec, data, out, cfg=cfg, backend=backend, progress=not args.quiet)
     summary = cp.summarize(camp)
     command = (
         f"fcra demo --out {args.out} --samples {args.samples} --seed {args.seed} "

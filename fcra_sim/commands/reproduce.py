@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.parallel import add_backend_arguments, backend_options
 from fcra_sim.recording import add_rerun_arguments, recorder_factory
 
@@ -26,6 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
     )
     add_backend_arguments(p)
+    add_arm_config_argument(p)
     add_rerun_arguments(p)
     p.set_defaults(func=run)
 
@@ -42,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         backend=parallel["backend"],
         address=parallel["address"],
         recorder=recorder_factory(args),
+        cfg=arm_config_from_args(args),
     )
     print(f"\n{(args.out / 'REPORT.md').read_text()}")
     print(

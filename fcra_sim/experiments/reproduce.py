@@ -518,6 +518,7 @@ def reproduce(
     backend: Backend = "process",
     address: str | None = None,
     recorder: Callable[..., Recorder] = Recorder,
+    cfg: ArmConfig | None = None,
 ) -> dict:
     """Run every experiment; write ``out/results.json``, ``out/REPORT.md``, tables, figures
     and recordings. Data are collected into ``out/data`` (resumable) unless ``data_dir``
@@ -526,7 +527,8 @@ def reproduce(
     The collection and the sweep run ``jobs`` at a time on ``backend`` (``"process"`` or
     ``"ray"`` at ``address``, see :func:`fcra_sim.parallel.run_jobs`); the rest runs here.
     ``recorder`` makes every recording (:func:`fcra_sim.recording.recorder_factory`, e.g.
-    streaming to a live viewer too).
+    streaming to a live viewer too). ``cfg`` is the twin (``ArmConfig()`` when None, e.g. a
+    calibrated one from ``--arm-config``): data are collected and every experiment runs on it.
 
     Returns:
         The results (as in ``results.json``).
@@ -534,6 +536,7 @@ def reproduce(
     from fcra_sim.collect import PAPER_PAYLOADS, collect_payloads
     from fcra_sim.datasets import load_all
 
+    cfg = cfg or ArmConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
@@ -542,7 +545,7 @@ def reproduce(
         log(f"collecting {len(PAPER_PAYLOADS)} x {scale.samples} samples into {data_dir}")
         collect_payloads(
             PAPER_PAYLOADS, scale.samples, data_dir, seed=SEED, jobs=jobs, backend=backend,
-            address=address, log=log,
+            address=address, cfg=cfg, log=log,
         )  # fmt: skip
     data_dir = Path(data_dir)
     data = [d[: scale.samples] for d in load_all(data_dir)]
@@ -551,6 +554,7 @@ def reproduce(
         data_dir,
         data,
         scale,
+        cfg=cfg,
         jobs=jobs,
         backend=backend,
         address=address,
