@@ -542,8 +542,8 @@ class FCRAEnvV1(FCRAEnv):
       actions instead of 3n motor velocities); observations with joint velocity estimates,
       the goal error, the previous action and normalized slider positions; smooth limit and
       target-change terms instead of the -500 limit penalty and the action term; no
-      termination at the goal or at a joint limit; 250-step time limit. A PPO baseline is
-      ``benchmarks/bench_rl.py``.
+      termination at the goal or at a joint limit; 250-step time limit. The learning baseline
+      (TD3 by default, PPO with ``--algo ppo``) is ``benchmarks/bench_rl.py``.
     * v0: first version (:class:`FCRAEnv`).
     """
 
