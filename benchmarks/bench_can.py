@@ -19,48 +19,32 @@ Run: ``.venv/bin/python benchmarks/bench_can.py`` (writes benchmarks/results/can
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import platform
 import sys
 import tempfile
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from cia402_drives import Behaviour, DriveRack, vendor_eds
+from cia402_drives import BOARD_ID, DRIVE_IDS, Behaviour, DriveRack, real_arm_config, vendor_eds
 
 from fcra_sim.arm import ArmError
 from fcra_sim.can_arm import CanArm
-from fcra_sim.hardware import HwConfig, load_hw_config
+from fcra_sim.hardware import HwConfig
 from fcra_sim.hardware.hw_config import PACKAGE_DIR
 from fcra_sim.hardware.timebase import SYSTEM_TIME
 
 CONNECTS = 20
 SILENCES = 5
-DRIVE_IDS = list(range(21, 30))
-BOARD_ID = 30
 
 
 def config(eds: Path, **drives) -> HwConfig:
-    hw = load_hw_config()
-    return dataclasses.replace(
-        hw,
-        bus=dataclasses.replace(hw.bus, channel=f"bench-{uuid.uuid4().hex[:8]}", sync_timeout=1.0),
-        heartbeat=dataclasses.replace(
-            hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25
-        ),
-        safety=dataclasses.replace(hw.safety, max_missed_deadlines=1000),
-        drives=dataclasses.replace(
-            hw.drives, eds=eds, node_ids=tuple(DRIVE_IDS), velocity_units_per_rev_s=(60.0,) * 9,
-            counts_per_rev=(60,) * 9, **drives,
-        ),
-        joint_encoders=dataclasses.replace(hw.joint_encoders, node_id=BOARD_ID),
-    )  # fmt: skip
+    """The independent drives' real-arm config; deadlines never stop a benchmark."""
+    return real_arm_config(eds, max_missed_deadlines=1000, **drives)
 
 
 def rack(hw: HwConfig) -> DriveRack:

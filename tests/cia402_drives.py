@@ -27,10 +27,12 @@ deterministically; on wall-clock time a thread polls the drives every millisecon
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import heapq
 import itertools
 import threading
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +41,34 @@ import canopen
 from canopen.nmt import NmtSlave
 from canopen.objectdictionary import ODRecord, ODVariable, export_od, import_od
 from canopen.sdo import SdoAbortedError
+
+from fcra_sim.hardware import HwConfig, load_hw_config
+
+DRIVE_IDS = list(range(21, 30))
+BOARD_ID = 30
+"""Node ids of the nine drives and the joint-encoder board of :func:`real_arm_config`."""
+
+
+def real_arm_config(eds: Path, *, max_missed_deadlines: int, **drives) -> HwConfig:
+    """docs/hardware.md's real-arm timing (consumers 250 ms; sync_timeout 1 s, loose:
+    wall-clock SYNC waits run on a loaded machine) on a fresh virtual channel, for these
+    drives (``eds``, node ids DRIVE_IDS, board BOARD_ID) in rpm units
+    (velocity_units_per_rev_s = 60); ``drives`` replaces further drive fields."""
+    hw = load_hw_config()
+    return dataclasses.replace(
+        hw,
+        bus=dataclasses.replace(hw.bus, channel=f"cia-{uuid.uuid4().hex[:8]}", sync_timeout=1.0),
+        heartbeat=dataclasses.replace(
+            hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25
+        ),
+        safety=dataclasses.replace(hw.safety, max_missed_deadlines=max_missed_deadlines),
+        drives=dataclasses.replace(
+            hw.drives, eds=eds, node_ids=tuple(DRIVE_IDS), velocity_units_per_rev_s=(60.0,) * 9,
+            counts_per_rev=(60,) * 9, **drives,
+        ),
+        joint_encoders=dataclasses.replace(hw.joint_encoders, node_id=BOARD_ID),
+    )  # fmt: skip
+
 
 ABORT_RANGE = 0x06090030
 ABORT_NOT_MAPPABLE = 0x06040041

@@ -11,20 +11,25 @@ from __future__ import annotations
 
 import dataclasses
 import time as wall
-import uuid
 
 import numpy as np
 import pytest
-from cia402_drives import Behaviour, DriveRack, SimulatedTime, vendor_eds
+from cia402_drives import (
+    BOARD_ID,
+    DRIVE_IDS,
+    Behaviour,
+    DriveRack,
+    SimulatedTime,
+    vendor_eds,
+)
+from cia402_drives import real_arm_config as drives_config
 
 from fcra_sim.arm import ArmError
 from fcra_sim.can_arm import CanArm
-from fcra_sim.hardware import HwConfig, load_hw_config
+from fcra_sim.hardware import HwConfig
 from fcra_sim.hardware.hw_config import PACKAGE_DIR
 from fcra_sim.hardware.timebase import SYSTEM_TIME
 
-DRIVE_IDS = list(range(21, 30))
-BOARD_ID = 30
 VENDOR = 0xAB
 
 
@@ -37,23 +42,8 @@ def eds(tmp_path_factory):
 
 
 def real_arm_config(eds, **drives) -> HwConfig:
-    """docs/hardware.md's real-arm timing (consumers 250 ms, sync_timeout 15 ms but loose
-    here: wall-clock SYNC waits run on a loaded machine) on a fresh virtual channel, rpm
-    units (velocity_units_per_rev_s = 60) on these drives."""
-    hw = load_hw_config()
-    return dataclasses.replace(
-        hw,
-        bus=dataclasses.replace(hw.bus, channel=f"cia-{uuid.uuid4().hex[:8]}", sync_timeout=1.0),
-        heartbeat=dataclasses.replace(
-            hw.heartbeat, drive_consumer_time=0.25, pc_consumer_time=0.25
-        ),
-        safety=dataclasses.replace(hw.safety, max_missed_deadlines=2),
-        drives=dataclasses.replace(
-            hw.drives, eds=eds, node_ids=tuple(DRIVE_IDS), velocity_units_per_rev_s=(60.0,) * 9,
-            counts_per_rev=(60,) * 9, **drives,
-        ),
-        joint_encoders=dataclasses.replace(hw.joint_encoders, node_id=BOARD_ID),
-    )  # fmt: skip
+    """The independent drives' real-arm config; two missed deadlines stop the arm."""
+    return drives_config(eds, max_missed_deadlines=2, **drives)
 
 
 def rack(hw: HwConfig, timebase, **behaviours: Behaviour) -> DriveRack:
