@@ -17,10 +17,12 @@ Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
   epoch of the 12 models trained together (:func:`fcra_sim.control.training.train_all`, stacked
   network) against the sequential training of before (:func:`sequential_epoch`: one
   ``nn.Sequential`` model after the other, the loop ``fit`` ran until the models were
-  batched), both measured here, in this process, on ``--epochs`` epochs (default 1) and
-  extrapolated to the paper's 100 epochs (stated as such in the output); ``--full`` trains
-  the whole set for 100 epochs instead (measured, not extrapolated). ``--threads``: torch
-  threads (default 1); ``--device``: where the batched training runs (default cpu).
+  batched), both measured here, in this process. The batched run trains ``--epochs``
+  epochs (default 3) and is split into its steady epoch (the median of epochs 2 on) and the
+  fixed part once per run (set-up, metrics, export); the paper's 100 epochs are the fixed
+  part plus 100 steady epochs (stated as such in the output). ``--full`` trains the whole
+  set for 100 epochs instead (measured, not extrapolated). ``--threads``: torch threads
+  (default 1); ``--device``: where the batched training runs (default cpu).
 
 Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
 weights and motor-radian-scale outputs; the speed does not depend on the weights.
@@ -171,19 +173,31 @@ def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> tuple
 
 def bench_training(epochs: int, full: bool, device: str, baseline_models: int = 12) -> dict:
     """The paper's 12-model set: batched (measured) against sequential (one epoch of the
-    first ``baseline_models`` models measured, scaled to 12: forward and inverse alternate)."""
+    first ``baseline_models`` models measured, scaled to 12: forward and inverse alternate).
+
+    The batched run is split into its epochs (timed at each epoch's end) and the fixed part
+    around them (normalization, stacking, the metrics over every split, the export): 100
+    epochs are ``fixed + 100 x median epoch`` unless ``full`` trains them all (measured).
+    """
     data = paper_datasets()
     n_models = 2 * len(data)
-    config = TrainConfig(epochs=100 if full else epochs)
+    config = TrainConfig(epochs=100 if full else max(epochs, 2))
     # baseline: every model one after the other, one epoch each (the same per epoch later)
     pairs = [xy for ds in data for xy in ((ds.motor_angles, ds.y), (ds.y, ds.motor_angles))]
     seq = np.array([sequential_epoch(x, y, config) for x, y in pairs[:baseline_models]])
     seq_epoch, seq_cpu = seq.sum(axis=0) * n_models / baseline_models
+    ends: list[tuple[float, float]] = []  # (wall, CPU) at the end of each epoch
+
+    def on_epoch(model: int, epoch: int, train: float, val: float) -> None:
+        if model == n_models - 1:
+            ends.append((time.perf_counter(), time.process_time()))
+
     t0, c0 = time.perf_counter(), time.process_time()
-    trained = train_all(data, config=config, device=device)
+    trained = train_all(data, config=config, device=device, on_epoch=on_epoch)
     batched, batched_cpu = time.perf_counter() - t0, time.process_time() - c0
-    batched_epoch = batched / config.epochs
-    batched_cpu_epoch = batched_cpu / config.epochs
+    # epoch 1 carries the first-touch cost of the buffers: the rest give the steady epoch
+    epoch_s, epoch_cpu = np.median(np.diff(np.array(ends), axis=0), axis=0)
+    fixed, fixed_cpu = batched - config.epochs * epoch_s, batched_cpu - config.epochs * epoch_cpu
     return {
         "n_models": n_models,
         "n_train_per_model": trained[0].forward.metrics["n_train"],
@@ -192,16 +206,19 @@ def bench_training(epochs: int, full: bool, device: str, baseline_models: int = 
         "sequential_one_epoch_all_models_s": seq_epoch,
         "batched_epochs_measured": config.epochs,
         "batched_measured_s": batched,
-        "batched_one_epoch_all_models_s": batched_epoch,
-        "speedup_per_epoch": seq_epoch / batched_epoch,
+        "batched_one_epoch_all_models_s": epoch_s,
+        "batched_fixed_s": fixed,
+        "speedup_per_epoch": seq_epoch / epoch_s,
         "sequential_one_epoch_all_models_cpu_s": seq_cpu,
-        "batched_one_epoch_all_models_cpu_s": batched_cpu_epoch,
-        "speedup_per_epoch_cpu": seq_cpu / batched_cpu_epoch,
-        "paper_100_epochs_batched_cpu_s": 100 * batched_cpu_epoch,
+        "batched_one_epoch_all_models_cpu_s": epoch_cpu,
+        "speedup_per_epoch_cpu": seq_cpu / epoch_cpu,
+        "paper_100_epochs_batched_cpu_s": batched_cpu if full else fixed_cpu + 100 * epoch_cpu,
         "load_average_1min_after": os.getloadavg()[0],
         "paper_100_epochs_sequential_s": 100 * seq_epoch,
-        "paper_100_epochs_batched_s": batched if full else 100 * batched_epoch,
-        "paper_100_epochs_batched": "measured" if full else f"extrapolated from {epochs} epoch(s)",
+        "paper_100_epochs_batched_s": batched if full else fixed + 100 * epoch_s,
+        "paper_100_epochs_batched": "measured"
+        if full
+        else f"fixed part + 100 x the median of epochs 2-{config.epochs}, measured",
         "paper_100_epochs_sequential": f"extrapolated from 1 epoch of {baseline_models} of the "
         f"{n_models} models",
     }
@@ -212,7 +229,9 @@ def main() -> None:
     parser.add_argument("--model", type=Path, help="a model .npz (default: random, paper size)")
     parser.add_argument("--repeats", type=int, default=21)
     parser.add_argument("--train", action="store_true", help="also time the paper's training")
-    parser.add_argument("--epochs", type=int, default=1, help="batched epochs timed (--train)")
+    parser.add_argument(
+        "--epochs", type=int, default=3, help="batched epochs timed (--train; at least 2)"
+    )
     parser.add_argument("--full", action="store_true", help="--train: all 100 epochs, batched")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for --train")
     parser.add_argument("--device", default="cpu", help="device of the batched training")
@@ -262,6 +281,7 @@ def main() -> None:
             f"{t['torch_threads']} thread(s), batched on {t['device']}:\n"
             f"  one epoch of all models: sequential {t['sequential_one_epoch_all_models_s']:.1f} s,"
             f" batched {t['batched_one_epoch_all_models_s']:.1f} s "
+            f"(+ {t['batched_fixed_s']:.1f} s once) "
             f"({t['speedup_per_epoch']:.2f}x); CPU time: sequential "
             f"{t['sequential_one_epoch_all_models_cpu_s']:.1f} s, batched "
             f"{t['batched_one_epoch_all_models_cpu_s']:.1f} s ({t['speedup_per_epoch_cpu']:.2f}x)\n"

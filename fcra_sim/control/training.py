@@ -27,11 +27,12 @@ dataset's pair at once (the paper's 12 models), on ``device`` (``"cuda"`` when p
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import itertools
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -48,6 +49,7 @@ ManyCallback = Callable[[int, int, float, float], None]
 
 _UNITS = {"forward": "deg", "inverse": "rad"}  # RMSE unit of each kind's outputs
 _MIN_STD = 1e-12  # a (near-)constant column is normalized by 1 instead of its std
+_CHUNK = 4096  # rows per evaluation pass: [K, 4096, 256] float32 activations stay in cache
 
 
 @dataclass(frozen=True)
@@ -410,8 +412,21 @@ def _f32(a: np.ndarray) -> np.ndarray:
     return a.astype(np.float32).astype(np.float64)
 
 
-def _rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    return torch.sqrt(torch.mean((pred - target) ** 2))
+@contextlib.contextmanager
+def _no_subnormals() -> Iterator[None]:
+    """Flush subnormal floats to zero on the CPU inside the block (off again after it).
+
+    Adam's first moment of a weight whose gradient is zero (a unit that ReLU has switched
+    off) decays by 0.9 per step and so crosses float32's subnormal range (below 1.2e-38),
+    where x86 arithmetic takes a slow path: after one epoch of a paper-size model up to 13 %
+    of a hidden layer's moments are subnormal. Values that small change no output a float32
+    model can show.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 class _Group:
@@ -479,15 +494,35 @@ class _Group:
 
     def rmse(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """[K] RMSE of each model over its own outputs (normalized units)."""
+        return torch.sqrt(self._squared_error(x, y) / (x.shape[1] * self.n_outputs))
+
+    def _squared_error(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """[K] sum of the squared errors of each model over its own outputs."""
         err = (self.forward(x) - y) * self.mask
-        return torch.sqrt(err.square().sum(dim=(1, 2)) / (x.shape[1] * self.n_outputs))
+        return err.square().sum(dim=(1, 2))
+
+    def evaluate(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """:meth:`rmse` without gradients, in chunks of :data:`_CHUNK` samples (the same
+        value up to float rounding, without [K, N, 256] activations in memory)."""
+        with torch.no_grad():
+            total = sum(
+                self._squared_error(xc, yc)
+                for xc, yc in zip(x.split(_CHUNK, dim=1), y.split(_CHUNK, dim=1), strict=True)
+            )
+        return torch.sqrt(total / (x.shape[1] * self.n_outputs))
 
     def train(self, on_epoch: ManyCallback | None) -> list[list[float]]:
         """Adam on each model's normalized RMSE; keeps each model's best-validation weights.
 
+        Subnormal floats (below 1.2e-38) are flushed to zero meanwhile (:func:`_no_subnormals`).
+
         Returns:
             [K] lists of the normalized validation RMSE after each epoch.
         """
+        with _no_subnormals():
+            return self._train(on_epoch)
+
+    def _train(self, on_epoch: ManyCallback | None) -> list[list[float]]:
         config = self.config
         train = torch.as_tensor(self.parts[0], device=self.device)
         val = torch.as_tensor(self.parts[1], device=self.device)
@@ -505,14 +540,20 @@ class _Group:
         for epoch in range(1, config.epochs + 1):
             total = torch.zeros(k, device=self.device)
             perm = torch.randperm(n_train, generator=order).to(self.device)
-            for batch in perm.split(config.batch_size):
+            # one gather per epoch; the batches are then slices of it, in the same order
+            x_epoch, y_epoch = x_train[:, perm], y_train[:, perm]
+            for xb, yb in zip(
+                x_epoch.split(config.batch_size, dim=1),
+                y_epoch.split(config.batch_size, dim=1),
+                strict=True,
+            ):
                 optimizer.zero_grad(set_to_none=True)
-                losses = self.rmse(x_train[:, batch], y_train[:, batch])
+                losses = self.rmse(xb, yb)
                 losses.sum().backward()  # the models share nothing: each gets its own gradient
                 optimizer.step()
-                total += losses.detach() * len(batch)
+                total += losses.detach() * xb.shape[1]
+            val_rmse = self.evaluate(x_val, y_val)
             with torch.no_grad():
-                val_rmse = self.rmse(x_val, y_val)
                 improved = val_rmse < best_val
                 best_val = torch.where(improved, val_rmse, best_val)
                 for kept, p in zip(best, params, strict=True):
@@ -546,8 +587,9 @@ def _metrics(
 ) -> dict[str, Any]:
     """RMSE over every output of each split, in degrees (joint outputs) or rad (motor)."""
     scale = np.rad2deg(1.0) if _UNITS[kind] == "deg" else 1.0
+    inputs = torch.as_tensor(x, dtype=torch.float32)
     with torch.no_grad():
-        pred = net(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+        pred = torch.cat([net(c) for c in inputs.split(_CHUNK)]).double().numpy()
     train_mean = y[parts[0]].mean(axis=0)
     out: dict[str, Any] = {"unit": _UNITS[kind]}
     for name, idx in zip(("train", "val", "test"), parts, strict=True):
