@@ -1,5 +1,5 @@
-"""Learning baseline of ``FCRA-v1``: TD3 or PPO (stable-baselines3) against zero action and
-DDMPC, and the environment's speed.
+"""Learning baseline of ``FCRA-v2``: TD3 or PPO (stable-baselines3) against zero action and
+DDMPC, and the environments' speed.
 
 Run by hand (not by CI)::
 
@@ -7,49 +7,59 @@ Run by hand (not by CI)::
     .venv/bin/python benchmarks/bench_rl.py --part speed     # step cost and make_vec only
     .venv/bin/python benchmarks/bench_rl.py --quick          # tiny budget, a smoke test
 
-Writes ``benchmarks/results/rl.json`` (a part that is not run keeps its earlier entry) and
+Writes ``benchmarks/results/rl.json`` (a part that is not run keeps its earlier entry),
+one ``benchmarks/results/rl_run_<algo>_<variant>_seed<s>.json`` per training run and
 ``docs/rl_learning_curve.png``. It measures
 
 1. learning curves (``--part learn``): ``--algo`` over several seeds, each evaluated every
    ``--eval-every`` environment steps on the same held-out episodes (goals and seeds from a
-   generator the training never uses; deterministic policy; one full 250-step episode
-   each). The score is the final joint error ``||beta - beta*||_2`` (deg) at the end of the
-   episode, averaged over the episodes. Two task variants: the payload fixed at 0.5 kg, and
-   drawn per episode over 0-2.5 kg (``payload_range``; the held-out episodes then carry
-   held-out payloads too). Each run's wall time and CPU time (the training process's own,
-   evaluation included) are recorded; seeds run in ``--jobs`` processes;
+   generator the training never uses; deterministic policy; one full 5 s episode each, 50
+   ``FCRA-v2`` steps). The score is the final joint error ``||beta - beta*||_2`` (deg) at
+   the end of the episode, averaged over the episodes. Two task variants: the payload fixed
+   at 0.5 kg, and drawn per episode over 0-2.5 kg (``payload_range``; the held-out episodes
+   then carry held-out payloads too). Each run's wall time and CPU time (the training
+   process's own, evaluation included) are recorded; seeds run in ``--jobs`` processes, each
+   on one thread;
 2. on the same held-out episodes: the zero-action policy (the arm stays home), and DDMPC on
    twin datasets (6 payloads 0-2.5 kg, ``--samples`` each, collected into ``--data`` once)
    through the project's builders: ``fcra_sim.control.policies.selecting_mpc`` with the dataset
    nearest the true payload (the DSA's pick when it picks right) and
    ``fcra_sim.control.policies.pooled_mpc`` (one G from all datasets), each following a 2 s quintic
-   move to the goal and then holding it, for the same 250 steps on the same twin state;
-3. speed (``--part speed``): one ``FCRA-v1`` and one ``FCRA-v0`` step against the Arm layer's
-   20 ms period (``send_action`` + ``get_observation``) in the same process, interleaved
-   repeats, medians; and steps per second of ``gymnasium.make_vec`` (sync with 1 env, async
-   with 2 and 4 worker processes) on random actions.
+   move to the goal and then holding it, for the same 250 periods on the same twin state;
+3. speed (``--part speed``): one ``FCRA-v2``, ``FCRA-v1`` and ``FCRA-v0`` step against the
+   Arm layer's 20 ms periods it spans (``send_action`` + ``get_observation``; 5 for v2) in
+   the same process, interleaved repeats, medians; and steps per second of
+   ``gymnasium.make_vec`` (sync with 1 env, async with 2 and 4 worker processes) on random
+   actions.
 
-TD3 hyper-parameters (the default; ``TD3_KWARGS``, SB3 defaults otherwise): one environment,
-learning rate 1e-3 (actor and critic), replay buffer 1e5, 1000 random steps first, batch
-256, gamma 0.98, tau 0.005, one gradient step per environment step (actor every second),
-Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU layers of 64, no
-observation normalization (the observation is of order one by design). TD3 is the default
-because on this machine's share of CPU a run has to learn within tens of thousands of
-steps; an off-policy agent reuses each step many times.
+TD3 hyper-parameters (the default; ``TD3_KWARGS``, SB3 defaults otherwise, e.g. target
+policy noise 0.2 clipped at 0.5, actor every second gradient step): one environment,
+learning rate 1e-3 (actor and critic), replay buffer 2e5, 1000 random steps first, batch
+256, gamma 0.95 (about 2 s ahead at 10 Hz), tau 0.005, one gradient step per environment
+step, Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU layers of 64,
+no observation normalization (the observation is of order one by design), torch on one
+thread. On this machine one gradient step costs about 14 ms of CPU (torch's per-call
+overhead, nearly independent of batch and width at this size) against about 6 ms for an
+``FCRA-v2`` step, so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
+TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg after 20k and
+3.4 deg after 45k (10 goals; see ``FCRAEnvV2``).
 
-PPO hyper-parameters (``--algo ppo``; ``PPO_KWARGS``): 8 environments in one process
-(``DummyVecEnv``) behind ``VecNormalize`` (observations and rewards, the usual wrapper for
-MuJoCo tasks; its statistics are frozen and applied at evaluation), n_steps 256 (2048
-samples per update), batch 256, 10 epochs, learning rate 3e-4, gamma 0.98, GAE lambda 0.95,
-clip 0.2, initial action std exp(-2) = 0.14 (about 7 deg of target), two tanh layers of
-64, torch on one thread.
+PPO hyper-parameters (``--algo ppo``; ``PPO_KWARGS``; not tuned on ``FCRA-v2``): 8
+environments in one process (``DummyVecEnv``) behind ``VecNormalize`` (observations and
+rewards, the usual wrapper for MuJoCo tasks; its statistics are frozen and applied at
+evaluation), n_steps 256 (2048 samples per update), batch 256, 10 epochs, learning rate
+3e-4, gamma 0.98, GAE lambda 0.95, clip 0.2, initial action std exp(-2) = 0.14 (about 7 deg
+of target), two tanh layers of 64, torch on one thread.
 """
 
 from __future__ import annotations
 
 import os
 
+# one core per training process (torch, numpy); set before they are imported
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
 import json
@@ -62,12 +72,12 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-import fcra_sim  # noqa: F401  (registers FCRA-v0 and FCRA-v1)
+import fcra_sim  # noqa: F401  (registers FCRA-v0, FCRA-v1 and FCRA-v2)
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "rl.json"
 FIGURE = ROOT / "docs" / "rl_learning_curve.png"
-ENV_ID = "FCRA-v1"
+ENV_ID = "FCRA-v2"
 EVAL_SEED = 20_261_216  # held-out goals, payloads and noise: a generator training never uses
 FIXED_PAYLOAD = 0.5  # kg
 VARIANTS = {"fixed": None, "range": (0.0, 2.5)}  # payload_range per variant (None: fixed)
@@ -84,10 +94,10 @@ PPO_KWARGS = {
 }
 TD3_KWARGS = {
     "learning_rate": 1e-3,
-    "buffer_size": 100_000,
+    "buffer_size": 200_000,
     "learning_starts": 1000,
     "batch_size": 256,
-    "gamma": 0.98,
+    "gamma": 0.95,
     "tau": 0.005,
     "train_freq": 1,
     "gradient_steps": 1,
@@ -192,7 +202,13 @@ def train(algo: str, variant: str, seed: int, steps: int, eval_every: int, n_goa
                 "final_error_deg_mean": float(errors.mean()),
             }
         )
-        record = {"algorithm": algo, "variant": variant, "seed": seed, "steps_planned": steps}
+        record = {
+            "env": ENV_ID,
+            "algorithm": algo,
+            "variant": variant,
+            "seed": seed,
+            "steps_planned": steps,
+        }
         run_file(algo, variant, seed).write_text(json.dumps(record | {"curve": curve}, indent=1))
         print(
             f"  {algo} {variant} seed {seed}: {model.num_timesteps:>7} steps, "
@@ -261,7 +277,7 @@ def baselines(variant: str, n_goals: int, data: list) -> dict:
                     selecting[index] = selecting_mpc(data, arm.u_max, arm.dt, initial_index=index)
                 policy = selecting[index]
             start = arm.get_observation().joint_angles
-            steps = env.spec.max_episode_steps
+            steps = env.spec.max_episode_steps * env.unwrapped.action_repeat  # periods
             ref = Reference.via_points(
                 np.stack([start, episode["goal"]]), 2.0, arm.dt, total_time=steps * arm.dt
             )
@@ -276,42 +292,70 @@ def baselines(variant: str, n_goals: int, data: list) -> dict:
 
 
 def step_cost(repeats: int = 9, steps: int = 500) -> dict:
-    """Median ms of one env step (v1, v0) and of the Arm period on the same physics.
+    """Median ms of one env step (v2, v1, v0), of the Arm periods it spans on the same
+    physics, and their ratio per control period.
 
-    Each repeat runs ``steps`` env steps on random actions, then replays the motor commands
-    the env sent through ``send_action`` + ``get_observation`` on the same twin from the
-    same start: the same motion, so the ratio is what the env layer adds.
+    Each repeat runs ``steps`` env steps on random actions from ``reset(seed=0)``, then
+    replays the motor commands the env sent (recorded once, untimed, on the same start:
+    ``action_repeat`` of them per ``FCRA-v2`` step) through ``send_action`` +
+    ``get_observation`` on the same twin from the same start: the same motion, so the
+    ratio is what the env layer adds.
     """
-    from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1
+    from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1, FCRAEnvV2
 
     rng = np.random.default_rng(0)
     times: dict[str, list[float]] = {}
-    for name, env, low in (("v1", FCRAEnvV1(payload=1.0), 0.3), ("v0", FCRAEnv(payload=1.0), 0.1)):
+    envs = (
+        ("v2", FCRAEnvV2(payload=1.0), 0.3),
+        ("v1", FCRAEnvV1(payload=1.0), 0.3),
+        ("v0", FCRAEnv(payload=1.0), 0.1),
+    )
+    med: dict[str, float] = {}
+    for name, env, low in envs:
         actions = rng.uniform(-low, low, (steps, *env.action_space.shape)).astype(np.float32)
         arm = env.arm
+        sent = sent_commands(env, actions)
         for _ in range(repeats):
             env.reset(seed=0)
-            sent = np.empty((steps, arm.n_motors))
             t0 = time.perf_counter()
-            for a, row in zip(actions, sent, strict=True):
+            for a in actions:
                 env.step(a)
-                row[:] = arm.last_command
             times.setdefault(f"{name}_step", []).append((time.perf_counter() - t0) / steps * 1e3)
             env.reset(seed=0)
             t0 = time.perf_counter()
             for u in sent:
                 arm.send_action(u)
                 arm.get_observation()
-            times.setdefault(f"{name}_arm_period", []).append(
+            times.setdefault(f"{name}_arm_periods", []).append(
                 (time.perf_counter() - t0) / steps * 1e3
             )
+        med[f"{name}_periods_per_step"] = len(sent) / steps
         env.close()
-    med = {f"{k}_ms_median": float(np.median(v)) for k, v in times.items()}
-    for name in ("v1", "v0"):
+    med |= {f"{k}_ms_median": float(np.median(v)) for k, v in times.items()}
+    for name, *_ in envs:
         med[f"{name}_over_arm"] = (
-            med[f"{name}_step_ms_median"] / med[f"{name}_arm_period_ms_median"]
+            med[f"{name}_step_ms_median"] / med[f"{name}_arm_periods_ms_median"]
         )
     return med
+
+
+def sent_commands(env: gymnasium.Env, actions: np.ndarray) -> np.ndarray:
+    """[T k, 3n] motor commands (rad/s) ``env`` sends on ``actions`` [T, m] from
+    ``reset(seed=0)`` (k Arm periods per step)."""
+    arm = env.unwrapped.arm
+    sent: list[np.ndarray] = []
+    send = arm.send_action
+
+    def record(u: np.ndarray) -> None:
+        sent.append(np.array(u, dtype=float))
+        send(u)
+
+    arm.send_action = record
+    env.reset(seed=0)
+    for a in actions:
+        env.step(a)
+    del arm.send_action
+    return np.array(sent)
 
 
 def vector_throughput(steps: int = 2000) -> dict:

@@ -16,7 +16,8 @@ The package is built in layers, each a folder, and imports run one way (down the
 - :mod:`fcra_sim.experiments`: the paper's experiments, the payload campaign, calibration;
 - :mod:`fcra_sim.cli`: the ``fcra`` command.
 
-Importing the package registers the Gymnasium environments ``FCRA-v0`` and ``FCRA-v1``.
+Importing the package registers the Gymnasium environments ``FCRA-v0``, ``FCRA-v1`` and
+``FCRA-v2``.
 Heavier parts (the CAN arm, training) load on first use.
 """
 
@@ -39,6 +40,7 @@ _LAZY = {
     "MLPArm": ("fcra_sim.twin.mlp_arm", "MLPArm"),
     "FCRAEnv": ("fcra_sim.twin.env", "FCRAEnv"),
     "FCRAEnvV1": ("fcra_sim.twin.env", "FCRAEnvV1"),
+    "FCRAEnvV2": ("fcra_sim.twin.env", "FCRAEnvV2"),
 }
 _SUBMODULES = {
     "arm",
@@ -75,4 +77,8 @@ if "FCRA-v0" not in gymnasium.registry:
 if "FCRA-v1" not in gymnasium.registry:
     gymnasium.register(
         id="FCRA-v1", entry_point="fcra_sim.twin.env:FCRAEnvV1", max_episode_steps=250
+    )
+if "FCRA-v2" not in gymnasium.registry:
+    gymnasium.register(
+        id="FCRA-v2", entry_point="fcra_sim.twin.env:FCRAEnvV2", max_episode_steps=50
     )

@@ -1,4 +1,5 @@
-"""FCRA-v0 and FCRA-v1: Gymnasium's checker, make/make_vec, payload, seeding, rendering, SB3."""
+"""FCRA-v0, FCRA-v1 and FCRA-v2: Gymnasium's checker, make/make_vec, payload, seeding,
+rendering, SB3."""
 
 from __future__ import annotations
 
@@ -11,9 +12,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
-import fcra_sim  # noqa: F401  (registers FCRA-v0 and FCRA-v1)
+import fcra_sim  # noqa: F401  (registers FCRA-v0, FCRA-v1 and FCRA-v2)
 from fcra_sim import ArmConfig
-from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1
+from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1, FCRAEnvV2
 from fcra_sim.twin.model import motor_joint_map
 
 
@@ -380,3 +381,63 @@ def test_v1_seeding_reproducible_and_payload_range():
         FCRAEnvV1(joint_speed=0.0)
     with pytest.raises(ValueError, match="limit_band"):
         FCRAEnvV1(limit_band=1.0)
+
+
+# -- FCRA-v2 --------------------------------------------------------------------------------
+def test_v2_checker_passes_and_spaces():
+    env = gymnasium.make("FCRA-v2", payload_range=(0.0, 2.5))
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.spec.max_episode_steps == 50 and env.unwrapped.action_repeat == 5
+    assert env.action_space.shape == (6,) and env.observation_space.shape == (33,)
+    assert env.metadata["render_fps"] == 10
+    env.close()
+    with pytest.raises(ValueError, match="action_repeat"):
+        FCRAEnvV2(action_repeat=0)
+
+
+def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
+    """One v2 step replays five v1 steps on the same target: the same observation, and
+    the terms are the means (tracking, limit) or sums (smoothness, diverged) of v1's."""
+    v1, v2 = FCRAEnvV1(payload=1.0), FCRAEnvV2(payload=1.0)
+    v1.reset(seed=4)
+    v2.reset(seed=4)
+    rng = np.random.default_rng(4)
+    for _ in range(8):
+        a = rng.uniform(-0.9, 0.9, 6).astype(np.float32)
+        terms = []
+        for _ in range(5):
+            obs1, _, _, _, info1 = v1.step(a)
+            terms.append([info1[k] for k in FCRAEnvV1.REWARD_TERMS])
+        obs2, reward, terminated, truncated, info2 = v2.step(a)
+        np.testing.assert_array_equal(obs2, obs1)
+        tracking, smoothness, limit, diverged = np.array(terms).T
+        assert info2["reward_tracking"] == pytest.approx(tracking.mean())
+        assert info2["reward_smoothness"] == pytest.approx(smoothness.sum())
+        assert info2["reward_limit"] == pytest.approx(limit.mean())
+        assert info2["reward_diverged"] == 0.0 == diverged.sum()
+        assert reward == pytest.approx(sum(info2[k] for k in FCRAEnvV2.REWARD_TERMS))
+        assert info2["time"] == pytest.approx(info1["time"])
+        assert not (terminated or truncated)
+    v1.close()
+    v2.close()
+
+
+def test_v2_seeding_reproducible_and_linear_policy_solves_it():
+    a, b = FCRAEnvV2(payload_range=(0.0, 2.5)), FCRAEnvV2(payload_range=(0.0, 2.5))
+    actions = np.random.default_rng(1).uniform(-1, 1, (10, 6)).astype(np.float32)
+    obs_a, rew_a = rollout(a, actions, seed=9)
+    obs_b, rew_b = rollout(b, actions, seed=9)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(rew_a, rew_b)
+    a.close()
+    b.close()
+    env = gymnasium.make("FCRA-v2", payload=2.5)
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        action = np.clip((obs[:6] + obs[12:18]) / np.deg2rad(49.0), -1, 1).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    assert truncated and info["time"] == pytest.approx(5.0, abs=0.03)
+    assert info["is_success"] and info["max_joint_error"] < np.deg2rad(1.0)
+    env.close()

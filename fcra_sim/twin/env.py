@@ -1,5 +1,5 @@
-"""The Gymnasium environments ``FCRA-v0`` and ``FCRA-v1``: joint-space goal reaching on the
-MuJoCo twin (v1 is the one designed for reinforcement learning)."""
+"""The Gymnasium environments ``FCRA-v0``, ``FCRA-v1`` and ``FCRA-v2``: joint-space goal
+reaching on the MuJoCo twin (v1 and v2 are designed for reinforcement learning)."""
 
 from __future__ import annotations
 
@@ -538,12 +538,13 @@ class FCRAEnvV1(FCRAEnv):
     | `render_mode`, `width`, `height`, `camera`, `camera_config` | | as ``FCRA-v0``   |
 
     ## Version History
+    * v2: :class:`FCRAEnvV2`, the same with each target held for 5 periods (10 Hz
+      decisions); the learning baseline is measured on it.
     * v1: joint targets of a low-level joint loop through the geometric cable map (2n
       actions instead of 3n motor velocities); observations with joint velocity estimates,
       the goal error, the previous action and normalized slider positions; smooth limit and
       target-change terms instead of the -500 limit penalty and the action term; no
-      termination at the goal or at a joint limit; 250-step time limit. The learning baseline
-      (TD3 by default, PPO with ``--algo ppo``) is ``benchmarks/bench_rl.py``.
+      termination at the goal or at a joint limit; 250-step time limit.
     * v0: first version (:class:`FCRAEnv`).
     """
 
@@ -695,6 +696,93 @@ class FCRAEnvV1(FCRAEnv):
                 ]
             )
         )
+
+
+class FCRAEnvV2(FCRAEnvV1):
+    r"""``FCRA-v1`` with each joint target held for ``action_repeat`` control periods.
+
+    ## Description
+    The task, the twin, the low-level joint loop, the action and the observation are those of
+    ``FCRA-v1`` (:class:`FCRAEnvV1`, whose manual this one amends): reach and hold one goal
+    vector of the 2n joint angles within 5 s. ``FCRA-v2`` lets the agent decide every
+    ``action_repeat`` (default 5) periods of 20 ms, at 10 Hz instead of 50 Hz; the loop and
+    the twin still run at 50 Hz in between.
+
+    Why: at 50 Hz one target moves a joint by at most ``joint_speed * dt`` = 0.01 rad before
+    the next one replaces it, against tracking costs of order 0.3 rad per step, so the
+    return depends on one action by about 1 % and a critic (TD3, SAC) has to learn that small
+    slope of Q in a out of its noise; with the loop's 0.25 s time constant, 50 Hz is also far
+    faster than anything the task asks for. Holding a target for 100 ms makes each action's
+    effect five times larger and the horizon five times shorter (50 decisions per episode,
+    gamma 0.95 looks about 2 s ahead), while the same physics, sensors and 5 s episodes are
+    kept: the zero-action policy (the arm stays home) does exactly what it does in
+    ``FCRA-v1``, and the constant target ``a = goal / target_range`` still ends 0.1-0.3 deg
+    off.
+
+    ## Action Space
+    As ``FCRA-v1``: ``Box(-1, 1, (2n,), float32)``, joint targets ``a * target_range`` (rad),
+    here held for ``action_repeat`` periods.
+
+    ## Observation Space
+    As ``FCRA-v1`` (``Box((11n,), float64)``), read after the last of the step's periods: the
+    joint velocity estimate is the finite difference over that last period, the previous
+    action is the target just held.
+
+    ## Rewards
+    The ``FCRA-v1`` terms, each accumulated over the step's periods:
+    ``reward = reward_tracking + reward_smoothness + reward_limit + reward_diverged`` with
+    ``reward_tracking`` and ``reward_limit`` the means of their ``FCRA-v1`` values over the
+    periods run (so a step's reward is on the ``FCRA-v1`` scale, about -0.35 at a 20 deg
+    error), ``reward_smoothness = -smoothness_weight * mean((a - a_prev)^2)`` once per step
+    (the target changes once), and ``reward_diverged`` the penalty if the simulation diverged
+    in one of the periods. ``info`` holds the four terms of the step and the rest of
+    ``FCRA-v1``'s ``info`` after its last period; ``goal_reached`` still counts ``hold_steps``
+    periods (0.5 s by default).
+
+    ## Starting State
+    As ``FCRA-v1``.
+
+    ## Episode End
+    Termination as ``FCRA-v1`` (only a diverged simulation; the step stops at that period).
+    Truncation by the ``TimeLimit`` wrapper of ``gymnasium.make``: 50 steps (250 periods,
+    5 s) for ``FCRA-v2``.
+
+    ## Arguments
+    Those of ``FCRA-v1``, and
+
+    | Parameter       | Default | Description                                  |
+    |-----------------|---------|----------------------------------------------|
+    | `action_repeat` | 5       | control periods (20 ms each) per step        |
+
+    ## Version History
+    * v2: each target held for 5 periods (10 Hz decisions), the reward terms accumulated
+      over them, a 50-step time limit. The learning baseline (TD3) is
+      ``benchmarks/bench_rl.py``.
+    * v1, v0: :class:`FCRAEnvV1`, :class:`FCRAEnv`.
+    """
+
+    def __init__(self, *args: Any, action_repeat: int = 5, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        if not action_repeat >= 1:
+            raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
+        self.action_repeat = int(action_repeat)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / (self.dt * action_repeat))}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the joint targets ``action * target_range`` for ``action_repeat`` periods."""
+        totals = dict.fromkeys(self.REWARD_TERMS, 0.0)
+        periods = 0
+        while periods < self.action_repeat:
+            obs, _, terminated, _, info = super().step(action)
+            periods += 1
+            for name in totals:
+                totals[name] += info[name]
+            if terminated:
+                break
+        totals["reward_tracking"] /= periods
+        totals["reward_limit"] /= periods
+        info.update(totals)
+        return obs, sum(totals.values()), terminated, False, info
 
 
 def _has_display() -> bool:
