@@ -346,12 +346,15 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return np.minimum(np.maximum(flat, space.low, out=flat), space.high, out=flat)
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
-        """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit."""
-        error = beta - self._goal
+        """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit.
+
+        On Python floats: for 2n = 6 values that is several times cheaper than numpy's
+        reductions, which cost microseconds each and run on every step."""
+        error = (beta - self._goal).tolist()
         return (
-            math.sqrt(error @ error),
-            float(np.abs(error).max()),
-            bool(np.abs(beta).max() >= self.cfg.joint_range - self.limit_margin),
+            math.hypot(*error),
+            max(map(abs, error)),
+            max(map(abs, beta.tolist())) >= self.cfg.joint_range - self.limit_margin,
         )
 
     def _info(
@@ -654,12 +657,14 @@ class FCRAEnvV1(FCRAEnv):
         beta = self.arm.true_joint_angles()
         self._last = (obs, beta)
         distance, worst, at_limit = self._measure(beta)
-        over = np.maximum(np.abs(beta) - (self.cfg.joint_range - self.limit_band), 0.0)
-        over /= self.limit_band
+        band_start = self.cfg.joint_range - self.limit_band
+        over = math.hypot(*(max(abs(b) - band_start, 0.0) for b in beta.tolist()))
         rewards = {
             "reward_tracking": -self.tracking_weight * distance,
-            "reward_smoothness": -self.smoothness_weight * float(change @ change) / a.size,
-            "reward_limit": -self.limit_weight * float(over @ over),
+            "reward_smoothness": -self.smoothness_weight
+            * math.hypot(*change.tolist()) ** 2
+            / a.size,
+            "reward_limit": -self.limit_weight * (over / self.limit_band) ** 2,
             "reward_diverged": 0.0,
         }
         self._held = self._held + 1 if worst < self.goal_tolerance else 0
