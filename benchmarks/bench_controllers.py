@@ -21,7 +21,11 @@ Prints medians and ratios and writes ``benchmarks/results/controllers.json``. It
    decision variables (:class:`controllers.deepc.DeePC`, OSQP set up once) at N = 1000,
    4000, 16000;
 5. tracking error on one plant with one G from all datasets pooled against the DSA's G;
-6. how often the DSA picks the right dataset on closed-loop windows, for windows 8, 16, 32.
+6. how often the DSA picks the right dataset on closed-loop windows, for windows 8, 16, 32;
+7. with ``--twin DIR``: the step of ``fcra compare``'s ``ddmpc-online`` (built by
+   :func:`fcra_sim.control.policies.selecting_mpc` on the datasets of DIR, timed around the
+   policy's whole ``act`` as the campaign's ``step_ms_median``) on twin episodes of task
+   "five" at 0, 1.25 and 2.5 kg (``--only-twin``: this alone, merged into ``--out``).
 
 Data. ``--data DIR`` loads the twin's datasets (``fcra_sim.datasets.load_all``, pairs
 ``(u[t], y[t+1])``); without it a synthetic arm-like plant is used: each of the 9 motor
@@ -248,6 +252,63 @@ def time_cvxpy(prob, params, values: Sequence[tuple], repeats: int) -> float:
     return float(np.median(times))
 
 
+# ---------------------------------------------------------------- twin episodes
+TWIN_PAYLOADS = (0.0, 1.25, 2.5)  # kg: the ends of the dataset range and a held-out load
+
+
+def twin_step(folder: str, payloads: Sequence[float] = TWIN_PAYLOADS, task: str = "five"):
+    """Step time [ms] of the online DDMPC of ``fcra compare`` on twin episodes (sensor seed 0),
+    median and p99 over all steps and per payload, with each episode's MAE [deg]."""
+    from fcra_sim import datasets
+    from fcra_sim.config import ArmConfig
+    from fcra_sim.control.episode import episode
+    from fcra_sim.control.policies import selecting_mpc
+    from fcra_sim.control.tasks import task_reference
+    from fcra_sim.experiments.compare import TimedPolicy
+    from fcra_sim.twin.sim_arm import SimArm
+
+    cfg = ArmConfig()
+    data = datasets.load_all(folder)
+    u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
+    per_payload, all_ms = {}, []
+    for payload in payloads:
+        policy = TimedPolicy(selecting_mpc(data, u_max, cfg.control_dt))
+        result = episode(
+            SimArm(cfg, payload=payload, seed=0),
+            lambda arm, policy=policy: policy,
+            lambda start: task_reference(task, cfg, start),
+        )
+        ms = result.solve_time * 1e3
+        all_ms.append(ms)
+        per_payload[f"{payload:g}"] = {
+            "step_ms_median": float(np.median(ms)),
+            "step_ms_p99": float(np.percentile(ms, 99)),
+            "mae_deg": result.metrics()["mae_deg"],
+        }
+    ms = np.concatenate(all_ms)
+    return {
+        "task": task,
+        "data": folder,
+        "step_ms_median": float(np.median(ms)),
+        "step_ms_p99": float(np.percentile(ms, 99)),
+        "target_ms": 0.25,
+        "per_payload": per_payload,
+        "load_average_1min": os.getloadavg()[0],
+    }
+
+
+def print_twin(r: dict) -> None:
+    loads = ", ".join(
+        f"{p} kg {v['step_ms_median']:.3f} ms (MAE {v['mae_deg']:.3f} deg)"
+        for p, v in r["per_payload"].items()
+    )
+    print(
+        f"ddmpc-online step on twin episodes ({r['task']}): {r['step_ms_median']:.3f} ms median "
+        f"(p99 {r['step_ms_p99']:.3f})   [target 0.25 ms]; {loads}; load average "
+        f"{r['load_average_1min']:.2f}"
+    )
+
+
 # ---------------------------------------------------------------- main
 def build(datasets: list[Dataset], soft: bool, criterion: str, paper: bool):
     plants = [arm_like_plant(p) for p in range(len(datasets))]
@@ -288,8 +349,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="N = 5000, 300 steps, small DeePC")
     ap.add_argument("--criterion", choices=CRITERIA, default="prediction", help="selection")
     ap.add_argument("--paper", action="store_true", help="eq. (12) DDMPC, not the velocity form")
+    ap.add_argument("--twin", metavar="DIR", help="also time ddmpc-online on twin episodes")
+    ap.add_argument("--only-twin", action="store_true", help="only that, merged into --out")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "controllers.json"))
     args = ap.parse_args(argv)
+    path = Path(args.out)
+    if args.only_twin:
+        if not args.twin:
+            ap.error("--only-twin needs --twin DIR")
+        merged = json.loads(path.read_text()) if path.exists() else {}
+        merged["twin_episode_step"] = twin_step(args.twin)
+        print_twin(merged["twin_episode_step"])
+        path.write_text(json.dumps(merged, indent=2) + "\n")
+        print(f"wrote {path}")
+        return 0
     n, steps = (5000, 300) if args.quick else (args.samples, args.steps)
     deepc_sizes = (1000, 4000) if args.quick else (1000, 4000, 16000)
     out: dict = {
@@ -454,7 +527,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"solve ({dt_solve / ours:.0f}x ours), setup {setup:.1f} s"
         )
 
-    path = Path(args.out)
+    if args.twin:
+        out["twin_episode_step"] = twin_step(args.twin)
+        print_twin(out["twin_episode_step"])
+
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path}")

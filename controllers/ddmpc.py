@@ -60,7 +60,7 @@ about ``lambda_max(Q) / slack_weight`` (1e-3 by default) of the distance the ref
 beyond it. ``MPCResult.slack_active`` says when a slack exceeds ``slack_tol``. (An exact L1
 penalty needs weights so large that ADMM's duals take thousands of iterations to build.)
 OSQP is set up once in the constructor (``P`` and ``A`` are fixed); ``solve`` only updates
-``q``, ``l``, ``u`` and warm-starts from the last solution.
+``q`` (and ``l``, ``u`` when there are soft bounds) and warm-starts from the last solution.
 
 OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` the condensed
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
@@ -77,6 +77,7 @@ pairs with ``u_1`` (on the arm, build the data from the outputs measured after e
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 import scipy.linalg
@@ -85,18 +86,31 @@ import scipy.sparse as sp
 from controllers.hankel import check_persistently_exciting, hankel_r_factor
 from controllers.mpc_base import (
     DEFAULT_OSQP,
+    OSQP_INFTY,
     HankelMPCBase,
     MPCResult,
     bound_pair,
+    check_finite,
     difference,
     segments,
     terminal_selector,
     window_rows,
 )
 
-__all__ = ["DDMPC", "MPCResult", "model_segments", "predictor_from_factor"]
+__all__ = ["BOX_ONLY_OSQP", "DDMPC", "MPCResult", "model_segments", "predictor_from_factor"]
 
 Regularization = tuple[str, float] | None
+
+BOX_ONLY_OSQP = DEFAULT_OSQP | {"scaling": 0, "alpha": 1.0, "check_termination": 1}
+"""OSQP settings of a DDMPC with the input box only (no soft output bounds), whose whitened QP
+has the Hessian ``2 I`` and the constraint matrix ``T``: no Ruiz equilibration (an identity
+Hessian has nothing to equilibrate), no over-relaxation (``alpha = 1``: with the box inactive
+one ADMM step from the warm start lands on the minimizer, over-relaxed steps oscillate around
+it) and termination checked every iteration. On the twin's closed loop (task five) that is
+1.2 iterations per solve against 10.4 with :data:`DEFAULT_OSQP`, and closer to the exact
+optimum (largest input difference 2.7e-3 against 6.2e-3 rad/s); with the box active (motor
+limits cut to 15 %) 10.1 against 13.6. With soft bounds (slack weights 1e3 above the input
+Hessian) Ruiz equilibration is needed, and :data:`DEFAULT_OSQP` is used."""
 
 
 def model_segments(
@@ -190,9 +204,8 @@ class DDMPC(HankelMPCBase):
         slack_weight: quadratic slack penalty [1/unit(y)^2]; default ``1e3 * lambda_max(Q)``
             (see the module docstring; larger weights cost OSQP iterations).
         slack_tol: a slack above this [unit(y)] counts as active.
-        osqp_settings: overrides of the OSQP settings (defaults: eps_abs = eps_rel = 1e-4 on
-            the whitened inputs, termination checked every 5 iterations, warm start, adaptive
-            rho, no polishing, 4000 iterations).
+        osqp_settings: overrides of the OSQP settings (defaults: :data:`BOX_ONLY_OSQP` with the
+            input box only, :data:`~controllers.mpc_base.DEFAULT_OSQP` with soft bounds).
     """
 
     def __init__(
@@ -333,8 +346,26 @@ class DDMPC(HankelMPCBase):
         # a few tens of iterations instead of hundreds on the badly scaled H_u (Q = 1e4 I).
         self._T = _whitening(H_u)
         self._M_q = self._T.T @ self._M_q
-        # Cost of eq. (14) on stacked vectors (for reporting).
-        self._cost_mats = (Qb, Rb, Pb, Fb, Dc, Dm, sel_y0, sel_u0)
+        # The step's vectors live in one buffer z = [u (n_u); w (n_w); y_tar; y_ter; u_tar]:
+        # q_u = 2 M_q z[n_u:], and [y; r] = M_out z gives the prediction y = [G2, G1] [u; w]
+        # and the weighted residuals r of eq. (14), whose squared norm is its cost.
+        n_p = n_w + l * c + c + n_u
+        self._z = np.zeros(n_u + n_p)
+        zero = np.zeros
+        C_y = np.hstack([G2, G1, zero((l * c, n_p - n_w))])  # y
+        C_tar = np.hstack([zero((l * c, n_u + n_w)), np.eye(l * c), zero((l * c, c + n_u))])
+        C_ter = np.hstack([zero((c, n_u + n_w + l * c)), np.eye(c), zero((c, n_u))])
+        C_utar = np.hstack([zero((n_u, n_p)), np.eye(n_u)])
+        C_u = np.hstack([np.eye(n_u), zero((n_u, n_p))])
+        C_w = np.hstack([zero((n_w, n_u)), np.eye(n_w), zero((n_w, n_p - n_w))])
+        residuals = (
+            (Qb, C_y - C_tar),  # y_k - y_tar_k
+            (Rb, C_u - C_utar),  # u_k - u_tar_k
+            (Pb, Dc @ C_y - sel_y0 @ C_w),  # y_k - y_{k-1}
+            (Fb, Dm @ C_u - sel_u0 @ C_w),  # u_k - u_{k-1}
+            (self.S, E_last @ C_y - C_ter),  # y_l - y_ter
+        )
+        self._M_out = np.vstack([C_y] + [_psd_sqrt(W) @ C for W, C in residuals])
 
         # Soft rows: outputs (y = y_free + G2 u) and output rates (dy = dy_free + Dc G2 u),
         # only for channels with a finite bound.
@@ -343,8 +374,10 @@ class DDMPC(HankelMPCBase):
         n_e = y_idx.size + dy_idx.size
         soft_A = np.vstack([G2[y_idx], (Dc @ G2)[dy_idx]])
         self._soft_free = np.vstack([G1[y_idx], (Dc @ G1 - sel_y0)[dy_idx]])
-        self._soft_hi = np.r_[np.tile(self.y_max, l)[y_idx], np.tile(self.dy_max, l)[dy_idx]]
-        self._soft_lo = np.r_[np.tile(self.y_min, l)[y_idx], np.tile(self.dy_min, l)[dy_idx]]
+        hi = np.r_[np.tile(self.y_max, l)[y_idx], np.tile(self.dy_max, l)[dy_idx]]
+        lo = np.r_[np.tile(self.y_min, l)[y_idx], np.tile(self.dy_min, l)[dy_idx]]
+        self._soft_hi = np.minimum(hi, OSQP_INFTY)  # an infinite side stays infinite to OSQP
+        self._soft_lo = np.maximum(lo, -OSQP_INFTY)
         self._n_u, self._n_e = n_u, n_e
 
         # x = [v (n_u); e (n_e)]: one row per soft bound, lo - free <= soft_A T v + e <= hi - free,
@@ -360,24 +393,32 @@ class DDMPC(HankelMPCBase):
         self._q = np.zeros(n_u + n_e)
         self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e)]
         self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e)]
-        self._p = np.empty(n_w + l * c + c + n_u)
-        self._w_buf = np.empty(n_w)
-        self._setup_solver(P_qp, A_qp, DEFAULT_OSQP | (osqp_settings or {}))
+        defaults = DEFAULT_OSQP if n_e else BOX_ONLY_OSQP
+        self._setup_solver(P_qp, A_qp, defaults | (osqp_settings or {}), fixed_bounds=n_e == 0)
 
     # ------------------------------------------------------------------ online
     def _past(self, u_past, y_past) -> np.ndarray:
-        """w = [u_ini; y_past] from the last ``n_ini`` inputs and ``n_past`` outputs."""
+        """w = [u_ini; y_past] from the last ``n_ini`` inputs and ``n_past`` outputs, written
+        into the step's buffer (the view is returned; finiteness is checked with the targets
+        in :meth:`_set_vectors`)."""
+        n_u = self._n_u
+        return self._window(u_past, y_past, self._z[n_u : n_u + self._G1.shape[1]])
+
+    def _window(self, u_past, y_past, out: np.ndarray) -> np.ndarray:
+        """``out`` [n_w] := the last ``n_ini`` rows of ``u_past`` and ``n_past`` of
+        ``y_past``, flattened (shapes checked)."""
         u = _tail(u_past, self.n_ini, self.m, "u_past")
         y = _tail(y_past, self._n_y, self.c, "y_past")
-        w = self._w_buf
-        w[: u.size] = u.ravel()
-        w[u.size :] = y.ravel()
-        return w
+        out[: u.size] = u.ravel()
+        out[u.size :] = y.ravel()
+        return out
 
     def past_vector(self, u_past: np.ndarray, y_past: np.ndarray) -> np.ndarray:
         """``w`` [n_w] of ``y = G1 w + G2 u`` (see :attr:`prediction_matrices`): the last
         ``n_ini`` inputs and the last ``n_past`` (paper: ``n_ini``) outputs, flattened."""
-        return self._past(u_past, y_past).copy()
+        w = self._window(u_past, y_past, np.empty(self._G1.shape[1]))
+        check_finite(u_past=w[: self.n_ini * self.m], y_past=w[self.n_ini * self.m :])
+        return w
 
     @property
     def prediction_matrices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -385,61 +426,78 @@ class DDMPC(HankelMPCBase):
         (both forms; the velocity form's running sum included)."""
         return self._G1, self._G2
 
+    def replay_matrix(self) -> np.ndarray:
+        """E [l c, (n_ini + l) m + (n_past + l) c]: the error of this predictor on the last
+        ``l`` steps, ``E [u_win; y_win] = G1 w_then + G2 u_applied - y_measured`` (flat), for
+        ``u_win`` the last ``n_ini + l`` inputs and ``y_win`` the last ``n_past + l`` outputs,
+        flattened (``w_then``: the past window ``l`` steps ago)."""
+        k_u, l, c = self.n_ini * self.m, self.horizon, self.c
+        G1u, G1y = self._G1[:, :k_u], self._G1[:, k_u:]
+        return np.hstack([G1u, self._G2, G1y, -np.eye(l * c)])
+
     def predict(self, u_past: np.ndarray, y_past: np.ndarray, u_future: np.ndarray) -> np.ndarray:
         """Predicted outputs [horizon, c] (eq. 12; velocity form: ``y_0`` plus the summed
         predicted changes) for the past inputs u_past and outputs y_past (at least
         ``n_past`` rows each, [T, m] and [T, c], oldest first; the last ones are used) and
         future inputs u_future [horizon, m]."""
-        w = self._past(u_past, y_past)
+        w = self.past_vector(u_past, y_past)
         u_f = window_rows(u_future, self.horizon, self.m, "u_future")
         return (self._G1 @ w + self._G2 @ u_f.ravel()).reshape(self.horizon, self.c)
 
     def _set_vectors(self, w, y_tar, u_tar, y_ter) -> None:
-        """q = M_q [w; y_tar; y_ter; u_tar] and the soft rows' bounds less the free response."""
-        l, c = self.horizon, self.c
-        p, n_w = self._p, w.size
-        p[:n_w] = w
-        p[n_w : n_w + l * c] = y_tar.ravel()
-        p[n_w + l * c : n_w + l * c + c] = y_ter
-        p[n_w + l * c + c :] = u_tar.ravel()
-        self._q[: self._n_u] = self._M_q @ p
-        free = self._soft_free @ w
+        """q = M_q [w; y_tar; y_ter; u_tar] (``w`` is already in place, see :meth:`_past`) and
+        the soft rows' bounds less the free response."""
+        l, c, n_u = self.horizon, self.c, self._n_u
+        z, k = self._z, n_u + w.size
+        z[k : k + l * c] = y_tar.ravel()
+        z[k + l * c : k + l * c + c] = y_ter
+        z[k + l * c + c :] = u_tar.ravel()
+        p = z[n_u:]
+        if not np.isfinite(p).all():
+            k_u = self.n_ini * self.m
+            check_finite(u_past=w[:k_u], y_past=w[k_u:], y_ref=y_tar, u_ref=u_tar, y_terminal=y_ter)
+        np.dot(self._M_q, p, out=self._q[:n_u])  # np.dot: less call overhead than matmul
         n_e = self._n_e
-        self._u[self._n_u : self._n_u + n_e] = self._soft_hi - free
-        self._l[self._n_u : self._n_u + n_e] = self._soft_lo - free
+        if n_e:
+            free = np.dot(self._soft_free, w)
+            np.subtract(self._soft_hi, free, out=self._u[n_u : n_u + n_e])
+            np.subtract(self._soft_lo, free, out=self._l[n_u : n_u + n_e])
 
-    def _answer(self, out, usable, w, y_tar, u_tar, y_ter):
-        """The inputs from the whitened solution (clipped to the box), their predicted
-        outputs, the largest slack and the cost of eq. (14)."""
-        l, m, c = self.horizon, self.m, self.c
+    def _answer(self, x, info, usable, w, y_tar, u_tar, y_ter):
+        """The inputs from the whitened solution (clipped to the box), the largest slack, and
+        their predicted outputs and cost of eq. (14) when asked for."""
+        l, m, c, n_u = self.horizon, self.m, self.c, self._n_u
         if usable:
-            x = out.x
-            u = np.clip((self._T @ x[: self._n_u]).reshape(l, m), self.u_min, self.u_max)
-            slack_max = float(np.abs(x[self._n_u :]).max()) if self._n_e else 0.0
+            u = np.dot(self._T, x[:n_u]).reshape(l, m)
+            np.minimum(np.maximum(u, self.u_min, out=u), self.u_max, out=u)
+            slack_max = float(np.abs(x[n_u:]).max()) if self._n_e else 0.0
         else:
             u = self._safe_u.copy()
             slack_max = 0.0
-        y = (self._G1 @ w + self._G2 @ u.ravel()).reshape(l, c)
-        cost = self._cost(w, u.ravel(), y.ravel(), y_tar.ravel(), y_ter, u_tar.ravel())
-        return u, y, slack_max, cost
+        z = self._z.copy()
+        z[:n_u] = u.ravel()
+        return u, slack_max, partial(_outputs_and_cost, self._M_out, z, l, c)
 
-    def _cost(self, w, u, y, y_tar, y_ter, u_tar) -> float:
-        Qb, Rb, Pb, Fb, Dc, Dm, sel_y0, sel_u0 = self._cost_mats
-        ey, eu = y - y_tar, u - u_tar
-        dy, du = Dc @ y - sel_y0 @ w, Dm @ u - sel_u0 @ w
-        et = y[-self.c :] - y_ter
-        return float(ey @ Qb @ ey + eu @ Rb @ eu + dy @ Pb @ dy + du @ Fb @ du + et @ self.S @ et)
+
+def _outputs_and_cost(M_out: np.ndarray, z: np.ndarray, l: int, c: int) -> tuple[np.ndarray, float]:
+    """(y [l, c], cost of eq. (14)) from ``[y; r] = M_out z`` (r: the weighted residuals)."""
+    out = M_out @ z
+    r = out[l * c :]
+    return out[: l * c].reshape(l, c), float(r @ r)
+
+
+def _psd_sqrt(W: np.ndarray) -> np.ndarray:
+    """Symmetric square root of a PSD weight W [n, n] (eigenvalues below 0 count as 0)."""
+    lam, V = np.linalg.eigh(W)
+    return (V * np.sqrt(np.clip(lam, 0.0, None))) @ V.T
 
 
 def _tail(x, rows: int, cols: int, name: str) -> np.ndarray:
-    """The last ``rows`` rows of ``x`` [T >= rows, cols], checked finite."""
+    """The last ``rows`` rows of ``x`` [T >= rows, cols] (shape checked)."""
     arr = np.asarray(x, dtype=float)
     if arr.ndim != 2 or arr.shape[0] < rows or arr.shape[1] != cols:
         raise ValueError(f"{name} must be shaped [T >= {rows}, {cols}], got {arr.shape}")
-    arr = arr[-rows:]
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return arr
+    return arr[-rows:]
 
 
 def _velocity(G: np.ndarray, m: int, c: int, n_ini: int, l: int):

@@ -30,12 +30,14 @@ import itertools
 from collections.abc import Sequence
 
 import numpy as np
+import osqp
 import scipy.sparse as sp
 
 from controllers.hankel import block_hankel
 from controllers.mpc_base import (
     DEFAULT_OSQP,
     HankelMPCBase,
+    check_finite,
     difference,
     segments,
     terminal_selector,
@@ -47,6 +49,8 @@ __all__ = ["DeePC"]
 #: OSQP's proximal term sigma raised from 1e-6: with the tiny ridge on K, the KKT matrix is
 #: so badly conditioned that a refactorization after a rho update reports "non convex".
 _DEEPC_OSQP = DEFAULT_OSQP | {"sigma": 1e-3}
+_NON_CONVEX = osqp.SolverStatus.OSQP_NON_CVX
+"""OSQP's status value of a problem found non-convex (its objective value is meaningless)."""
 
 
 class DeePC(HankelMPCBase):
@@ -136,6 +140,7 @@ class DeePC(HankelMPCBase):
 
     def _set_vectors(self, past, y_tar, u_tar, y_ter) -> None:
         """q (linear cost) and the equality right-hand sides for this window."""
+        check_finite(y_ref=y_tar, u_ref=u_tar, y_terminal=y_ter)
         u_ini, y_ini = past
         Qb, ES, Rb = self._lin
         F1, P1 = self._rate
@@ -148,18 +153,19 @@ class DeePC(HankelMPCBase):
         self._l[: rhs.size] = rhs
         self._u[: rhs.size] = rhs
 
-    def _answer(self, out, usable, past, y_tar, u_tar, y_ter):
+    def _answer(self, x, info, usable, past, y_tar, u_tar, y_ter):
         """u (clipped to the box) and y from the solution, or the safe command and the last
         output held; the QP's objective as the cost; no output slacks."""
         l, m, c = self.horizon, self.m, self.c
         _, s_u, s_y, _ = self._slices
         if usable:
-            u = np.clip(out.x[s_u].reshape(l, m), self.u_min, self.u_max)
-            y = out.x[s_y].reshape(l, c)
+            u = np.clip(x[s_u].reshape(l, m), self.u_min, self.u_max)
+            y = x[s_y].reshape(l, c)
         else:
             u, y = self._safe_u.copy(), np.repeat(past[1][-1:], l, axis=0)
-        cost = float(out.info.obj_val) if np.isfinite(out.info.obj_val) else float("nan")
-        return u, y, 0.0, cost
+        valid = info.status_val != _NON_CONVEX and np.isfinite(info.obj_val)
+        cost = float(info.obj_val) if valid else float("nan")
+        return u, 0.0, lambda: (y, cost)
 
 
 def _check_rank(Hu: np.ndarray, L: int) -> None:

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -20,10 +21,12 @@ from controllers.weights import MPCWeights
 
 __all__ = [
     "DEFAULT_OSQP",
+    "OSQP_INFTY",
     "USABLE_STATUSES",
     "HankelMPCBase",
     "MPCResult",
     "bound_pair",
+    "check_finite",
     "difference",
     "segments",
     "terminal_selector",
@@ -32,6 +35,9 @@ __all__ = [
 
 #: OSQP statuses whose solution is used; any other status gives the safe command.
 USABLE_STATUSES = frozenset({"solved", "solved inaccurate"})
+
+#: OSQP's infinity: bounds beyond it are no bounds (the vectors passed to OSQP are clipped to it).
+OSQP_INFTY = float(osqp.constant("OSQP_INFTY"))
 
 DEFAULT_OSQP = {
     "verbose": False,
@@ -50,25 +56,38 @@ class MPCResult:
 
     Attributes:
         u: planned inputs [horizon, m] (``u[0]`` is the command to apply), inside the box.
-        y: predicted outputs [horizon, c] for ``u``.
         status: OSQP status string ("solved", ...); ``u`` is the safe command (zero
             velocity clipped to the box) unless it is "solved" or "solved inaccurate".
         solve_time: wall time of the whole ``solve`` call [s].
         slack_active: whether an output or output-rate bound was relaxed by more than
             ``slack_tol`` (the prediction leaves the soft bounds).
         slack_max: largest slack [units of y].
-        cost: value of eq. (14) (without slack penalties) at ``u``, ``y``.
         iterations: OSQP iterations.
+        details: returns ``(y, cost)`` (see :attr:`y`, :attr:`cost`), evaluated on first
+            access: a controller step that does not read them does not pay for them.
     """
 
     u: np.ndarray
-    y: np.ndarray
     status: str
     solve_time: float
     slack_active: bool
     slack_max: float
-    cost: float
     iterations: int
+    details: Callable[[], tuple[np.ndarray, float]] = field(repr=False, compare=False)
+
+    @cached_property
+    def _evaluated(self) -> tuple[np.ndarray, float]:
+        return self.details()
+
+    @property
+    def y(self) -> np.ndarray:
+        """Predicted outputs [horizon, c] for ``u``."""
+        return self._evaluated[0]
+
+    @property
+    def cost(self) -> float:
+        """Value of eq. (14) (without slack penalties) at ``u``, ``y``."""
+        return self._evaluated[1]
 
     @property
     def command(self) -> np.ndarray:
@@ -131,17 +150,27 @@ def bound_pair(lo, hi, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def window_rows(x, rows: int, cols: int, name: str, hold: bool = False) -> np.ndarray:
-    """Check ``x`` is [rows, cols] (or [cols] when ``hold``: repeated over rows) and finite."""
+def window_rows(
+    x, rows: int, cols: int, name: str, hold: bool = False, finite: bool = True
+) -> np.ndarray:
+    """Check ``x`` is [rows, cols] (or [cols] when ``hold``: repeated over rows) and, with
+    ``finite``, free of NaN and inf (else the caller checks, see :func:`check_finite`)."""
     arr = np.asarray(x, dtype=float)
     if hold and arr.shape == (cols,):
         arr = np.broadcast_to(arr, (rows, cols))
     elif arr.shape != (rows, cols):
         want = f"[{cols}] or [{rows}, {cols}]" if hold else f"[{rows}, {cols}]"
         raise ValueError(f"{name} must be shaped {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or inf")
+    if finite:
+        check_finite(**{name: arr})
     return arr
+
+
+def check_finite(**arrays: np.ndarray) -> None:
+    """Raise ValueError naming the first of ``arrays`` that holds NaN or inf."""
+    for name, arr in arrays.items():
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} contains NaN or inf")
 
 
 def difference(n_steps: int, width: int) -> np.ndarray:
@@ -170,8 +199,12 @@ class HankelMPCBase(ABC):
     :class:`MPCWeights`), the weight matrices ``Q``, ``R``, ``S``, ``F``, ``P``, ``u_min``,
     ``u_max`` [m] and the safe command ``_safe_u`` [horizon, m] (zero clipped to the box);
     :meth:`_setup_solver` sets up OSQP on ``_q``, ``_l``, ``_u``. A subclass provides
-    ``_past`` (the checked past window), ``_set_vectors`` (``_q``, ``_l``, ``_u`` for a
-    window and its targets) and ``_answer`` (the plan from OSQP's solution or the fallback).
+    ``_past`` (the shape-checked past window), ``_set_vectors`` (``_q``, ``_l``, ``_u`` for a
+    window and its targets, after checking that they are finite: :meth:`solve` checks only
+    the targets' shapes) and ``_answer`` (the plan from OSQP's solution or the fallback).
+
+    Per step only OSQP's vectors change: ``q`` always, ``l`` and ``u`` unless the subclass
+    set them up as fixed (``fixed_bounds`` of :meth:`_setup_solver`).
     """
 
     slack_tol: float = 1e-4
@@ -211,17 +244,32 @@ class HankelMPCBase(ABC):
         self.Q, self.R, self.S, self.F, self.P = (mats[k] for k in ("Q", "R", "S", "F", "P"))
         self.u_min, self.u_max = bound_pair(u_min, u_max, m, "u")
         self._safe_u = np.tile(np.clip(0.0, self.u_min, self.u_max), (horizon, 1))
+        self._rest_u = np.zeros((horizon, m))
+        self._rest_u.setflags(write=False)
 
     @property
     def q_max(self) -> float:
         """``max(lambda_max(Q), 1)``: the scale of the slack and ridge weights."""
         return max(float(np.linalg.eigvalsh(self.Q)[-1]), 1.0)
 
-    def _setup_solver(self, P_qp: sp.spmatrix, A_qp: sp.spmatrix, settings: dict) -> None:
+    def _setup_solver(
+        self, P_qp: sp.spmatrix, A_qp: sp.spmatrix, settings: dict, fixed_bounds: bool = False
+    ) -> None:
         """OSQP on ``min x^T P_qp x / 2 + _q^T x`` s.t. ``_l <= A_qp x <= _u`` (only the upper
-        triangle of ``P_qp`` is passed)."""
+        triangle of ``P_qp`` is passed); ``_l``, ``_u`` are clipped to +-:data:`OSQP_INFTY`
+        in place. ``fixed_bounds``: ``_l`` and ``_u`` never change, only ``_q`` is updated.
+
+        :meth:`solve` drives OSQP's compiled solver (``OSQP._solver``) directly: the Python
+        ``OSQP.solve`` of osqp 1.x copies every info field and four solution vectors into a
+        new namespace per call, and ``OSQP.update`` clips ``l`` and ``u`` again, together
+        several times the cost of this problem's Python side.
+        """
+        np.clip(self._l, -OSQP_INFTY, OSQP_INFTY, out=self._l)
+        np.clip(self._u, -OSQP_INFTY, OSQP_INFTY, out=self._u)
         self._solver = osqp.OSQP()
         self._solver.setup(sp.triu(P_qp, format="csc"), self._q, A_qp, self._l, self._u, **settings)
+        self._osqp = self._solver._solver
+        self._fixed_bounds = fixed_bounds
 
     def solve(
         self,
@@ -248,42 +296,59 @@ class HankelMPCBase(ABC):
         t0 = time.perf_counter()
         l, m, c = self.horizon, self.m, self.c
         past = self._past(u_past, y_past)
-        y_tar = window_rows(y_ref, l, c, "y_ref", hold=True)
-        u_tar = np.zeros((l, m)) if u_ref is None else window_rows(u_ref, l, m, "u_ref", hold=True)
-        y_ter = (
-            y_tar[-1]
-            if y_terminal is None
-            else window_rows(y_terminal, 1, c, "y_terminal", True)[0]
+        y_tar = window_rows(y_ref, l, c, "y_ref", hold=True, finite=False)
+        u_tar = (
+            self._rest_u
+            if u_ref is None
+            else window_rows(u_ref, l, m, "u_ref", hold=True, finite=False)
         )
+        y_ter = y_tar[-1] if y_terminal is None else _terminal(y_terminal, c)
         self._set_vectors(past, y_tar, u_tar, y_ter)
-        self._solver.update(q=self._q, l=self._l, u=self._u)
-        out = self._solver.solve(raise_error=False)
-        usable = out.info.status in USABLE_STATUSES and bool(np.all(np.isfinite(out.x)))
+        solver = self._osqp
+        if self._fixed_bounds:
+            solver.update_data_vec(q=self._q, l=None, u=None)
+        else:
+            solver.update_data_vec(q=self._q, l=self._l, u=self._u)
+        solver.solve()
+        info = solver.info
+        x = solver.solution.x
+        usable = info.status in USABLE_STATUSES and bool(np.isfinite(x).all())
         if not usable:
-            self._solver.warm_start(x=np.zeros_like(self._q))
-        u, y, slack_max, cost = self._answer(out, usable, past, y_tar, u_tar, y_ter)
+            solver.warm_start(x=np.zeros_like(self._q), y=None)
+        u, slack_max, details = self._answer(x, info, usable, past, y_tar, u_tar, y_ter)
         return MPCResult(
             u=u,
-            y=y,
-            status=out.info.status,
+            status=info.status,
             solve_time=time.perf_counter() - t0,
             slack_active=slack_max > self.slack_tol,
             slack_max=slack_max,
-            cost=cost,
-            iterations=int(out.info.iter),
+            iterations=info.iter,
+            details=details,
         )
 
     @abstractmethod
     def _past(self, u_past: np.ndarray, y_past: np.ndarray) -> Any:
-        """The checked past window in the subclass's form."""
+        """The shape-checked past window in the subclass's form."""
 
     @abstractmethod
     def _set_vectors(self, past: Any, y_tar, u_tar, y_ter) -> None:
-        """``_q``, ``_l``, ``_u`` of the QP for the window ``past`` and the targets."""
+        """``_q``, ``_l``, ``_u`` of the QP for the window ``past`` and the targets; raises
+        ValueError (:func:`check_finite`) if any of them holds NaN or inf."""
 
     @abstractmethod
     def _answer(
-        self, out: Any, usable: bool, past: Any, y_tar, u_tar, y_ter
-    ) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """``(u [horizon, m], y [horizon, c], slack_max, cost)`` from OSQP's result ``out``
-        (``usable``: its solution is used; otherwise the safe command ``_safe_u``)."""
+        self, x: np.ndarray, info: Any, usable: bool, past: Any, y_tar, u_tar, y_ter
+    ) -> tuple[np.ndarray, float, Callable[[], tuple[np.ndarray, float]]]:
+        """``(u [horizon, m], slack_max, details)`` from OSQP's solution ``x`` and its info
+        (``usable``: ``x`` is used; otherwise the safe command ``_safe_u``); ``details()``
+        gives the predicted outputs y [horizon, c] and the cost of eq. (14) for ``u``."""
+
+
+def _terminal(y_terminal, c: int) -> np.ndarray:
+    """``y_terminal`` as [c] (given as [c] or [1, c])."""
+    arr = np.asarray(y_terminal, dtype=float)
+    if arr.shape == (1, c):
+        return arr[0]
+    if arr.shape != (c,):
+        raise ValueError(f"y_terminal must be shaped [{c}] or [1, {c}], got {arr.shape}")
+    return arr

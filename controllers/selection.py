@@ -70,10 +70,15 @@ def feedforward_velocity(
         dt: control period [s].
         u_min, u_max: [m] input box.
     """
-    motor = np.asarray(inverse(np.vstack([np.reshape(y_ref_now, (1, -1)), y_ref])))
-    if motor.shape[0] != len(y_ref) + 1:
-        raise ValueError(f"inverse model returned {motor.shape}, expected [{len(y_ref) + 1}, m]")
-    return np.clip(np.diff(motor, axis=0) / dt, u_min, u_max)
+    refs = np.empty((len(y_ref) + 1, np.shape(y_ref)[-1]))
+    refs[0] = y_ref_now
+    refs[1:] = y_ref
+    motor = np.asarray(inverse(refs))
+    if motor.shape[0] != len(refs):
+        raise ValueError(f"inverse model returned {motor.shape}, expected [{len(refs)}, m]")
+    u = motor[1:] - motor[:-1]
+    u /= dt
+    return np.minimum(np.maximum(u, u_min, out=u), u_max, out=u)
 
 
 class DataSelector:
@@ -134,22 +139,30 @@ class DataSelector:
             T[j, : R.shape[0]], W[j] = _score_matrices(R, sqrt_d, j)
         self.m, self.c, self.window = m, c, window
         self.slack_weight = float(slack_weight)
-        self._T, self._W = T, W
+        # Stacked [M k, k]: one mat-vec serves all datasets.
+        self._T, self._W = T.reshape(-1, k), W.reshape(-1, k)
+        self._n = len(factors)
         self._b = np.empty(k)
 
     @property
     def n_datasets(self) -> int:
-        return self._T.shape[0]
+        return self._n
 
     def scores(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
         """``||K_j||`` for every dataset, [M], for the last ``window`` inputs [L, m] and
         outputs [L, c] (oldest first, paired as in the datasets)."""
-        return np.linalg.norm(self._T @ self._window(u_window, y_window), axis=1)
+        return np.sqrt(self._squared_norms(self._T, u_window, y_window))
 
     def objectives(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
         """The optimal value of the eq. (15) objective, ``||K_j||^2 + lam ||sigma_j||^2 =
         b^T (H_j H_j^T + D)^{-1} b``, for every dataset [M] (arguments as :meth:`scores`)."""
-        return np.sum((self._W @ self._window(u_window, y_window)) ** 2, axis=1)
+        return self._squared_norms(self._W, u_window, y_window)
+
+    def _squared_norms(self, stacked: np.ndarray, u_window, y_window) -> np.ndarray:
+        """``||A_j b||^2`` [M] for the stacked ``A_j`` [M k, k] and the window b."""
+        v = np.dot(stacked, self._window(u_window, y_window))
+        v *= v
+        return np.add.reduce(v.reshape(self._n, -1), axis=1)
 
     def _window(self, u_window: np.ndarray, y_window: np.ndarray) -> np.ndarray:
         """b = [u_window; y_window] flattened, checked."""
@@ -163,7 +176,7 @@ class DataSelector:
         b = self._b
         b[: L * m] = u.ravel()
         b[L * m :] = y.ravel()
-        if not np.all(np.isfinite(b)):
+        if not np.isfinite(b).all():
             raise ValueError("u_window or y_window contains NaN or inf")
         return b
 
@@ -235,7 +248,7 @@ class Vote:
         self._k += 1
         if self._k % len(self._ring) == 0:  # re-sum now and then: no drift from round-off
             self.sums = self._ring.sum(axis=0)
-        best = int(np.argmin(self.sums))
+        best = int(self.sums.argmin())
         if self.sums[best] < (1.0 - self.switch_margin) * self.sums[self.index]:
             self.index = best
             self.switches += 1
@@ -347,16 +360,23 @@ class SelectingController:
         )
         n_past = self.mpcs[0].n_past
         if criterion == "prediction":
-            self._G1 = np.stack([p.prediction_matrices[0] for p in self.mpcs])  # [M, lc, n_w]
-            self._G2 = np.stack([p.prediction_matrices[1] for p in self.mpcs])  # [M, lc, lm]
+            # Every dataset's replay matrix stacked [M l c, .]: one mat-vec gives the errors
+            # of all predictors on the last horizon steps.
+            self._E = np.vstack([p.replay_matrix() for p in self.mpcs])
+            self._z = np.empty(self._E.shape[1])
             self.n_past = n_past + horizon
         else:
             self.n_past = max(window, n_past)
         self.inverse_models = None if inverse_models is None else list(inverse_models)
         self.dt = dt
         self.reselect_every = reselect_every
-        self.scores: np.ndarray | None = None
+        self.scores: np.ndarray | None = None  # voted sums [M] of the last scoring (a new array)
         self._calls = 0
+
+    @property
+    def n_datasets(self) -> int:
+        """M."""
+        return len(self.mpcs)
 
     @property
     def index(self) -> int:
@@ -377,11 +397,15 @@ class SelectingController:
         """This step's score of every dataset [M] by the criterion (smaller is better), from
         the last ``n_past`` inputs [T, m] and outputs [T, c] (oldest first)."""
         if self.criterion == "prediction":
-            l, mpc = self.mpc.horizon, self.mpc
-            w = mpc.past_vector(u_past[:-l], y_past[:-l])  # the past window l steps ago
-            u_f = u_past[-l:].ravel()
-            pred = self._G1 @ w + self._G2 @ u_f  # [M, l c]
-            return np.sum((pred - y_past[-l:].ravel()) ** 2, axis=1)
+            mpc, z = self.mpc, self._z
+            u_win, y_win = u_past[-(mpc.n_ini + mpc.horizon) :], y_past[-self.n_past :]
+            z[: u_win.size] = u_win.ravel()
+            z[u_win.size :] = y_win.ravel()
+            if not np.isfinite(z).all():
+                raise ValueError("u_past or y_past contains NaN or inf")
+            err = np.dot(self._E, z)  # [M l c]
+            err *= err
+            return np.add.reduce(err.reshape(self.n_datasets, -1), axis=1)
         L = self.selector.window
         if self.criterion == "objective":
             return self.selector.objectives(u_past[-L:], y_past[-L:])

@@ -198,6 +198,22 @@ def test_each_criterion_picks_the_plant_that_made_the_data(seed: int, gains) -> 
             assert int(np.argmin(scores)) == j, (criterion, scores)
 
 
+@pytest.mark.parametrize("paper", [False, True])
+def test_prediction_scores_are_each_predictors_error_on_the_last_horizon(paper: bool) -> None:
+    """The stacked one-mat-vec scoring equals, per dataset, the squared error of its DDMPC's
+    prediction from the window ``horizon`` steps ago, fed the inputs applied since."""
+    rng = np.random.default_rng(3)
+    datasets = [_record(_family(p), 400, rng) for p in (0, 2)]
+    ctl = SelectingController(datasets, n_ini=3, horizon=4, paper=paper)
+    u, y = _record(_family(1), ctl.n_past, rng)
+    l = ctl.mpc.horizon
+    expected = [np.sum((mpc.predict(u[:-l], y[:-l], u[-l:]) - y[-l:]) ** 2) for mpc in ctl.mpcs]
+    np.testing.assert_allclose(ctl.step_scores(u, y), expected, rtol=1e-10)
+    y[0, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        ctl.step_scores(u, y)
+
+
 def test_reselect_every_k_steps() -> None:
     ctl = _controller(5)
     chosen = _run(ctl, [_family(2), _family(0)], switch_at=50, steps=100, seed=6)

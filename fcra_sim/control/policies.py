@@ -65,6 +65,12 @@ class LinearInverse:
     """
 
     coef: np.ndarray  # [2n + 1, 3n]
+    _gain: np.ndarray = field(init=False, repr=False, compare=False)
+    _offset: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._gain = np.ascontiguousarray(self.coef[:-1])
+        self._offset = self.coef[-1].copy()
 
     @classmethod
     def fit(cls, joint_angles: np.ndarray, motor_angles: np.ndarray) -> LinearInverse:
@@ -73,8 +79,11 @@ class LinearInverse:
         return cls(coef)
 
     def __call__(self, beta: np.ndarray) -> np.ndarray:
-        beta = np.atleast_2d(beta)
-        return beta @ self.coef[:-1] + self.coef[-1]
+        """Joint angles [B, 2n] (or [2n]) -> motor angles [B, 3n], rad."""
+        beta = np.asarray(beta, dtype=float)
+        out = np.dot(beta if beta.ndim == 2 else beta.reshape(1, -1), self._gain)
+        out += self._offset
+        return out
 
 
 @dataclass
@@ -133,7 +142,7 @@ class MPCPolicy:
                 solve_time=res.solve_time,
                 status=res.status,
                 choice=ctrl.index,
-                scores=None if ctrl.scores is None else ctrl.scores.copy(),
+                scores=ctrl.scores,  # a new array at every scoring, never changed in place
             )
         u_ref = None
         if self.inverse is not None:
