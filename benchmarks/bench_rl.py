@@ -39,8 +39,8 @@ learning rate 1e-3 (actor and critic), replay buffer 2e5, 1000 random steps firs
 step, Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU layers of 64,
 no observation normalization (the observation is of order one by design), torch on one
 thread. On this machine one gradient step costs about 14 ms of CPU (torch's per-call
-overhead, nearly independent of batch and width at this size) against about 6 ms for an
-``FCRA-v2`` step, so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
+overhead, nearly independent of batch and width at this size) against about 3.7 ms for an
+``FCRA-v2`` step (idle), so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
 TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg after 20k and
 3.4 deg after 45k (10 goals; see ``FCRAEnvV2``).
 
