@@ -13,16 +13,17 @@ Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
   for a 6-step horizon;
 - equality: max |numpy - torch| in the model's output units and relative to the output std;
 - with ``--train``: the paper-size training set (6 datasets x forward + inverse = 12 models,
-  3 x 256, batch 128, N = 120000 samples each, 96000 in the training split): seconds per
-  epoch of the 12 models trained together (:func:`fcra_sim.control.training.train_all`, stacked
-  network) against the sequential training of before (:func:`sequential_epoch`: one
-  ``nn.Sequential`` model after the other, the loop ``fit`` ran until the models were
-  batched), both measured here, in this process. The batched run trains ``--epochs``
-  epochs (default 3) and is split into its steady epoch (the median of epochs 2 on) and the
-  fixed part once per run (set-up, metrics, export); the paper's 100 epochs are the fixed
-  part plus 100 steady epochs (stated as such in the output). ``--full`` trains the whole
-  set for 100 epochs instead (measured, not extrapolated). ``--threads``: torch threads
-  (default 1); ``--device``: where the batched training runs (default cpu).
+  3 x 256, batch 128, N = 120000 samples each, 96000 in the training split) trained by
+  :func:`fcra_sim.control.training.train_all` in ``--jobs`` worker processes (default one
+  per core; stacked networks, one torch thread each) for ``--epochs`` epochs (default 3),
+  split into its steady epoch (the median of epochs 2 on) and the fixed part once per run
+  (set-up, metrics, export): the paper's 100 epochs are the fixed part plus 100 steady
+  epochs (stated as such in the output); ``--full`` trains all 100 (measured, not
+  extrapolated). Two baselines run in this process: all 12 as one stacked network in this
+  process on ``--threads`` torch threads (2 epochs), and the sequential training of before
+  (:func:`sequential_epoch`: one ``nn.Sequential`` model after the other, the loop ``fit``
+  ran until the models were batched; ``--baseline-models`` of them timed, scaled to 12).
+  ``--device``: where the trainings run (default cpu).
 
 Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
 weights and motor-radian-scale outputs; the speed does not depend on the weights.
@@ -171,51 +172,76 @@ def sequential_epoch(x: np.ndarray, y: np.ndarray, config: TrainConfig) -> tuple
     return time.perf_counter() - t0, time.process_time() - c0
 
 
-def bench_training(epochs: int, full: bool, device: str, baseline_models: int = 12) -> dict:
-    """The paper's 12-model set: batched (measured) against sequential (one epoch of the
-    first ``baseline_models`` models measured, scaled to 12: forward and inverse alternate).
+def timed_training(
+    data: list[SimpleNamespace], config: TrainConfig, device: str, workers: int
+) -> dict:
+    """Wall and CPU seconds of ``train_all`` on ``data``: the whole run, its steady epoch
+    (median of epochs 2 on: epoch 1 carries the first touch of the buffers) and the fixed
+    part around the epochs (set-up, metrics over every split, export). CPU time is this
+    process's and its children's (the workers are spawned processes)."""
+    n_models = 2 * len(data)
+    ends: list[float] = []  # wall clock at the end of each epoch (the last model's report)
 
-    The batched run is split into its epochs (timed at each epoch's end) and the fixed part
-    around them (normalization, stacking, the metrics over every split, the export): 100
-    epochs are ``fixed + 100 x median epoch`` unless ``full`` trains them all (measured).
+    def on_epoch(model: int, epoch: int, train: float, val: float) -> None:
+        if model == n_models - 1:
+            ends.append(time.perf_counter())
+
+    t0, c0 = time.perf_counter(), _cpu_s()
+    trained = train_all(data, config=config, device=device, on_epoch=on_epoch, workers=workers)
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+    epoch_s = float(np.median(np.diff(ends)))
+    return {
+        "workers": workers,
+        "epochs": config.epochs,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "epoch_s": epoch_s,
+        "fixed_s": wall - config.epochs * epoch_s,
+        "n_train_per_model": trained[0].forward.metrics["n_train"],
+    }
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def bench_training(
+    epochs: int, full: bool, device: str, workers: int, baseline_models: int = 12
+) -> dict:
+    """The paper's 12-model set trained by ``workers`` processes (measured), against two
+    baselines in this process: one process on this process's torch threads (the stacked
+    network alone, 2 epochs) and the sequential loop of before (one epoch of the first
+    ``baseline_models`` models, scaled to 12: forward and inverse alternate).
+
+    100 epochs are ``fixed + 100 x steady epoch`` unless ``full`` trains them all (measured).
     """
     data = paper_datasets()
     n_models = 2 * len(data)
     config = TrainConfig(epochs=100 if full else max(epochs, 2))
-    # baseline: every model one after the other, one epoch each (the same per epoch later)
     pairs = [xy for ds in data for xy in ((ds.motor_angles, ds.y), (ds.y, ds.motor_angles))]
     seq = np.array([sequential_epoch(x, y, config) for x, y in pairs[:baseline_models]])
     seq_epoch, seq_cpu = seq.sum(axis=0) * n_models / baseline_models
-    ends: list[tuple[float, float]] = []  # (wall, CPU) at the end of each epoch
-
-    def on_epoch(model: int, epoch: int, train: float, val: float) -> None:
-        if model == n_models - 1:
-            ends.append((time.perf_counter(), time.process_time()))
-
-    t0, c0 = time.perf_counter(), time.process_time()
-    trained = train_all(data, config=config, device=device, on_epoch=on_epoch)
-    batched, batched_cpu = time.perf_counter() - t0, time.process_time() - c0
-    # epoch 1 carries the first-touch cost of the buffers: the rest give the steady epoch
-    epoch_s, epoch_cpu = np.median(np.diff(np.array(ends), axis=0), axis=0)
-    fixed, fixed_cpu = batched - config.epochs * epoch_s, batched_cpu - config.epochs * epoch_cpu
+    one = timed_training(data, config.replace(epochs=2), device, workers=1)
+    run = timed_training(data, config, device, workers)
+    total = run["wall_s"] if full else run["fixed_s"] + 100 * run["epoch_s"]
     return {
         "n_models": n_models,
-        "n_train_per_model": trained[0].forward.metrics["n_train"],
-        "torch_threads": torch.get_num_threads(),
+        "n_train_per_model": run["n_train_per_model"],
+        "torch_threads_one_process": torch.get_num_threads(),
         "device": device,
+        "workers": workers,
         "sequential_one_epoch_all_models_s": seq_epoch,
-        "batched_epochs_measured": config.epochs,
-        "batched_measured_s": batched,
-        "batched_one_epoch_all_models_s": epoch_s,
-        "batched_fixed_s": fixed,
-        "speedup_per_epoch": seq_epoch / epoch_s,
         "sequential_one_epoch_all_models_cpu_s": seq_cpu,
-        "batched_one_epoch_all_models_cpu_s": epoch_cpu,
-        "speedup_per_epoch_cpu": seq_cpu / epoch_cpu,
-        "paper_100_epochs_batched_cpu_s": batched_cpu if full else fixed_cpu + 100 * epoch_cpu,
+        "one_process": one,
+        "batched": run,
+        "speedup_per_epoch_over_sequential": seq_epoch / run["epoch_s"],
+        "speedup_per_epoch_over_one_process": one["epoch_s"] / run["epoch_s"],
         "load_average_1min_after": os.getloadavg()[0],
         "paper_100_epochs_sequential_s": 100 * seq_epoch,
-        "paper_100_epochs_batched_s": batched if full else fixed + 100 * epoch_s,
+        "paper_100_epochs_one_process_s": one["fixed_s"] + 100 * one["epoch_s"],
+        "paper_100_epochs_batched_s": total,
         "paper_100_epochs_batched": "measured"
         if full
         else f"fixed part + 100 x the median of epochs 2-{config.epochs}, measured",
@@ -233,7 +259,13 @@ def main() -> None:
         "--epochs", type=int, default=3, help="batched epochs timed (--train; at least 2)"
     )
     parser.add_argument("--full", action="store_true", help="--train: all 100 epochs, batched")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads for --train")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="--train: torch threads of the one-process run"
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1,
+        help="--train: worker processes of the measured run (default: one per core)",
+    )  # fmt: skip
     parser.add_argument("--device", default="cpu", help="device of the batched training")
     parser.add_argument(
         "--baseline-models", type=int, default=12,
@@ -274,21 +306,22 @@ def main() -> None:
     if args.train:
         torch.set_num_threads(args.threads)
         results["training"] = t = bench_training(
-            args.epochs, args.full, args.device, args.baseline_models
+            args.epochs, args.full, args.device, args.jobs, args.baseline_models
         )
+        one, run = t["one_process"], t["batched"]
         print(
             f"training, {t['n_models']} models x {t['n_train_per_model']} samples, batch 128, "
-            f"{t['torch_threads']} thread(s), batched on {t['device']}:\n"
-            f"  one epoch of all models: sequential {t['sequential_one_epoch_all_models_s']:.1f} s,"
-            f" batched {t['batched_one_epoch_all_models_s']:.1f} s "
-            f"(+ {t['batched_fixed_s']:.1f} s once) "
-            f"({t['speedup_per_epoch']:.2f}x); CPU time: sequential "
-            f"{t['sequential_one_epoch_all_models_cpu_s']:.1f} s, batched "
-            f"{t['batched_one_epoch_all_models_cpu_s']:.1f} s ({t['speedup_per_epoch_cpu']:.2f}x)\n"
-            f"  100 epochs: sequential {t['paper_100_epochs_sequential_s'] / 60:.1f} min "
-            f"({t['paper_100_epochs_sequential']}), batched "
-            f"{t['paper_100_epochs_batched_s'] / 60:.1f} min ({t['paper_100_epochs_batched']}); "
-            f"batched CPU time {t['paper_100_epochs_batched_cpu_s'] / 60:.1f} min"
+            f"on {t['device']}:\n"
+            f"  one epoch of all models: {t['workers']} worker process(es) {run['epoch_s']:.1f} s"
+            f" (+ {run['fixed_s']:.1f} s once); one process on {t['torch_threads_one_process']}"
+            f" thread(s) {one['epoch_s']:.1f} s (x{t['speedup_per_epoch_over_one_process']:.2f});"
+            f" sequential {t['sequential_one_epoch_all_models_s']:.1f} s "
+            f"(x{t['speedup_per_epoch_over_sequential']:.2f})\n"
+            f"  100 epochs: {t['paper_100_epochs_batched_s'] / 60:.1f} min "
+            f"({t['paper_100_epochs_batched']}); one process "
+            f"{t['paper_100_epochs_one_process_s'] / 60:.1f} min, sequential "
+            f"{t['paper_100_epochs_sequential_s'] / 60:.1f} min "
+            f"({t['paper_100_epochs_sequential']})"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")

@@ -55,7 +55,7 @@ def run_jobs(
     address: str | None = None,
     workers: int | None = None,
     shared: Any = None,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[Any], None] | None = None,
     return_exceptions: bool = False,
 ) -> Iterator[tuple[J, R | BaseException]]:
     """Run ``fn`` on every job in parallel and yield ``(job, result)`` as each finishes.
@@ -63,7 +63,8 @@ def run_jobs(
     Args:
         fn: a module-level function, called ``fn(job)``; ``fn(job, shared=shared)`` when
             ``shared`` is given, and with ``progress=report`` too when ``progress`` is given
-            (``report(n)`` adds ``n`` units of work done, from inside the job).
+            (``report(x)``, from inside the job, hands ``x`` to ``progress``: e.g. ``n`` units
+            of work done, or any picklable event).
         jobs: the work items (picklable).
         backend: ``"process"`` (local spawned processes) or ``"ray"``.
         address: Ray cluster address for ``ray.init`` (``None``: start a local instance;
@@ -74,7 +75,7 @@ def run_jobs(
             Ctrl-C no queued job starts.
         shared: one read-only object every job needs (e.g. a dataset), sent once per worker
             process (``"process"``) or put once into Ray's object store.
-        progress: called in this process with the units each job reports.
+        progress: called in this process with what each job reports.
         return_exceptions: yield a failed job's exception as its result instead of raising
             it (the other jobs go on either way until the generator is closed).
 
@@ -108,7 +109,7 @@ def _dispatch(
     address: str | None = None,
     workers: int | None = None,
     shared: Any = None,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[Any], None] | None = None,
     return_exceptions: bool = False,
 ) -> Iterator[tuple[int, Any]]:
     """:func:`run_jobs` with the job's index in place of the job."""
@@ -126,7 +127,7 @@ def _dispatch(
     return _run_processes(fn, jobs, n, shared, progress, return_exceptions)
 
 
-def _kwargs(shared: Any, report: Callable[[int], None] | None) -> dict[str, Any]:
+def _kwargs(shared: Any, report: Callable[[Any], None] | None) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
     if shared is not None:
         kwargs["shared"] = shared

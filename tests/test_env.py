@@ -366,17 +366,23 @@ def test_v1_task_is_solvable_by_a_linear_policy(payload):
     env.close()
 
 
-def test_v1_seeding_reproducible_and_payload_range():
-    a, b = FCRAEnvV1(payload_range=(0.0, 2.5)), FCRAEnvV1(payload_range=(0.0, 2.5))
-    actions = np.random.default_rng(0).uniform(-1, 1, (30, 6)).astype(np.float32)
-    obs_a, rew_a = rollout(a, actions, seed=7)
-    obs_b, rew_b = rollout(b, actions, seed=7)
+def assert_seeded_rollouts_equal(cls: type, steps: int, seed: int) -> None:
+    """Two fresh ``cls`` envs (payload drawn from 0-2.5 kg) give the same observations and
+    rewards on the same random actions from ``reset(seed=seed)``."""
+    a, b = cls(payload_range=(0.0, 2.5)), cls(payload_range=(0.0, 2.5))
+    actions = np.random.default_rng(seed).uniform(-1, 1, (steps, 6)).astype(np.float32)
+    obs_a, rew_a = rollout(a, actions, seed=seed)
+    obs_b, rew_b = rollout(b, actions, seed=seed)
     np.testing.assert_array_equal(obs_a, obs_b)
     np.testing.assert_array_equal(rew_a, rew_b)
     payloads = {a.reset(seed=s)[1]["payload"] for s in range(4)}
     assert len(payloads) == 4 and all(0.0 <= p <= 2.5 for p in payloads)
     a.close()
     b.close()
+
+
+def test_v1_seeding_reproducible_and_payload_range():
+    assert_seeded_rollouts_equal(FCRAEnvV1, steps=30, seed=7)
     with pytest.raises(ValueError, match="joint_speed"):
         FCRAEnvV1(joint_speed=0.0)
     with pytest.raises(ValueError, match="limit_band"):
@@ -423,14 +429,7 @@ def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
 
 
 def test_v2_seeding_reproducible_and_linear_policy_solves_it():
-    a, b = FCRAEnvV2(payload_range=(0.0, 2.5)), FCRAEnvV2(payload_range=(0.0, 2.5))
-    actions = np.random.default_rng(1).uniform(-1, 1, (10, 6)).astype(np.float32)
-    obs_a, rew_a = rollout(a, actions, seed=9)
-    obs_b, rew_b = rollout(b, actions, seed=9)
-    np.testing.assert_array_equal(obs_a, obs_b)
-    np.testing.assert_array_equal(rew_a, rew_b)
-    a.close()
-    b.close()
+    assert_seeded_rollouts_equal(FCRAEnvV2, steps=10, seed=9)
     env = gymnasium.make("FCRA-v2", payload=2.5)
     obs, _ = env.reset(seed=0)
     done = False

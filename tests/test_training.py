@@ -205,6 +205,30 @@ def test_models_trained_together_are_the_models_trained_alone():
     assert together[2].model.meta["tag"] == "other N"
 
 
+def test_models_shared_by_worker_processes_are_the_models_trained_in_one():
+    """workers=2: the models split over two spawned processes (one torch thread each) come
+    back in task order, equal to one process's up to rounding, every epoch reported here."""
+    cfg = SMALL.replace(epochs=2)
+    tasks = [
+        FitTask(THETA[:300], BETA[:300], "forward", 0.0),
+        FitTask(BETA[:300], THETA[:300], "inverse", 0.0, {"tag": "second"}),
+        FitTask(THETA[:300] * 2, BETA[:300], "forward", 1.0),
+    ]
+    threads = torch.get_num_threads()
+    calls: list[tuple[int, int]] = []
+    shared = fit_many(tasks, config=cfg, workers=2, on_epoch=lambda k, e, *_: calls.append((k, e)))
+    one = fit_many(tasks, config=cfg, workers=1)
+    assert torch.get_num_threads() == threads  # the workers' thread setting stays in them
+    assert sorted(calls) == [(k, e) for k in range(3) for e in (1, 2)]
+    assert [r.model.payload for r in shared] == [0.0, 0.0, 1.0]
+    assert shared[1].model.meta["tag"] == "second" and shared[1].model.kind == "inverse"
+    for a, b in zip(shared, one, strict=True):
+        for wa, wb in zip(a.model.params.weights, b.model.params.weights, strict=True):
+            np.testing.assert_allclose(wa, wb, rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        fit_many(tasks, config=cfg, workers=0)
+
+
 def test_train_all_pairs_every_dataset():
     sets = [_dataset(0.0, n=200, seed=1), _dataset(2.5, n=200, seed=2)]
     pairs = train_all(sets, config=SMALL.replace(epochs=1), metas=[{"i": 0}, {"i": 1}])

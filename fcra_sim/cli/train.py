@@ -5,8 +5,9 @@ For each dataset file in ``--data`` (one per payload) it trains a forward model 
 settings, writes ``<dataset stem>_forward.npz`` and ``<dataset stem>_inverse.npz`` to
 ``--out``, prints a table of train / validation / test RMSE per model (degrees for joint
 outputs, motor radians for motor outputs) and writes the same as ``train.json`` there. All
-models train together (one stacked network, see :mod:`fcra_sim.control.training`), each with a
-progress bar, on ``--device`` (default: cuda when torch sees a GPU, else cpu).
+models train together (stacked networks, see :mod:`fcra_sim.control.training`), each with a
+progress bar, on ``--device`` (default: cuda when torch sees a GPU, else cpu); on a CPU
+``--jobs`` processes (default one per core) share them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -34,10 +36,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=100, help="epochs per model (paper: 100)")
     p.add_argument("--seed", type=int, default=42, help="split/init/batch seed (paper: 42)")
     p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="CPU: processes that share the models, one torch thread each (default: one per "
+        "core); 1 trains in this process on --threads",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         default=None,
-        help="torch CPU threads (default: torch's, one per core)",
+        help="torch CPU threads with --jobs 1 (default: torch's, one per core)",
     )
     p.add_argument(
         "--device",
@@ -53,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim.control.training import TrainConfig, train_all
 
     config = TrainConfig(epochs=args.epochs, seed=args.seed)
+    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
+    if jobs < 1:
+        print(f"fcra train: --jobs must be >= 1, got {jobs}")
+        return 2
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -85,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         bars[model].set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
         bars[model].update(1)
 
-    print(f"fcra train: {len(names)} models together on {device}, {config.epochs} epochs")
+    where = f"{jobs} processes" if device == "cpu" and jobs > 1 else device
+    print(f"fcra train: {len(names)} models together on {where}, {config.epochs} epochs")
     try:
         trained = train_all(
             [ds for ds, _ in loaded],
@@ -93,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
             on_epoch=progress,
             metas=[{"dataset": str(path)} for _, path in loaded],
             device=device,
+            workers=jobs,
         )
     finally:
         for bar in bars:

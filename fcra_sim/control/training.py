@@ -11,8 +11,8 @@ deviation of the training split; the loss is the RMSE of the normalized outputs.
 
 The result is a :class:`controllers.mlp.MLPModel` (numpy inference, saved as ``.npz``), so
 only training needs torch. Metrics are in degrees for joint-angle outputs and in motor
-radians for motor-angle outputs. Training is deterministic for a given seed, device and
-thread count.
+radians for motor-angle outputs. Training is deterministic for a given seed, device, worker
+count and thread count.
 
 Models train together: :func:`fit_many` stacks K networks into one (a batched matrix product
 per layer, ``torch.baddbmm`` over [K, batch, width]) and steps them with one Adam. Each model
@@ -22,7 +22,9 @@ same batch order as training each alone (models with the same sample count draw 
 permutations from the same seed). Inputs and outputs of different widths (forward 3n -> 2n,
 inverse 2n -> 3n) are zero-padded; padded inputs meet zero weights and padded outputs are
 left out of the loss, so their weights get no gradient. :func:`train_all` trains every
-dataset's pair at once (the paper's 12 models), on ``device`` (``"cuda"`` when present).
+dataset's pair at once (the paper's 12 models), on ``device`` (``"cuda"`` when present). On
+a CPU, ``workers`` processes share the models (one stacked network each, one torch thread
+each), which is what fits the paper's set into a working day on 2 cores.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import torch
 from torch import nn
 
 from controllers.mlp import MLPModel
+from fcra_sim.parallel import run_jobs
 
 EpochCallback = Callable[[int, float, float], None]
 """Called after each epoch with (epoch from 1, train RMSE, validation RMSE), normalized units."""
@@ -239,6 +242,7 @@ def fit_many(
     config: TrainConfig | None = None,
     on_epoch: ManyCallback | None = None,
     device: str | torch.device = "cpu",
+    workers: int = 1,
 ) -> list[FitResult]:
     """Train every task's model together (one stacked network per sample count, see the
     module docstring); each as :func:`fit` would alone, up to float rounding.
@@ -249,48 +253,99 @@ def fit_many(
         on_epoch: called after each epoch of each model with (task index, epoch, train
             RMSE, validation RMSE), normalized units.
         device: where to train.
+        workers: on a CPU, processes that train at once: the models of each sample count
+            are split into up to ``workers`` stacked networks, each trained in its own
+            spawned process on one torch thread (``fcra_sim.parallel.run_jobs``). On 2 cores
+            that is about 1.8x faster per epoch than one process on 2 threads: no thread
+            barrier per small operation, and subnormals flushed in every computing thread
+            (:func:`_no_subnormals` acts on the calling thread only). 1: everything in this
+            process, on torch's threads as set. Ignored on a GPU (one process).
 
     Returns:
         one result per task, in order.
     """
     config = config or TrainConfig()
-    checked = [_check_pairs(t.x, t.y, t.kind) for t in tasks]
+    checked = [_check_pairs(t.x, t.y, t.kind) for t in tasks]  # named errors before any start
+    if workers < 1:
+        raise ValueError(f"fit_many: workers must be >= 1, got {workers}")
+    spread = workers if torch.device(device).type == "cpu" else 1
+    parts = _split(checked, spread)
+    own_process = min(spread, len(parts)) > 1  # else run_jobs runs them here, in turn
+    shares = [
+        _Share(members, [tasks[i] for i in members], config, str(device), own_process)
+        for members in parts
+    ]
+    progress = None if on_epoch is None else functools.partial(_report_epoch, on_epoch)
     results: list[FitResult | None] = [None] * len(tasks)
-    groups: dict[int, list[int]] = {}
-    for i, (x, _, _) in enumerate(checked):
-        groups.setdefault(len(x), []).append(i)
-    for members in groups.values():
-        t0 = time.perf_counter()
-        group = _Group([checked[i] for i in members], config, torch.device(device))
-        callback = None
-        if on_epoch is not None:
-            callback = functools.partial(_group_epoch, on_epoch, members)
-        histories = group.train(callback)
-        seconds = time.perf_counter() - t0
-        for k, i in enumerate(members):
-            x, y, n_segments = checked[i]
-            task = tasks[i]
-            net = group.network(k)
-            metrics = _metrics(net, x, y, group.parts, task.kind)
-            metrics.update(
-                best_epoch=int(np.argmin(histories[k])) + 1,
-                epochs=config.epochs,
-                val_history=histories[k],
-                seconds=seconds,
-                device=str(device),
-            )
-            train = group.parts[0]
-            model = _export(
-                net, task.kind, n_segments, task.payload, x[train], config, metrics, task.meta
-            )
-            results[i] = FitResult(model, net, metrics)
+    for share, fitted in run_jobs(_fit_share, shares, workers=spread, progress=progress):
+        for i, result in zip(share.members, fitted, strict=True):
+            results[i] = result
     return results  # type: ignore[return-value]
 
 
-def _group_epoch(
-    on_epoch: ManyCallback, members: list[int], k: int, epoch: int, train: float, val: float
-) -> None:
-    on_epoch(members[k], epoch, train, val)
+def _split(checked: list[tuple[np.ndarray, np.ndarray, int]], parts: int) -> list[list[int]]:
+    """Task indices grouped by sample count (one stacked network needs one split), each group
+    cut into up to ``parts`` consecutive shares of near-equal size."""
+    groups: dict[int, list[int]] = {}
+    for i, (x, _, _) in enumerate(checked):
+        groups.setdefault(len(x), []).append(i)
+    return [
+        share.tolist()
+        for members in groups.values()
+        for share in np.array_split(np.array(members), min(parts, len(members)))
+    ]
+
+
+@dataclass(frozen=True)
+class _Share:
+    """Some models of one sample count, trained as one stacked network (a job of
+    :func:`fit_many`); ``members`` are their task indices."""
+
+    members: list[int]
+    tasks: list[FitTask]
+    config: TrainConfig
+    device: str
+    own_process: bool  # in a worker of its own: torch on one thread
+
+
+def _report_epoch(on_epoch: ManyCallback, event: tuple[int, int, float, float]) -> None:
+    on_epoch(*event)
+
+
+def _fit_share(share: _Share, progress: Callable[[Any], None] | None = None) -> list[FitResult]:
+    """Train one share's models together; ``progress`` gets (task index, epoch, train RMSE,
+    validation RMSE) after each epoch of each model."""
+    if share.own_process:
+        torch.set_num_threads(1)
+    config = share.config
+    checked = [_check_pairs(t.x, t.y, t.kind) for t in share.tasks]
+    t0 = time.perf_counter()
+    group = _Group(checked, config, torch.device(share.device))
+    callback = None
+    if progress is not None:
+
+        def callback(k: int, epoch: int, train: float, val: float) -> None:
+            progress((share.members[k], epoch, train, val))
+
+    histories = group.train(callback)
+    seconds = time.perf_counter() - t0
+    results = []
+    for k, (task, (x, y, n_segments)) in enumerate(zip(share.tasks, checked, strict=True)):
+        net = group.network(k)
+        metrics = _metrics(net, x, y, group.parts, task.kind)
+        metrics.update(
+            best_epoch=int(np.argmin(histories[k])) + 1,
+            epochs=config.epochs,
+            val_history=histories[k],
+            seconds=seconds,
+            device=share.device,
+        )
+        train = group.parts[0]
+        model = _export(
+            net, task.kind, n_segments, task.payload, x[train], config, metrics, task.meta
+        )
+        results.append(FitResult(model, net, metrics))
+    return results
 
 
 def train_models(
@@ -333,6 +388,7 @@ def train_all(
     on_epoch: ManyCallback | None = None,
     metas: Sequence[dict[str, Any] | None] | None = None,
     device: str | torch.device = "cpu",
+    workers: int = 1,
 ) -> list[TrainedModels]:
     """The forward and inverse models of every dataset, all trained together.
 
@@ -343,6 +399,7 @@ def train_all(
             dataset d's forward model, ``2 d + 1`` its inverse.
         metas: extra metadata per dataset, recorded in both its model files.
         device: where to train.
+        workers: processes on a CPU (see :func:`fit_many`; ``fcra train`` uses one per core).
     """
     metas = list(metas) if metas is not None else [None] * len(datasets)
     if len(metas) != len(datasets):
@@ -354,7 +411,7 @@ def train_all(
             FitTask(ds.motor_angles, ds.y, "forward", ds.payload, meta),
             FitTask(ds.y, ds.motor_angles, "inverse", ds.payload, meta),
         ]
-    fitted = fit_many(tasks, config=config, on_epoch=on_epoch, device=device)
+    fitted = fit_many(tasks, config=config, on_epoch=on_epoch, device=device, workers=workers)
     return [TrainedModels(fitted[2 * d], fitted[2 * d + 1]) for d in range(len(datasets))]
 
 
