@@ -256,7 +256,7 @@ def fit_many(
         workers: on a CPU, processes that train at once: the models of each sample count
             are split into up to ``workers`` stacked networks, each trained in its own
             spawned process on one torch thread (``fcra_sim.parallel.run_jobs``). On 2 cores
-            that is about 1.8x faster per epoch than one process on 2 threads: no thread
+            that is 1.6-1.9x faster per epoch than one process on 2 threads: no thread
             barrier per small operation, and subnormals flushed in every computing thread
             (:func:`_no_subnormals` acts on the calling thread only). 1: everything in this
             process, on torch's threads as set. Ignored on a GPU (one process).
