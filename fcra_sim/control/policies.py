@@ -65,12 +65,6 @@ class LinearInverse:
     """
 
     coef: np.ndarray  # [2n + 1, 3n]
-    _gain: np.ndarray = field(init=False, repr=False, compare=False)
-    _offset: np.ndarray = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        self._gain = np.ascontiguousarray(self.coef[:-1])
-        self._offset = self.coef[-1].copy()
 
     @classmethod
     def fit(cls, joint_angles: np.ndarray, motor_angles: np.ndarray) -> LinearInverse:
@@ -81,8 +75,8 @@ class LinearInverse:
     def __call__(self, beta: np.ndarray) -> np.ndarray:
         """Joint angles [B, 2n] (or [2n]) -> motor angles [B, 3n], rad."""
         beta = np.asarray(beta, dtype=float)
-        out = np.dot(beta if beta.ndim == 2 else beta.reshape(1, -1), self._gain)
-        out += self._offset
+        out = np.dot(beta.reshape(-1, beta.shape[-1]), self.coef[:-1])
+        out += self.coef[-1]
         return out
 
 

@@ -272,7 +272,14 @@ def fit_many(
     parts = _split(checked, spread)
     own_process = min(spread, len(parts)) > 1  # else run_jobs runs them here, in turn
     shares = [
-        _Share(members, [tasks[i] for i in members], config, str(device), own_process)
+        _Share(
+            members,
+            [checked[i] for i in members],
+            [tasks[i] for i in members],
+            config,
+            str(device),
+            own_process,
+        )
         for members in parts
     ]
     progress = None if on_epoch is None else functools.partial(_report_epoch, on_epoch)
@@ -302,7 +309,8 @@ class _Share:
     :func:`fit_many`); ``members`` are their task indices."""
 
     members: list[int]
-    tasks: list[FitTask]
+    pairs: list[tuple[np.ndarray, np.ndarray, int]]  # checked (x, y, n_segments) of each
+    tasks: list[FitTask]  # kind, payload and meta of each
     config: TrainConfig
     device: str
     own_process: bool  # in a worker of its own: torch on one thread
@@ -318,9 +326,8 @@ def _fit_share(share: _Share, progress: Callable[[Any], None] | None = None) -> 
     if share.own_process:
         torch.set_num_threads(1)
     config = share.config
-    checked = [_check_pairs(t.x, t.y, t.kind) for t in share.tasks]
     t0 = time.perf_counter()
-    group = _Group(checked, config, torch.device(share.device))
+    group = _Group(share.pairs, config, torch.device(share.device))
     callback = None
     if progress is not None:
 
@@ -330,7 +337,7 @@ def _fit_share(share: _Share, progress: Callable[[Any], None] | None = None) -> 
     histories = group.train(callback)
     seconds = time.perf_counter() - t0
     results = []
-    for k, (task, (x, y, n_segments)) in enumerate(zip(share.tasks, checked, strict=True)):
+    for k, (task, (x, y, n_segments)) in enumerate(zip(share.tasks, share.pairs, strict=True)):
         net = group.network(k)
         metrics = _metrics(net, x, y, group.parts, task.kind)
         metrics.update(
