@@ -78,7 +78,8 @@ class Arm(ABC):
         dt: control period, s.
         n_motors: 3n.
         n_joints: 2n (hinge angles).
-        u_max: [3n] motor velocity limit, rad/s; commands are clipped to [-u_max, u_max].
+        u_max: [3n] motor velocity limit, rad/s (read-only); commands are clipped to
+            [-u_max, u_max].
     """
 
     dt: float
@@ -95,6 +96,8 @@ class Arm(ABC):
         self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (self.n_motors,)).copy()
         if np.any(self.u_max <= 0):
             raise ValueError(f"u_max must be positive, got {self.u_max}")
+        self.u_max.flags.writeable = False  # the limits are fixed: the clip below keeps -u_max
+        self._u_min = -self.u_max
         self._connected = False
         self._last_command = np.zeros(self.n_motors)
 
@@ -161,11 +164,11 @@ class Arm(ABC):
             raise ValueError(
                 f"send_action: u must have shape ({self.n_motors},), got {u.shape}; motors stopped"
             )
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             self.stop()
             bad = np.flatnonzero(~np.isfinite(u)).tolist()
             raise ValueError(f"send_action: non-finite command at motors {bad}; motors stopped")
-        sent = self.quantise(np.clip(u, -self.u_max, self.u_max))
+        sent = self.quantise(u.clip(self._u_min, self.u_max))
         self._write(sent)
         self._last_command = sent
         return sent

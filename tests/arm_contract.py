@@ -83,6 +83,15 @@ class ArmContract:
         assert np.all(np.abs(sent) <= arm.u_max)
         np.testing.assert_array_equal(arm.last_command, expected)
 
+    def test_huge_finite_command_is_clipped_not_refused(self, arm: Arm):
+        u = np.tile([1e200, -1e300, 1e308], arm.n_motors // 3)
+        sent = arm.send_action(u)
+        np.testing.assert_array_equal(sent, arm.quantise(np.sign(u) * arm.u_max))
+
+    def test_limits_are_read_only(self, arm: Arm):
+        with pytest.raises(ValueError, match="read-only"):
+            arm.u_max[0] = 1e9
+
     @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
     def test_non_finite_command_refused_and_motors_stopped(self, arm: Arm, bad: float):
         arm.send_action(np.full(arm.n_motors, 0.1) * arm.u_max)

@@ -6,9 +6,16 @@ import mujoco
 import numpy as np
 import pytest
 from arm_contract import ArmContract
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fcra_sim import ArmConfig, SimArm, build_model
-from fcra_sim.twin.model import default_model_path, motor_joint_map, to_xml
+from fcra_sim.twin.model import (
+    default_model_path,
+    guide_friction_torque,
+    motor_joint_map,
+    to_xml,
+)
 
 
 class TestSimArmContract(ArmContract):
@@ -126,3 +133,45 @@ def test_motor_joint_map_moves_one_joint():
         delta = np.rad2deg(arm.true_joint_angles() - beta0)
     assert delta[2] == pytest.approx(10.0, rel=0.1)
     assert np.all(np.abs(np.delete(delta, 2)) < 1.0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    n=st.sampled_from([2, 3, 4]),
+    payload=st.floats(0.0, 2.5),
+    seed=st.integers(0, 2**16),
+)
+def test_hinge_friction_follows_the_capstan_law_of_the_current_state(
+    n: int, payload: float, seed: int
+):
+    """Each period the hinges get guide_friction_torque of the tensions and bends at its start."""
+    cfg = ArmConfig(n_segments=n)
+    rng = np.random.default_rng(seed)
+    with SimArm(cfg, payload=payload, seed=0) as arm:
+        for _ in range(rng.integers(5, 40)):
+            arm.send_action(rng.uniform(-0.3, 0.3, arm.n_motors) * arm.u_max)
+        q = arm.true_joint_angles()
+        bends = np.arccos(np.minimum(np.cos(q[0::2]) * np.cos(q[1::2]), 1.0))
+        expected = guide_friction_torque(cfg, arm.cable_tensions(), bends)
+        arm.send_action(np.zeros(arm.n_motors))
+        hinge_dofs = [arm.model.joint(f"j{k}{c}").dofadr[0] for k in range(n) for c in "ab"]
+        np.testing.assert_allclose(
+            arm.model.dof_frictionloss[hinge_dofs], np.repeat(expected, 2), rtol=1e-12
+        )
+
+
+@pytest.mark.parametrize("joint_noise, motor_noise", [(1e-3, 0.0), (0.0, 2e-3), (1e-3, 2e-3)])
+def test_encoder_noise_has_its_std_on_its_channels_only(joint_noise: float, motor_noise: float):
+    cfg = ArmConfig.ideal().replace(
+        joint_encoder_noise=joint_noise, motor_encoder_noise=motor_noise
+    )
+    with SimArm(cfg, seed=3) as arm:
+        reads = [arm.get_observation() for _ in range(3000)]
+        joints = np.array([r.joint_angles for r in reads]) - arm.true_joint_angles()
+        motors = np.array([r.motor_angles for r in reads]) - arm.true_motor_angles()
+    for error, std in ((joints, joint_noise), (motors, motor_noise)):
+        if std == 0:
+            np.testing.assert_array_equal(error, 0.0)
+        else:
+            np.testing.assert_allclose(error.std(axis=0), std, rtol=0.1)
+            np.testing.assert_allclose(error.mean(axis=0), 0.0, atol=4 * std / np.sqrt(3000))

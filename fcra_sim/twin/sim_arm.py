@@ -13,6 +13,8 @@ resolution.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -22,8 +24,6 @@ from fcra_sim.twin.model import (
     build_model,
     cable_rest_lengths,
     cable_stiffness,
-    crossing_matrix,
-    guide_friction_torque,
     set_payload,
 )
 
@@ -31,17 +31,22 @@ SETTLE_TIME = 3.0
 """Seconds of zero command simulated by :meth:`SimArm.reset` before time restarts at 0."""
 
 
-def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
-    """Round ``x`` to a multiple of ``resolution`` (no change when resolution is 0)."""
-    if resolution <= 0:
-        return x
-    return np.round(x / resolution) * resolution
-
-
 CREEP_PERIODS = 5
 """The cables creep every this many control periods (0.1 s), on the tension at that instant:
 creep time constants are tens of seconds and more, and updating less often keeps the twin
 fast."""
+
+
+def _channels(
+    n_joints: int, n_motors: int, joint: float, motor: float
+) -> tuple[slice, np.ndarray] | None:
+    """The channels of a [joints, motors] reading that have a nonzero value (noise std or
+    resolution) and their values, or None when both are 0."""
+    if not joint and not motor:
+        return None
+    values = np.r_[np.full(n_joints, joint), np.full(n_motors, motor)]
+    start, stop = (0 if joint else n_joints), (len(values) if motor else n_joints)
+    return slice(start, stop), values[start:stop]
 
 
 def _as_slice(index: np.ndarray) -> slice:
@@ -144,20 +149,23 @@ class SimArm(Arm):
         self._rest0 = cable_rest_lengths(self.cfg)
         self._rest = self._rest0.copy()
         self._stiffness = cable_stiffness(self.cfg)
-        self._crossing = crossing_matrix(self.cfg)
         self._capstan = self.cfg.guide_friction > 0
         self._friction0 = m.dof_frictionloss[self._hinge_dof].copy()
-        # contiguous hinge blocks of qpos and dof arrays as slices (views: cheap per period)
+        # contiguous blocks of qpos and dof arrays as slices (views: cheap per period)
         self._hinge_q = _as_slice(self._hinge_adr)
+        self._slider_q = _as_slice(self._slider_adr)
         self._frictionloss = m.dof_frictionloss[_as_slice(self._hinge_dof)]
+        self._badqacc = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]  # live view
         self._periods = 0
         self.creep = CableCreep(self.cfg)
-        self._joint_res = (
-            2 * np.pi / 2**self.cfg.joint_encoder_bits if self.cfg.joint_encoder_bits else 0.0
+        self._creep = self.creep.active
+        cfg = self.cfg
+        self._noise = _channels(
+            self.n_joints, self.n_motors, cfg.joint_encoder_noise, cfg.motor_encoder_noise
         )
-        self._motor_res = (
-            2 * np.pi / self.cfg.motor_encoder_counts if self.cfg.motor_encoder_counts else 0.0
-        )
+        joint_res = 2 * np.pi / 2**cfg.joint_encoder_bits if cfg.joint_encoder_bits else 0
+        motor_res = 2 * np.pi / cfg.motor_encoder_counts if cfg.motor_encoder_counts else 0
+        self._resolution = _channels(self.n_joints, self.n_motors, joint_res, motor_res)
         self._lead_steps = self.cfg.latency_steps
         self._rest_steps = self.cfg.substeps - self._lead_steps
         self._settled: dict[float, np.ndarray] = {}
@@ -176,17 +184,24 @@ class SimArm(Arm):
         pass
 
     def _read(self) -> Observation:
-        cfg = self.cfg
-        joints = self.data.qpos[self._hinge_adr]
-        motors = self.true_motor_angles()
-        if cfg.joint_encoder_noise:
-            joints = joints + self._rng.normal(0.0, cfg.joint_encoder_noise, joints.shape)
-        if cfg.motor_encoder_noise:
-            motors = motors + self._rng.normal(0.0, cfg.motor_encoder_noise, motors.shape)
+        # joints and motors in one buffer [2n + 3n], so noise and quantization are one call each
+        nj, qpos = self.n_joints, self.data.qpos
+        reading = np.empty(nj + self.n_motors)
+        reading[:nj] = qpos[self._hinge_q]
+        motors = reading[nj:]
+        np.subtract(qpos[self._slider_q], self._slider_zero, out=motors)
+        motors *= self.cfg.screw_gear
+        if self._noise is not None:
+            channels, std = self._noise  # (normal() with an array of stds is ~10x slower)
+            reading[channels] += std * self._rng.standard_normal(len(std))
+        if self._resolution is not None:
+            channels, resolution = self._resolution
+            x = reading[channels]
+            np.divide(x, resolution, out=x)
+            np.rint(x, out=x)
+            x *= resolution
         return Observation(
-            time=float(self.data.time),
-            motor_angles=quantize(motors, self._motor_res),
-            joint_angles=quantize(joints, self._joint_res),
+            time=float(self.data.time), motor_angles=motors, joint_angles=reading[:nj]
         )
 
     def _write(self, u: np.ndarray) -> None:
@@ -198,24 +213,39 @@ class SimArm(Arm):
             mujoco.mj_step(m, d, nstep=self._lead_steps)
         self._ctrl[:] = u[:, None]
         mujoco.mj_step(m, d, nstep=self._rest_steps)
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+        if self._badqacc.number:
             self._ctrl[:] = 0.0
             raise ArmError(
                 f"simulation diverged in the period starting at t = {start:.3f} s (MuJoCo: "
                 "bad acceleration, state reset by MuJoCo); reset() the arm"
             )
-        if self.creep.active:
+        if self._creep:
             self._periods += 1
             if self._periods % CREEP_PERIODS == 0:
                 self.creep.step(self.cable_tensions(), CREEP_PERIODS * self.cfg.control_dt)
                 self._set_rest_lengths(self._rest0 * (1.0 + self.creep.strain))
 
     def _update_friction(self) -> None:
-        """Capstan guide-hole friction of the hinges from the current tensions and bends."""
-        cos = np.cos(self.data.qpos[self._hinge_q])
-        bends = np.arccos(np.minimum(cos[0::2] * cos[1::2], 1.0))  # angle between the links
-        torque = guide_friction_torque(self.cfg, self.cable_tensions(), bends, self._crossing)
-        self._frictionloss[0::2] = self._frictionloss[1::2] = torque
+        """Capstan guide-hole friction of the hinges from the current tensions and bends.
+
+        :func:`~fcra_sim.twin.model.guide_friction_torque` computed on Python floats, which
+        for a few joints costs a fraction of the numpy calls (this runs every period). Its
+        crossing rule (:func:`~fcra_sim.twin.model.crossing_matrix`): cable i crosses joint
+        k when i >= 3k, so joint k carries the tensions of cables 3k and up.
+        """
+        cfg = self.cfg
+        q = self.data.qpos[self._hinge_q].tolist()
+        tension = self.cable_tensions().tolist()
+        torque = [0.0] * self.n_joints  # per hinge: the joint's two share its torque
+        carried = 0.0
+        for k in range(cfg.n_segments - 1, -1, -1):
+            carried += tension[3 * k] + tension[3 * k + 1] + tension[3 * k + 2]
+            bend = math.acos(min(math.cos(q[2 * k]) * math.cos(q[2 * k + 1]), 1.0))
+            loss = 1.0 - math.exp(-cfg.guide_friction * (cfg.guide_wrap + bend))
+            torque[2 * k] = torque[2 * k + 1] = cfg.joint_friction + cfg.disc_radius * (
+                loss * carried
+            )
+        self._frictionloss[:] = torque
 
     def _set_rest_lengths(self, rest: np.ndarray) -> None:
         self._rest = rest
