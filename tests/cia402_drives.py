@@ -32,12 +32,15 @@ import functools
 import heapq
 import itertools
 import threading
+import time as wall_time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import can
 import canopen
+from can.interfaces import virtual
 from canopen.nmt import NmtSlave
 from canopen.objectdictionary import ODRecord, ODVariable, export_od, import_od
 from canopen.sdo import SdoAbortedError
@@ -91,9 +94,29 @@ STATUS = {
 NMT_STATE_CODES = {"INITIALISING": 0, "STOPPED": 4, "OPERATIONAL": 5, "PRE-OPERATIONAL": 127}
 
 
+def _deliver_bus(timeout: float = 0.2) -> None:
+    """Wait (wall clock, at most ``timeout`` s) until every frame sent on python-can's
+    ``virtual`` channels has been taken off its receivers' queues by their notifier threads.
+
+    A simulated clock runs much faster than the wall clock, and the receivers are threads:
+    without this, a sleeping test could move time past a heartbeat that a receiver has not
+    read yet, and the watchdog would see a node fall silent that never did. A receiver that
+    moves the clock itself (a drive taking ``sdo_time`` to answer, in its notifier's thread)
+    does not wait: its own queue cannot drain while it sleeps."""
+    if threading.current_thread().name.startswith(f"{can.Notifier.__qualname__} for bus"):
+        return
+    deadline = wall_time.monotonic() + timeout
+    while any(not q.empty() for queues in virtual.channels.values() for q in queues):
+        if wall_time.monotonic() > deadline:
+            return
+        wall_time.sleep(1e-4)
+    wall_time.sleep(0)  # let the last frame's callback run before time moves on
+
+
 class SimulatedTime:
     """A clock that moves only when someone sleeps: ``sleep(dt)`` runs every periodic task
-    that falls due, in time order, in the sleeping thread (one at a time)."""
+    that falls due, in time order, in the sleeping thread (one at a time), and lets the bus
+    deliver what each task sent before time moves on (:func:`_deliver_bus`)."""
 
     def __init__(self, start: float = 100.0):
         self._now = start
@@ -108,14 +131,18 @@ class SimulatedTime:
     def sleep(self, seconds: float) -> None:
         with self._lock:
             end = self._now + max(0.0, seconds)
-            while self._tasks and self._tasks[0][0] <= end:
+        while True:
+            with self._lock:
+                if not (self._tasks and self._tasks[0][0] <= end):
+                    self._now = max(self._now, end)
+                    return
                 due, key, period, step = heapq.heappop(self._tasks)
                 if key in self._cancelled:
                     continue
                 self._now = max(self._now, due)
                 heapq.heappush(self._tasks, (due + period, key, period, step))
                 step(self._now)
-            self._now = end
+            _deliver_bus()  # unlocked: a receiver's callback may use the clock
 
     advance = sleep
 
