@@ -66,8 +66,10 @@ OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` 
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
 with badly scaled weights (Q = 1e4 against R = 70).
 
-Weights are an :class:`~controllers.weights.MPCWeights` in SI units; the default is the
-paper's numbers (stated with the joint angles in degrees) converted to radians.
+Weights are an :class:`~controllers.weights.MPCWeights` in SI units. The default is the
+paper's numbers (stated with the joint angles in degrees) converted to radians for eq. (12)
+(``paper=True``), and :meth:`~controllers.weights.MPCWeights.velocity_form` (the same with R
+a fifth) for the velocity form.
 
 Units follow the data: for the FCRA, u are motor velocities [rad/s] and y joint angles [rad].
 The pairs ``(u_t, y_t)`` are used as given: the predicted ``y_1`` is whatever output the data
@@ -96,6 +98,7 @@ from controllers.mpc_base import (
     terminal_selector,
     window_rows,
 )
+from controllers.weights import MPCWeights
 
 __all__ = ["BOX_ONLY_OSQP", "DDMPC", "MPCResult", "model_segments", "predictor_from_factor"]
 
@@ -192,7 +195,8 @@ class DDMPC(HankelMPCBase):
             velocity form on ``(u, dy)`` (offset-free; see the module docstring). The past
             window is ``n_past`` = ``n_ini`` samples (paper) or ``n_ini + 1``.
         weights: the weights of eq. (14) in SI units; None is :meth:`MPCWeights.paper`
-            (the paper's numbers with the outputs read in degrees, converted to rad).
+            (the paper's numbers with the outputs read in degrees, converted to rad) with
+            ``paper``, else :meth:`MPCWeights.velocity_form`.
         Q, R, S, F, P: single terms replacing those of ``weights`` (scalar, vector =
             diagonal, or matrix; SI); None keeps ``weights``' term.
         u_min, u_max: hard input box [m] or scalar (None = unbounded).
@@ -299,6 +303,8 @@ class DDMPC(HankelMPCBase):
     ) -> None:
         """The controller on the predictor ``G`` (the keywords: see the class; ``base``:
         those of :meth:`HankelMPCBase._init_base`, ``weights`` .. ``u_max``)."""
+        if base.get("weights") is None:
+            base["weights"] = MPCWeights.paper() if paper else MPCWeights.velocity_form()
         self._init_base(m, c, n_ini, horizon, **base)
         l = horizon
         n_model = (m + c) * n_ini

@@ -22,6 +22,8 @@ import numpy as np
 __all__ = ["MPCWeights", "weight_matrix"]
 
 _DEG2 = (180.0 / np.pi) ** 2
+VELOCITY_FORM_R = 14.0
+"""R of :meth:`MPCWeights.velocity_form` [1/(rad/s)^2] (the paper's 70 / 5)."""
 _OUTPUT_TERMS = ("Q", "S", "P")
 _INPUT_TERMS = ("R", "F")
 
@@ -99,6 +101,19 @@ class MPCWeights:
         """The paper's weights (Q = 1e4, R = 70, S = 0.01, F = 0.01, P = 0.1, joint angles
         in degrees) converted to SI: outputs in rad, inputs in rad/s."""
         return cls.from_degrees(Q=1e4, R=70.0, S=0.01, F=0.01, P=0.1)
+
+    @classmethod
+    def velocity_form(cls) -> MPCWeights:
+        """The default of DDMPC's offset-free velocity form: the paper's weights with R a
+        fifth of its value (R = 14 instead of 70; joint angles in degrees), converted to SI.
+
+        R pulls the inputs toward the feed-forward ``u_tar``; the paper's 70 keeps the
+        feedback so timid that the inverse model's errors decide the tracking. Chosen from
+        ``fcra compare`` on the twin (README, "DDMPC vs PID over the payload range"): a fifth
+        halves the error at every payload with every dataset's predictor and keeps each one
+        stable, while a tenth lets the predictors of far-off loads ring.
+        """
+        return cls.from_degrees(Q=1e4, R=VELOCITY_FORM_R, S=0.01, F=0.01, P=0.1)
 
     @classmethod
     def from_degrees(cls, *, Q, R, S, F, P) -> MPCWeights:

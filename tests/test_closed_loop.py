@@ -5,16 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controllers import MPCWeights
 from controllers.trajectory import quintic_via
 from fcra_sim import ArmConfig, SimArm
 from fcra_sim.control import policies as pol
 from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import selecting_mpc
 from fcra_sim.datasets.collection import collect_dataset
+from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.datasets.excitation import make_excitation
 from fcra_sim.loop import run
 from fcra_sim.reference import Reference
 from fcra_sim.twin.kinematics import E_S, Kinematics
+from fcra_sim.twin.model import motor_joint_map
 
 CFG = ArmConfig()
 U_MAX = np.full(CFG.n_motors, CFG.motor_max_velocity)
@@ -117,13 +120,17 @@ def test_ddmpc_tracks_a_quintic_move_to_the_papers_start_point(data_0kg):
 
 
 def test_without_feedforward_the_papers_r_weight_holds_the_arm_back(data_0kg):
-    """R = 70 on u - u_tar with u_tar = 0 penalizes motion itself: tracking is far worse."""
-    mpc = pol.make_mpc(*pol.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX)
+    """R = 70 on u - u_tar with u_tar = 0 penalizes motion itself: tracking is far worse; the
+    velocity form's default R (a fifth) holds it back less."""
     goal = Kinematics(CFG).inverse(E_S).joint_angles
-    with SimArm(CFG, payload=0.0, seed=3) as arm:
-        ref = move(arm.get_observation().joint_angles, goal, 3.0, 4.0, 0.02)
-        plain = run(arm, pol.MPCPolicy(mpc, arm.dt, arm.u_max), ref).metrics()
-    assert plain["mae_deg"] > 1.0
+    mae = {}
+    for name, weights in (("paper", MPCWeights.paper()), ("default", None)):
+        mpc = pol.make_mpc(*pol.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX, weights=weights)
+        with SimArm(CFG, payload=0.0, seed=3) as arm:
+            ref = move(arm.get_observation().joint_angles, goal, 3.0, 4.0, 0.02)
+            mae[name] = run(arm, pol.MPCPolicy(mpc, arm.dt, arm.u_max), ref).metrics()["mae_deg"]
+    assert mae["paper"] > 1.0
+    assert mae["default"] < 0.7 * mae["paper"]
 
 
 def test_online_selection_runs_during_a_task_and_is_recorded(data_0kg):
@@ -162,3 +169,46 @@ def test_episode_connects_builds_on_the_arm_and_disconnects(data_0kg):
     assert seen["connected"] and not arm.connected
     assert result.u.shape == (60, 9) and result.ee.shape == (61, 3)
     np.testing.assert_array_equal(result.y_ref[0], seen["start"])
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_tension_free_projector_keeps_the_joint_motions_only(n: int):
+    cfg = ArmConfig(n_segments=n)
+    P = pol.tension_free_projector(cfg)
+    J = motor_joint_map(cfg)
+    np.testing.assert_allclose(P, P.T, atol=1e-12)
+    np.testing.assert_allclose(P @ P, P, atol=1e-12)
+    np.testing.assert_allclose(P @ J, J, atol=1e-9 * np.abs(J).max())
+    assert np.linalg.matrix_rank(P, tol=1e-9) == 2 * n
+    # the complement pulls each joint's three cables together: it moves no joint
+    w, v = np.linalg.eigh(np.eye(3 * n) - P)
+    tension = v[:, w > 0.5]
+    np.testing.assert_allclose(J.T @ tension, 0.0, atol=1e-9 * np.abs(J).max())
+
+
+def test_feedforward_inverse_drops_the_tension_part_of_the_fit():
+    """Motor angles that are a kinematic part plus a cable-tension part that grows with the
+    pose (sag under load): the paper's fit keeps both, the default keeps the kinematic part
+    exactly (up to the fit's offset, which the feed-forward's differences cancel)."""
+    cfg = ArmConfig()
+    J = motor_joint_map(cfg)  # [9, 6]
+    P = pol.tension_free_projector(cfg)
+    rng = np.random.default_rng(0)
+    beta = rng.normal(0.0, 0.1, (500, 6))
+    tension = (np.eye(9) - P) @ rng.normal(0.0, 50.0, (9, 6))  # [9, 6], no joint motion
+    theta = beta @ (J + tension).T + 0.3
+    ds = Dataset(
+        u=np.zeros((500, 9)), y=beta, motor_angles=theta, time=np.arange(500) * 0.02,
+        payload=1.0, dt=0.02, meta={"arm_config": cfg.to_dict()},
+    )  # fmt: skip
+    paper = pol.feedforward_inverse(ds, paper=True)
+    np.testing.assert_allclose(paper.coef[:-1], (J + tension).T, atol=1e-8)
+    default = pol.feedforward_inverse(ds)
+    np.testing.assert_allclose(default.coef[:-1], J.T, atol=1e-8)
+    step = beta[1] - beta[0]
+    np.testing.assert_allclose(default(beta[1]) - default(beta[0]), (J @ step)[None], atol=1e-8)
+    # the same projection for a model given as a callable (an MLP)
+    projected = pol.Projected(paper, P)
+    np.testing.assert_allclose(
+        projected(beta[:3]) - projected(beta[:1]), default(beta[:3]) - default(beta[:1]), atol=1e-8
+    )

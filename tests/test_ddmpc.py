@@ -501,8 +501,15 @@ def test_weights_paper_in_si_and_validated() -> None:
         MPCWeights(Q=[1.0, 2.0, 3.0], R=1.0, S=0.0, F=0.0, P=0.0).matrices(3, 2)
     with pytest.raises(ValueError, match=r"unknown weight\(s\) \['T'\]"):
         w.replace(T=1.0)
-    # The default of every DDMPC is the paper's numbers in SI.
+    # The default of eq. (12) is the paper's numbers in SI, that of the velocity form the
+    # same with R a fifth.
+    fast = MPCWeights.velocity_form()
+    assert (fast.Q, fast.R, fast.S, fast.F, fast.P) == pytest.approx((w.Q, w.R / 5, w.S, w.F, w.P))
     system = integrating_lti(4, 2, 2, seed=1)
-    np.testing.assert_allclose(
-        DDMPC(*_data(system, 200, 0), n_ini=2, horizon=3).Q, 1e4 * deg2 * np.eye(2)
-    )
+    data = _data(system, 200, 0)
+    for paper, R in ((True, 70.0), (False, 14.0)):
+        mpc = DDMPC(*data, n_ini=2, horizon=3, paper=paper)
+        np.testing.assert_allclose(mpc.Q, 1e4 * deg2 * np.eye(2))
+        np.testing.assert_allclose(mpc.R, R * np.eye(2))
+    explicit = DDMPC(*data, n_ini=2, horizon=3, weights=MPCWeights.paper())
+    np.testing.assert_allclose(explicit.R, 70.0 * np.eye(2))

@@ -22,10 +22,17 @@ motor angles, and ``u_tar`` is their finite difference along the reference (a fe
 velocity, zero once the reference is still). It is not a feedback on the measured motor
 angles: with hysteresis and payload sag the inverse model's angles are off by degrees, and
 pulling the motors toward them would fight the Q term and leave a steady-state error.
+Outside ``paper`` the inverse model's motor angles are projected onto the motions that move
+joints (:func:`feedforward_inverse`): a fit on loaded data also learns how the cables'
+tension changes with the pose, and fed forward that part retensions the cables along the
+path. With it the datasets' DDMPCs track within a few percent of one another, so no load
+is left that the online selection must find; without it the matching-load data tracked
+worst at every payload above 0.5 kg.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -40,8 +47,10 @@ from controllers.pid import PID, GainSchedule, PIDGains
 from controllers.selection import InverseModel, SelectingController, feedforward_velocity
 from controllers.weights import MPCWeights
 from fcra_sim.arm import Arm, Observation
+from fcra_sim.config import ArmConfig
 from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.loop import StepInfo
+from fcra_sim.twin.model import motor_joint_map
 
 
 def paper_weights() -> dict[str, float | np.ndarray]:
@@ -179,6 +188,45 @@ class PIDPolicy:
         return StepInfo(u=self.pid.step(obs.joint_angles, y_ref[0], rate))
 
 
+def tension_free_projector(cfg: ArmConfig) -> np.ndarray:
+    """[3n, 3n] orthogonal projector of motor angles onto the range of the arm's kinematic
+    map (:func:`~fcra_sim.twin.model.motor_joint_map`): the motor motions that move joints.
+    Its complement (one direction per joint: its three cables pulled together) changes only
+    the cables' tension."""
+    return _projector(cfg)
+
+
+@functools.lru_cache(maxsize=8)
+def _projector(cfg: ArmConfig) -> np.ndarray:
+    basis, _ = np.linalg.qr(motor_joint_map(cfg))
+    projector = basis @ basis.T
+    projector.setflags(write=False)
+    return projector
+
+
+def feedforward_inverse(
+    datasets: Dataset | Sequence[Dataset], paper: bool = False
+) -> LinearInverse:
+    """The affine inverse model of the feed-forward ``u_tar``, fitted on ``datasets`` (pooled).
+
+    With ``paper`` it is the least-squares fit as is. Otherwise its motor angles are
+    projected onto the motions that move joints (:func:`tension_free_projector`, the arm of
+    the first dataset's ``arm_config``, the default arm without one): under a payload the
+    cables' tension changes with the pose (gravity sag), the fit learns that part too, and
+    fed forward it retensions the cables along the path, which the feedback must then undo.
+    On the twin (``fcra compare``) this cuts the error of the matching-load data's DDMPC at
+    heavy payloads and brings every dataset's within a few percent of the best.
+    """
+    used = [datasets] if isinstance(datasets, Dataset) else list(datasets)
+    fit = LinearInverse.fit(
+        np.vstack([d.y for d in used]), np.vstack([d.motor_angles for d in used])
+    )
+    if paper:
+        return fit
+    cfg = used[0].arm_config or ArmConfig(n_segments=used[0].n_motors // 3)
+    return LinearInverse(fit.coef @ tension_free_projector(cfg))
+
+
 def make_mpc(
     u: np.ndarray | Sequence[tuple[np.ndarray, np.ndarray]],
     y: np.ndarray | None,
@@ -278,18 +326,37 @@ def scheduled_pid_policy(path: Path, arm: Arm) -> ScheduledPIDPolicy:
 
 
 # -- from datasets
-def inverse_models(datasets: list[Dataset], models_dir: Path | None = None) -> list:
-    """One inverse model per dataset: the trained MLPs of ``models_dir`` (``fcra train``), or
-    affine least-squares fits on the datasets when no folder is given."""
+def inverse_models(
+    datasets: list[Dataset], models_dir: Path | None = None, paper: bool = False
+) -> list:
+    """One inverse model per dataset for the feed-forward: the trained MLPs of
+    ``models_dir`` (``fcra train``), or :func:`feedforward_inverse` of each dataset when no
+    folder is given. Without ``paper`` the MLPs' motor angles are projected onto the
+    motions that move joints too (:func:`tension_free_projector`)."""
     if models_dir is None:
-        return [LinearInverse.fit(d.y, d.motor_angles) for d in datasets]
+        return [feedforward_inverse(d, paper) for d in datasets]
     models = load_models(models_dir, "inverse")
     if len(models) != len(datasets):
         raise ValueError(
             f"{models_dir}: {len(models)} inverse models for {len(datasets)} datasets; "
             "train them with `fcra train --data <the datasets> --out <folder>`"
         )
-    return models
+    if paper:
+        return models
+    cfg = datasets[0].arm_config or ArmConfig(n_segments=datasets[0].n_motors // 3)
+    projector = tension_free_projector(cfg)
+    return [Projected(model, projector) for model in models]
+
+
+@dataclass(frozen=True)
+class Projected:
+    """An inverse model whose motor angles [B, 3n] are multiplied by ``projector`` [3n, 3n]."""
+
+    inverse: InverseModel
+    projector: np.ndarray
+
+    def __call__(self, beta: np.ndarray) -> np.ndarray:
+        return np.asarray(self.inverse(beta)) @ self.projector
 
 
 def limit(d: Dataset, samples: int | None) -> Dataset:
@@ -352,7 +419,7 @@ def selecting_mpc(
         vote_steps=vote_steps,
         switch_margin=switch_margin,
         reselect_every=reselect_every,
-        inverse_models=inverse_models(used, models_dir),
+        inverse_models=inverse_models(used, models_dir, paper),
         dt=dt,
         initial_index=initial_index,
         u_min=-u_max,
@@ -378,7 +445,7 @@ def single_mpc(
     """
     d = limit(dataset, samples)
     mpc = make_mpc(*io_pairs(d.u, d.y), u_max, n_ini, horizon, paper=paper)
-    return MPCPolicy(mpc, dt, u_max, inverse=LinearInverse.fit(d.y, d.motor_angles))
+    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(d, paper))
 
 
 def pooled_mpc(
@@ -392,13 +459,10 @@ def pooled_mpc(
     paper: bool = False,
 ) -> MPCPolicy:
     """DDMPC on one G from every dataset pooled (the paper's "all data" case); the inverse
-    model is the affine fit on all data. Args as :func:`single_mpc`."""
+    model is :func:`feedforward_inverse` of all data. Args as :func:`single_mpc`."""
     used = [limit(d, samples) for d in datasets]
     mpc = make_mpc([io_pairs(d.u, d.y) for d in used], None, u_max, n_ini, horizon, paper=paper)
-    inverse = LinearInverse.fit(
-        np.vstack([d.y for d in used]), np.vstack([d.motor_angles for d in used])
-    )
-    return MPCPolicy(mpc, dt, u_max, inverse=inverse)
+    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, paper))
 
 
 def pid_policy(gains_file: Path, dt: float, u_max: np.ndarray) -> PIDPolicy:

@@ -40,8 +40,8 @@ from fcra_sim.control import probe
 from fcra_sim.control import task_space as ts
 from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import (
-    LinearInverse,
     MPCPolicy,
+    feedforward_inverse,
     io_pairs,
     nearest,
     paper_weights,
@@ -229,10 +229,7 @@ def solve_time(ctx: Context) -> dict:
                 u_max=arm.u_max,
                 **weights,
             )
-            inverse = LinearInverse.fit(
-                np.vstack([d.y for d in used]), np.vstack([d.motor_angles for d in used])
-            )
-            return MPCPolicy(ctl, arm.dt, arm.u_max, inverse=inverse)
+            return MPCPolicy(ctl, arm.dt, arm.u_max, inverse=feedforward_inverse(used))
 
         return make
 

@@ -24,7 +24,7 @@ import numpy as np
 from controllers.hankel import paper_min_samples
 from fcra_sim.arm import ArmError
 from fcra_sim.control.episode import episode
-from fcra_sim.control.policies import LinearInverse, MPCPolicy, io_pairs, make_mpc
+from fcra_sim.control.policies import MPCPolicy, feedforward_inverse, io_pairs, make_mpc
 from fcra_sim.datasets.dataset import Dataset, load
 from fcra_sim.parallel import Backend, map_jobs
 from fcra_sim.reference import Reference
@@ -86,7 +86,7 @@ def sweep_point(
         mpc = make_mpc(*io_pairs(ds.u, ds.y), u_max, point.n_ini, point.horizon)
     except ValueError:
         return None, "not PE"
-    policy = MPCPolicy(mpc, cfg.control_dt, u_max, LinearInverse.fit(ds.y, ds.motor_angles))
+    policy = MPCPolicy(mpc, cfg.control_dt, u_max, feedforward_inverse(ds))
     e_s, e_e = kin.inverse(E_S).joint_angles, kin.inverse(E_E).joint_angles
     first = 0
 
