@@ -62,3 +62,14 @@ def test_predictor_fit_shows_the_level_drift_of_loaded_data(datasets):
     assert fit[1]["rest_drift_mdeg"] > 3 * fit[0]["rest_drift_mdeg"] > 0
     for f in fit:
         assert f["rms_mdeg"]["velocity"] <= 1.05 * f["rms_mdeg"]["paper"]
+
+
+def test_tension_free_feedforward_and_the_default_r_track_loaded_data_better(datasets):
+    """The heaviest dataset's DDMPC at its own load: the default feed-forward (tension-free)
+    and R (a fifth of the paper's) each cut the error of the paper's fit-as-is with R = 70."""
+    rows = dsa.feedforward_ablation([datasets[-1]], 2.5, task="es-ee")
+    mae = {(r["feedforward"], r["R"]): r["mae_deg"] for r in rows}
+    assert set(mae) == {(f, R) for f in ("fit", "tension-free") for R in (70.0, 14.0)}
+    assert all(np.isfinite(list(mae.values())))
+    assert mae[("tension-free", 70.0)] < mae[("fit", 70.0)]
+    assert mae[("tension-free", 14.0)] < 0.8 * mae[("fit", 70.0)]

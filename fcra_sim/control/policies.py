@@ -25,9 +25,8 @@ pulling the motors toward them would fight the Q term and leave a steady-state e
 Outside ``paper`` the inverse model's motor angles are projected onto the motions that move
 joints (:func:`feedforward_inverse`): a fit on loaded data also learns how the cables'
 tension changes with the pose, and fed forward that part retensions the cables along the
-path. With it the datasets' DDMPCs track within a few percent of one another, so no load
-is left that the online selection must find; without it the matching-load data tracked
-worst at every payload above 0.5 kg.
+path. With it every dataset's DDMPC tracks within about 20 % of the best at every payload;
+without it the matching-load data tracked worst at every payload above 0.5 kg.
 """
 
 from __future__ import annotations
@@ -215,7 +214,7 @@ def feedforward_inverse(
     cables' tension changes with the pose (gravity sag), the fit learns that part too, and
     fed forward it retensions the cables along the path, which the feedback must then undo.
     On the twin (``fcra compare``) this cuts the error of the matching-load data's DDMPC at
-    heavy payloads and brings every dataset's within a few percent of the best.
+    heavy payloads; every dataset's DDMPC then tracks within about 20 % of the best.
     """
     used = [datasets] if isinstance(datasets, Dataset) else list(datasets)
     fit = LinearInverse.fit(
@@ -237,9 +236,10 @@ def make_mpc(
     paper: bool = False,
     **options,
 ) -> DDMPC:
-    """A DDMPC with the paper's weights in SI, the motor box and (optionally) a soft joint box
-    of +-``y_limit`` rad; ``paper`` picks eq. (12) as written over the offset-free velocity
-    form (see :class:`controllers.DDMPC`). ``options`` are further DDMPC keywords."""
+    """A DDMPC with its default weights in SI (:class:`controllers.DDMPC`: the paper's with
+    ``paper``, :meth:`~controllers.MPCWeights.velocity_form` otherwise), the motor box and
+    (optionally) a soft joint box of +-``y_limit`` rad; ``paper`` picks eq. (12) as written
+    over the offset-free velocity form. ``options`` are further DDMPC keywords."""
     kwargs = {"u_min": -u_max, "u_max": u_max}
     if y_limit is not None:
         kwargs |= {"y_min": -y_limit, "y_max": y_limit}
@@ -377,7 +377,7 @@ def selecting_mpc(
     *,
     criterion: str | None = None,
     vote_steps: int = 25,
-    switch_margin: float = 0.1,
+    switch_margin: float = 0.3,
     window: int = 16,
     paper: bool = False,
 ) -> MPCPolicy:
@@ -388,7 +388,8 @@ def selecting_mpc(
         datasets: the stored datasets (one per payload).
         u_max: [m] motor limits, rad/s.
         dt: control period, s.
-        models_dir: trained inverse MLPs (``fcra train``); None: affine fits on the data.
+        models_dir: trained inverse MLPs (``fcra train``); None: :func:`feedforward_inverse`
+            of each dataset.
         samples: the first ``samples`` of each dataset (all when None).
         n_ini, horizon: DDMPC horizons.
         initial_index: the dataset to start with (e.g. from
@@ -401,7 +402,12 @@ def selecting_mpc(
             :data:`controllers.selection.CRITERIA`. None: ``"k_norm"`` with ``paper``,
             else ``"prediction"`` (the best tracking of the three on the twin).
         vote_steps: scorings summed per choice (25 = 0.5 s at 50 Hz).
-        switch_margin: hysteresis of a switch (see :class:`controllers.selection.Vote`).
+        switch_margin: hysteresis of a switch (see :class:`controllers.selection.Vote`):
+            0.3, a switch needs a voted prediction error 30 % below the current one's. With
+            the tension-free feed-forward every dataset's DDMPC tracks within about 20 % of
+            the best, so a switch buys little, and one in the middle of a transient costs
+            (after a 0 -> 2 kg pick-up 0.1 switched to a slower-recovering dataset and missed
+            the 2 s recovery on one seed of three; ``fcra compare``).
         window: eq. (15) window for ``"objective"`` / ``"k_norm"``.
         paper: the paper's method: DDMPC on eq. (12) (``(u, y)``) instead of the offset-free
             velocity form, and eq. (15)'s ``||K_j||`` as the default criterion.
@@ -438,7 +444,7 @@ def single_mpc(
     *,
     paper: bool = False,
 ) -> MPCPolicy:
-    """DDMPC on one dataset, with the affine inverse model of that dataset for u_tar.
+    """DDMPC on one dataset, with :func:`feedforward_inverse` of that dataset for u_tar.
 
     Args as :func:`selecting_mpc`; ``paper`` picks eq. (12) as written over the velocity
     form.

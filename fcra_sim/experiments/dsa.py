@@ -10,18 +10,27 @@ in ``control``); :func:`dsa_table` is Table II, :func:`payload_switch` measures 
 the selection follows a payload that changes during excitation. During a task the controllers
 select online from the closed loop instead (:class:`controllers.SelectingController`; its
 default criterion scores each dataset's prediction error, what the MPC needs, rather than the
-load). :func:`predictor_fit` and :func:`tracking_by_dataset` measure why the dataset of the
-matching load is not always the one that tracks best.
+load). :func:`predictor_fit`, :func:`tracking_by_dataset` and :func:`feedforward_ablation`
+measure why the dataset of the matching load is not always the one that tracks best.
 """
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.weights import MPCWeights
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
-from fcra_sim.control.policies import io_pairs, single_mpc
+from fcra_sim.control.policies import (
+    MPCPolicy,
+    feedforward_inverse,
+    io_pairs,
+    make_mpc,
+    single_mpc,
+)
 from fcra_sim.control.probe import guard_for, probe, selector_for, window_scores
 from fcra_sim.control.tasks import task_reference
 from fcra_sim.datasets.dataset import Dataset
@@ -197,4 +206,49 @@ def tracking_by_dataset(
             lambda start: task_reference(task, cfg, start),
         )
         out.append({"data_kg": d.payload, **result.metrics()})
+    return out
+
+
+def feedforward_ablation(
+    datasets: list[Dataset],
+    payload: float,
+    task: str = "five",
+    seed: int = 5,
+    cfg: ArmConfig | None = None,
+) -> list[dict]:
+    """What the feed-forward and the R weight do to each dataset's DDMPC at ``payload``.
+
+    For every dataset, the velocity-form DDMPC on it alone tracks ``task`` four ways: the
+    inverse model's least-squares fit as is (``paper`` feed-forward) or tension-free
+    (:func:`~fcra_sim.control.policies.feedforward_inverse`, the default), each with the
+    paper's weights (R = 70) and with :meth:`~controllers.weights.MPCWeights.velocity_form`
+    (R = 14, the default).
+
+    Returns one dict per dataset and variant: ``data_kg``, ``feedforward`` ("fit" or
+    "tension-free"), ``R`` and the run's :meth:`~fcra_sim.loop.RunResult.metrics`.
+    """
+    cfg = cfg or ArmConfig()
+    out = []
+    for d in datasets:
+        for raw, weights in itertools.product(
+            (True, False), (MPCWeights.paper(), MPCWeights.velocity_form())
+        ):
+
+            def policy(arm: SimArm, d=d, raw=raw, weights=weights) -> MPCPolicy:
+                mpc = make_mpc(*io_pairs(d.u, d.y), arm.u_max, weights=weights)
+                return MPCPolicy(mpc, arm.dt, arm.u_max, feedforward_inverse(d, paper=raw))
+
+            result = episode(
+                SimArm(cfg, payload=payload, seed=seed),
+                policy,
+                lambda start: task_reference(task, cfg, start),
+            )
+            out.append(
+                {
+                    "data_kg": d.payload,
+                    "feedforward": "fit" if raw else "tension-free",
+                    "R": float(weights.R),
+                    **result.metrics(),
+                }
+            )
     return out

@@ -104,7 +104,13 @@ def repeatability(out: Path, table: dict) -> None:
     )
     header = ["pose", "mean [mm]", "std [mm]", "3-sigma [mm]"]
     header += ["paper mean", "paper std", "paper 3-sigma"]
-    write_table(out, "repeatability", header, rows, f"{table['cycles']} cycles")
+    shipped = table["shipped"]["average"]
+    note = (
+        f"{table['cycles']} cycles, the paper's DDMPC (eq. 12, its weights, the DSA's dataset "
+        f"for the whole run). The DDMPC as shipped (velocity form, online selection): mean "
+        f"{shipped['mean']:.3f}, std {shipped['std']:.3f}, 3-sigma {shipped['three_sigma']:.3f} mm"
+    )
+    write_table(out, "repeatability", header, rows, note)
 
 
 def tracking(out: Path, result: dict) -> None:
@@ -184,7 +190,7 @@ SECTIONS = [
         "sweep.png",
         "On the twin (the paper used the MLP forward model). Reference: a step from E_s to E_e; "
         "eq. (16) summed over the T_a = 1200 steps after it; DDMPC on the first N samples of the "
-        "dataset nearest the payload, with the paper's weights.",
+        "dataset nearest the payload (the default DDMPC: velocity form, R = 14).",
     ),
     ("Hyperparameters (paper Fig. 7): over n_ini", "sweep_over_n_ini", None, None),
     (

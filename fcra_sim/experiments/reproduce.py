@@ -4,8 +4,8 @@ Every run has the twin's defaults (sensor noise, friction and hysteresis on) and
 The arm carries ``PAYLOAD`` (1.092 kg, the paper's second Table II run) in every closed-loop
 experiment; before them the DSA picks a dataset from a 4 s excitation probe
 (:func:`fcra_sim.control.probe.identify`: closed-loop windows do not discriminate loads on
-the twin), and the DDMPC runs on that dataset with the paper's weights and the inverse-model
-feed-forward ``u_tar``.
+the twin), and the DDMPC as shipped (velocity form, tension-free feed-forward ``u_tar``)
+starts on that dataset and selects online; Table III runs the paper's DDMPC too.
 
 Experiments (keys of ``results.json``):
 
@@ -158,11 +158,19 @@ def closed_loop(ctx: Context, name: str, make_policy, make_reference) -> RunResu
     )
 
 
-def dsa_policy(ctx: Context, samples: int | None = None):
-    """arm -> the DDMPC with DSA as shipped, on the probe's pick (the first ``samples`` of
-    each dataset; all when None)."""
+def dsa_policy(ctx: Context, samples: int | None = None, paper: bool = False):
+    """arm -> the DDMPC with DSA as shipped, starting on the probe's pick and selecting
+    online (the first ``samples`` of each dataset; all when None); with ``paper`` the
+    paper's DDMPC (eq. 12, its weights, the inverse model as fitted) on the probe's pick for
+    the whole run, as the paper uses the DSA."""
     return lambda arm: selecting_mpc(
-        ctx.data, arm.u_max, arm.dt, samples=samples, initial_index=ctx.index
+        ctx.data,
+        arm.u_max,
+        arm.dt,
+        samples=samples,
+        initial_index=ctx.index,
+        reselect_every=None if paper else 1,
+        paper=paper,
     )
 
 
@@ -288,19 +296,29 @@ def sweep(ctx: Context) -> dict:
 
 
 def repeatability(ctx: Context) -> dict:
-    """Table III: P1..P5 visited ``cycles`` times with DDMPC on IK targets."""
+    """Table III: P1..P5 visited ``cycles`` times on IK targets with the paper's DDMPC
+    (``dsa_policy(paper=True)``: the test compares the twin with the paper's arm, so it runs
+    the paper's controller), and the same with the DDMPC as shipped (``"shipped"``: the
+    statistics of :func:`~fcra_sim.control.task_space.repeatability` without the reached
+    positions)."""
     kin = Kinematics(ctx.cfg)
-    ends: list[np.ndarray] = []
 
-    def reference(start):
-        ref, idx = ts.repeatability_reference(kin, start, ctx.scale.cycles, ctx.cfg.control_dt)
-        ends.append(idx)
-        return ref
+    def reached(name: str, paper: bool) -> np.ndarray:
+        ends: list[np.ndarray] = []
 
-    res = closed_loop(ctx, "repeatability", dsa_policy(ctx), reference)
-    reached = res.ee[ends[0]]  # [cycles, 5, 3]
-    table = ts.repeatability(reached)
-    ts.plot_repeatability(reached, ctx.out / "repeatability.png")
+        def reference(start):
+            ref, idx = ts.repeatability_reference(kin, start, ctx.scale.cycles, ctx.cfg.control_dt)
+            ends.append(idx)
+            return ref
+
+        res = closed_loop(ctx, name, dsa_policy(ctx, paper=paper), reference)
+        return res.ee[ends[0]]  # [cycles, 5, 3]
+
+    paper = reached("repeatability", paper=True)
+    table = ts.repeatability(paper)
+    shipped = ts.repeatability(reached("repeatability_shipped", paper=False))
+    table["shipped"] = {k: shipped[k] for k in ("points", "average")}
+    ts.plot_repeatability(paper, ctx.out / "repeatability.png")
     report.repeatability(ctx.out, table)
     return table
 
