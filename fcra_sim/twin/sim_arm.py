@@ -24,6 +24,7 @@ from fcra_sim.twin.model import (
     build_model,
     cable_rest_lengths,
     cable_stiffness,
+    crossing_matrix,
     set_payload,
 )
 
@@ -149,6 +150,7 @@ class SimArm(Arm):
         self._rest0 = cable_rest_lengths(self.cfg)
         self._rest = self._rest0.copy()
         self._stiffness = cable_stiffness(self.cfg)
+        self._crossing = crossing_matrix(self.cfg)
         self._capstan = self.cfg.guide_friction > 0
         self._friction0 = m.dof_frictionloss[self._hinge_dof].copy()
         # contiguous blocks of qpos and dof arrays as slices (views: cheap per period)
@@ -228,22 +230,20 @@ class SimArm(Arm):
     def _update_friction(self) -> None:
         """Capstan guide-hole friction of the hinges from the current tensions and bends.
 
-        :func:`~fcra_sim.twin.model.guide_friction_torque` computed on Python floats, which
-        for a few joints costs a fraction of the numpy calls (this runs every period). Its
-        crossing rule (:func:`~fcra_sim.twin.model.crossing_matrix`): cable i crosses joint
-        k when i >= 3k, so joint k carries the tensions of cables 3k and up.
+        :func:`~fcra_sim.twin.model.guide_friction_torque` with its per-joint part computed
+        on Python floats, which for a few joints costs a fraction of the numpy calls (this
+        runs every period); the tensions each joint carries are the same matrix product, so
+        the torques are the function's to the last bit.
         """
         cfg = self.cfg
         q = self.data.qpos[self._hinge_q].tolist()
-        tension = self.cable_tensions().tolist()
+        carried = (self._crossing @ self.cable_tensions()).tolist()
         torque = [0.0] * self.n_joints  # per hinge: the joint's two share its torque
-        carried = 0.0
-        for k in range(cfg.n_segments - 1, -1, -1):
-            carried += tension[3 * k] + tension[3 * k + 1] + tension[3 * k + 2]
+        for k, through in enumerate(carried):
             bend = math.acos(min(math.cos(q[2 * k]) * math.cos(q[2 * k + 1]), 1.0))
             loss = 1.0 - math.exp(-cfg.guide_friction * (cfg.guide_wrap + bend))
             torque[2 * k] = torque[2 * k + 1] = cfg.joint_friction + cfg.disc_radius * (
-                loss * carried
+                loss * through
             )
         self._frictionloss[:] = torque
 
