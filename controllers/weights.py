@@ -104,8 +104,9 @@ class MPCWeights:
 
     @classmethod
     def velocity_form(cls) -> MPCWeights:
-        """The default of DDMPC's offset-free velocity form: the paper's weights with R a
-        fifth of its value (R = 14 instead of 70; joint angles in degrees), converted to SI.
+        """The default of DDMPC's offset-free velocity form: the paper's weights (output
+        weights stated with the joint angles in degrees, converted to SI) with R a fifth of
+        its value, 14 instead of 70 [1/(rad/s)^2].
 
         R pulls the inputs toward the feed-forward ``u_tar``; the paper's 70 keeps the
         feedback so timid that the inverse model's errors decide the tracking. Chosen from
