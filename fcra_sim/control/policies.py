@@ -26,7 +26,7 @@ Outside ``paper`` the inverse model's motor angles are projected onto the motion
 joints (:func:`feedforward_inverse`): a fit on loaded data also learns how the cables'
 tension changes with the pose, and fed forward that part retensions the cables along the
 path. With it every dataset's DDMPC tracks within about 20 % of the best at every payload;
-without it the matching-load data tracked worst at every payload above 0.5 kg.
+without it the matching-load data never tracked best above 0.5 kg.
 """
 
 from __future__ import annotations
