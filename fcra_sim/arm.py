@@ -78,14 +78,13 @@ class Arm(ABC):
         dt: control period, s.
         n_motors: 3n.
         n_joints: 2n (hinge angles).
-        u_max: [3n] motor velocity limit, rad/s (read-only); commands are clipped to
-            [-u_max, u_max].
+        u_max: [3n] motor velocity limit, rad/s; commands are clipped to [-u_max, u_max].
+            A read-only array: assign a new limit (scalar or [3n]) to change it.
     """
 
     dt: float
     n_motors: int
     n_joints: int
-    u_max: np.ndarray
 
     def __init__(self, dt: float, n_motors: int, n_joints: int, u_max: np.ndarray | float):
         if dt <= 0:
@@ -93,13 +92,21 @@ class Arm(ABC):
         self.dt = float(dt)
         self.n_motors = int(n_motors)
         self.n_joints = int(n_joints)
-        self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (self.n_motors,)).copy()
-        if np.any(self.u_max <= 0):
-            raise ValueError(f"u_max must be positive, got {self.u_max}")
-        self.u_max.flags.writeable = False  # the limits are fixed: the clip below keeps -u_max
-        self._u_min = -self.u_max
+        self.u_max = u_max
         self._connected = False
         self._last_command = np.zeros(self.n_motors)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return self._u_max
+
+    @u_max.setter
+    def u_max(self, value: np.ndarray | float) -> None:
+        limit = np.broadcast_to(np.asarray(value, dtype=float), (self.n_motors,)).copy()
+        if not np.all(limit > 0):
+            raise ValueError(f"u_max must be positive, got {limit}")
+        limit.flags.writeable = False  # changed only through this setter, which keeps -u_max
+        self._u_max, self._u_min = limit, -limit
 
     @property
     def last_command(self) -> np.ndarray:

@@ -88,9 +88,16 @@ class ArmContract:
         sent = arm.send_action(u)
         np.testing.assert_array_equal(sent, arm.quantise(np.sign(u) * arm.u_max))
 
-    def test_limits_are_read_only(self, arm: Arm):
+    def test_limits_are_read_only_and_changed_by_assignment(self, arm: Arm):
         with pytest.raises(ValueError, match="read-only"):
             arm.u_max[0] = 1e9
+        full = arm.u_max.copy()
+        arm.u_max = 0.5 * full
+        sent = arm.send_action(np.tile([10.0, -10.0, 0.25], arm.n_motors // 3) * full)
+        expected = np.tile([0.5, -0.5, 0.25], arm.n_motors // 3) * full
+        np.testing.assert_array_equal(sent, arm.quantise(expected))
+        with pytest.raises(ValueError, match="u_max must be positive"):
+            arm.u_max = 0.0
 
     @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
     def test_non_finite_command_refused_and_motors_stopped(self, arm: Arm, bad: float):
