@@ -187,20 +187,23 @@ class PIDPolicy:
         return StepInfo(u=self.pid.step(obs.joint_angles, y_ref[0], rate))
 
 
+@functools.lru_cache(maxsize=8)
 def tension_free_projector(cfg: ArmConfig) -> np.ndarray:
     """[3n, 3n] orthogonal projector of motor angles onto the range of the arm's kinematic
     map (:func:`~fcra_sim.twin.model.motor_joint_map`): the motor motions that move joints.
     Its complement (one direction per joint: its three cables pulled together) changes only
-    the cables' tension."""
-    return _projector(cfg)
-
-
-@functools.lru_cache(maxsize=8)
-def _projector(cfg: ArmConfig) -> np.ndarray:
+    the cables' tension. Read-only, kept per config."""
     basis, _ = np.linalg.qr(motor_joint_map(cfg))
     projector = basis @ basis.T
     projector.setflags(write=False)
     return projector
+
+
+def _projector_of(dataset: Dataset) -> np.ndarray:
+    """:func:`tension_free_projector` of the arm that recorded ``dataset`` (its
+    ``arm_config``; the default arm of its size without one)."""
+    cfg = dataset.arm_config or ArmConfig(n_segments=dataset.n_motors // 3)
+    return tension_free_projector(cfg)
 
 
 def feedforward_inverse(
@@ -222,8 +225,7 @@ def feedforward_inverse(
     )
     if paper:
         return fit
-    cfg = used[0].arm_config or ArmConfig(n_segments=used[0].n_motors // 3)
-    return LinearInverse(fit.coef @ tension_free_projector(cfg))
+    return LinearInverse(fit.coef @ _projector_of(used[0]))
 
 
 def make_mpc(
@@ -343,8 +345,7 @@ def inverse_models(
         )
     if paper:
         return models
-    cfg = datasets[0].arm_config or ArmConfig(n_segments=datasets[0].n_motors // 3)
-    projector = tension_free_projector(cfg)
+    projector = _projector_of(datasets[0])
     return [Projected(model, projector) for model in models]
 
 
