@@ -12,6 +12,7 @@ hinge angles of joint k.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from types import TracebackType
@@ -171,11 +172,12 @@ class Arm(ABC):
             raise ValueError(
                 f"send_action: u must have shape ({self.n_motors},), got {u.shape}; motors stopped"
             )
-        if not np.isfinite(u).all():
+        # the sum is finite unless an entry is NaN or inf (or huge): one cheap test per period
+        if not math.isfinite(sum(u.tolist())) and not np.isfinite(u).all():
             self.stop()
             bad = np.flatnonzero(~np.isfinite(u)).tolist()
             raise ValueError(f"send_action: non-finite command at motors {bad}; motors stopped")
-        sent = self.quantise(u.clip(self._u_min, self.u_max))
+        sent = self.quantise(np.minimum(np.maximum(u, self._u_min), self._u_max))
         self._write(sent)
         self._last_command = sent
         return sent

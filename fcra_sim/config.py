@@ -179,9 +179,9 @@ class ArmConfig:
     joint_encoder_bits: int = 16
     motor_encoder_noise: float = 0.0
     motor_encoder_counts: int = 4096
-    latency: float = 0.004
+    latency: float = 0.005
 
-    timestep: float = 0.002
+    timestep: float = 0.0025
     control_dt: float = 0.02
     gravity: float = 9.81
 

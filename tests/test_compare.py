@@ -11,7 +11,7 @@ from fcra_sim import datasets
 from fcra_sim.cli.compare import README_BEGIN, README_END, replace_block
 from fcra_sim.datasets.collection import collect_payloads
 from fcra_sim.experiments import compare as cp
-from fcra_sim.experiments import compare_report
+from fcra_sim.experiments import compare_report, pid_tuning
 
 SPEC = cp.Spec(
     payloads=(1.0,),
@@ -20,8 +20,10 @@ SPEC = cp.Spec(
     load_changes=((0.0, 2.0),),
     controllers=("ddmpc-online", "ddmpc-0kg"),
     controllers_pid=("pid-nominal",),
-    pid_evaluations=1,  # one grid candidate (kp = 2): too sluggish, so no stable gains
+    pid_evaluations=1,  # one grid candidate, made unstable below: no stable gains
 )
+UNSTABLE_GRID = ((200.0, 0.5, 0.01),)
+"""kp 200 /s at 50 Hz: the loop's discrete pole lies at 1 - kp dt = -3, whatever the twin."""
 SERIAL = {"workers": 1}
 
 
@@ -34,7 +36,11 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def campaign(data, tmp_path_factory):
-    return cp.compare(SPEC, data, tmp_path_factory.mktemp("cmp"), backend=SERIAL, progress=False)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(pid_tuning, "GRID", UNSTABLE_GRID)
+        return cp.compare(
+            SPEC, data, tmp_path_factory.mktemp("cmp"), backend=SERIAL, progress=False
+        )
 
 
 def test_cells_cover_the_grid_with_metrics_and_choices(campaign):

@@ -107,7 +107,9 @@ def test_constraint_and_drive_fields_reach_the_model():
     hinge = model.joint("j1b").id
     np.testing.assert_allclose(model.jnt_solref[hinge], [3 * cfg.timestep, 1.0])
     np.testing.assert_allclose(model.jnt_solimp[hinge, :3], [0.95, 0.99, 0.002])
-    np.testing.assert_allclose(model.dof_solref[model.joint("j0a").dofadr[0]], [0.006, 1.0])
+    np.testing.assert_allclose(
+        model.dof_solref[model.joint("j0a").dofadr[0]], [3 * cfg.timestep, 1.0]
+    )
     np.testing.assert_allclose(model.jnt_solimp[model.joint("s2").id, :3], [0.95, 0.99, 0.002])
     kv = 2 * cfg.motor_damping_ratio * np.sqrt(cfg.motor_kp * cfg.motor_inertia)
     assert motor_kv(cfg) == pytest.approx(kv)

@@ -20,6 +20,7 @@ import numpy as np
 
 from fcra_sim.arm import Arm, ArmError, Observation
 from fcra_sim.config import ArmConfig
+from fcra_sim.twin.kernels import capstan_friction, creep_strains, encoder_reading
 from fcra_sim.twin.model import (
     build_model,
     cable_rest_lengths,
@@ -32,22 +33,24 @@ SETTLE_TIME = 3.0
 """Seconds of zero command simulated by :meth:`SimArm.reset` before time restarts at 0."""
 
 
+NOISE_BLOCK = 250
+"""Encoder noise is drawn for this many readings at once (the same numbers as one draw per
+reading: the generator fills the block in order)."""
+
 CREEP_PERIODS = 5
 """The cables creep every this many control periods (0.1 s), on the tension at that instant:
 creep time constants are tens of seconds and more, and updating less often keeps the twin
 fast."""
 
 
-def _channels(
-    n_joints: int, n_motors: int, joint: float, motor: float
-) -> tuple[slice, np.ndarray] | None:
-    """The channels of a [joints, motors] reading that have a nonzero value (noise std or
-    resolution) and their values, or None when both are 0."""
-    if not joint and not motor:
-        return None
+def _channels(n_joints: int, n_motors: int, joint: float, motor: float) -> tuple[int, np.ndarray]:
+    """The channels of a [joints, motors] reading with a nonzero value (noise std or
+    resolution): the first one and their values (the joints, the motors or both, so they are
+    contiguous; no values when both are 0)."""
     values = np.r_[np.full(n_joints, joint), np.full(n_motors, motor)]
-    start, stop = (0 if joint else n_joints), (len(values) if motor else n_joints)
-    return slice(start, stop), values[start:stop]
+    start = 0 if joint else n_joints
+    stop = len(values) if motor else (n_joints if joint else start)
+    return start, values[start:stop].copy()
 
 
 def _as_slice(index: np.ndarray) -> slice:
@@ -105,14 +108,16 @@ class CableCreep:
     def step(self, tensions: np.ndarray, dt: float) -> None:
         """Advance by ``dt`` s under the [3n] ``tensions`` (N), held over the step."""
         cfg = self.cfg
-        elastic = np.maximum(tensions, 0.0) / cfg.cable_ea
-        target = cfg.creep_recoverable * elastic
-        self.recoverable = target + (self.recoverable - target) * np.exp(
-            -dt / cfg.creep_recoverable_time
+        creep_strains(
+            np.asarray(tensions, dtype=float),
+            cfg.cable_ea,
+            cfg.creep_recoverable,
+            math.exp(-dt / cfg.creep_recoverable_time),
+            cfg.creep_permanent_rate * dt,
+            cfg.creep_permanent_max,
+            self.recoverable,
+            self.permanent,
         )
-        e_max = cfg.creep_permanent_max
-        decay = np.exp(-cfg.creep_permanent_rate * elastic * dt / e_max)
-        self.permanent = e_max - (e_max - self.permanent) * decay
 
 
 class SimArm(Arm):
@@ -150,7 +155,7 @@ class SimArm(Arm):
         self._rest0 = cable_rest_lengths(self.cfg)
         self._rest = self._rest0.copy()
         self._stiffness = cable_stiffness(self.cfg)
-        self._crossing = crossing_matrix(self.cfg)
+        self._crossing = np.ascontiguousarray(crossing_matrix(self.cfg), dtype=float)
         self._capstan = self.cfg.guide_friction > 0
         self._friction0 = m.dof_frictionloss[self._hinge_dof].copy()
         # contiguous blocks of qpos and dof arrays as slices (views: cheap per period)
@@ -175,7 +180,7 @@ class SimArm(Arm):
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._payload = 0.0
         self._seed = seed
-        self._rng = np.random.default_rng(seed)
+        self._reseed(seed)
         self.set_payload(self.cfg.payload if payload is None else payload)
 
     # -- Arm hooks ---------------------------------------------------------------------------
@@ -186,25 +191,39 @@ class SimArm(Arm):
         pass
 
     def _read(self) -> Observation:
-        # joints and motors in one buffer [2n + 3n], so noise and quantization are one call each
-        nj, qpos = self.n_joints, self.data.qpos
+        # joints and motors in one buffer [2n + 3n] (the observation's arrays are views of it)
+        nj = self.n_joints
         reading = np.empty(nj + self.n_motors)
-        reading[:nj] = qpos[self._hinge_q]
-        motors = reading[nj:]
-        np.subtract(qpos[self._slider_q], self._slider_zero, out=motors)
-        motors *= self.cfg.screw_gear
-        if self._noise is not None:
-            channels, std = self._noise  # (normal() with an array of stds is ~10x slower)
-            reading[channels] += std * self._rng.standard_normal(len(std))
-        if self._resolution is not None:
-            channels, resolution = self._resolution
-            x = reading[channels]
-            np.divide(x, resolution, out=x)
-            np.rint(x, out=x)
-            x *= resolution
-        return Observation(
-            time=float(self.data.time), motor_angles=motors, joint_angles=reading[:nj]
+        noise_start, noise = self._noise
+        encoder_reading(
+            self.data.qpos,
+            self._hinge_q.start,
+            self._slider_q.start,
+            self._slider_zero,
+            self.cfg.screw_gear,
+            noise,
+            noise_start,
+            self._next_normals(),
+            self._resolution[1],
+            self._resolution[0],
+            reading,
         )
+        return Observation(
+            time=float(self.data.time), motor_angles=reading[nj:], joint_angles=reading[:nj]
+        )
+
+    def _reseed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._normals = np.empty((0, len(self._noise[1])))
+        self._normal_row = 0
+
+    def _next_normals(self) -> np.ndarray:
+        """[k] standard normal draws for the noisy channels of one reading."""
+        if self._normal_row == len(self._normals):
+            self._normals = self._rng.standard_normal((NOISE_BLOCK, len(self._noise[1])))
+            self._normal_row = 0
+        self._normal_row += 1
+        return self._normals[self._normal_row - 1]
 
     def _write(self, u: np.ndarray) -> None:
         m, d = self.model, self.data
@@ -225,31 +244,29 @@ class SimArm(Arm):
             self._periods += 1
             if self._periods % CREEP_PERIODS == 0:
                 self.creep.step(self.cable_tensions(), CREEP_PERIODS * self.cfg.control_dt)
-                self._set_rest_lengths(self._rest0 * (1.0 + self.creep.strain))
+                self._lengthen_cables()
 
     def _update_friction(self) -> None:
-        """Capstan guide-hole friction of the hinges from the current tensions and bends.
+        """Capstan guide-hole friction of the hinges from the current tensions and bends
+        (:func:`~fcra_sim.twin.model.guide_friction_torque`, compiled)."""
+        cfg, d = self.cfg, self.data
+        capstan_friction(
+            d.qpos[self._hinge_q],
+            d.ten_length,
+            self._rest,
+            self._stiffness,
+            self._crossing,
+            cfg.joint_friction,
+            cfg.disc_radius,
+            cfg.guide_friction,
+            cfg.guide_wrap,
+            self._frictionloss,
+        )
 
-        :func:`~fcra_sim.twin.model.guide_friction_torque` with its per-joint part computed
-        on Python floats, which for a few joints costs a fraction of the numpy calls (this
-        runs every period); the tensions each joint carries are the same matrix product, so
-        the torques are the function's to the last bit.
-        """
-        cfg = self.cfg
-        q = self.data.qpos[self._hinge_q].tolist()
-        carried = (self._crossing @ self.cable_tensions()).tolist()
-        torque = [0.0] * self.n_joints  # per hinge: the joint's two share its torque
-        for k, through in enumerate(carried):
-            bend = math.acos(min(math.cos(q[2 * k]) * math.cos(q[2 * k + 1]), 1.0))
-            loss = 1.0 - math.exp(-cfg.guide_friction * (cfg.guide_wrap + bend))
-            torque[2 * k] = torque[2 * k + 1] = cfg.joint_friction + cfg.disc_radius * (
-                loss * through
-            )
-        self._frictionloss[:] = torque
-
-    def _set_rest_lengths(self, rest: np.ndarray) -> None:
-        self._rest = rest
-        self.model.tendon_lengthspring[:, 1] = rest
+    def _lengthen_cables(self) -> None:
+        """Unstretched cable lengths (the upper end of each spring's dead band) from the creep."""
+        np.multiply(self._rest0, 1.0 + self.creep.strain, out=self._rest)
+        self.model.tendon_lengthspring[:, 1] = self._rest
 
     def _write_stop(self) -> None:
         self._ctrl[:] = 0.0
@@ -289,10 +306,10 @@ class SimArm(Arm):
         if payload is not None:
             self.set_payload(payload)
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._reseed(seed)
         m, d = self.model, self.data
         self.creep.reset()
-        self._set_rest_lengths(self._rest0.copy())
+        self._lengthen_cables()
         self._frictionloss[:] = self._friction0
         self._periods = 0
         mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters

@@ -1,0 +1,119 @@
+"""The twin's per-period arithmetic outside MuJoCo, compiled with numba.
+
+At 50 Hz these few dozen floating-point operations cost the Python interpreter tens of
+microseconds as numpy calls or Python floats, a third of the physics step itself; compiled
+they cost about a microsecond each, mostly the call. Each kernel writes into a preallocated
+array (a view of MuJoCo's model or of the reading buffer) and allocates nothing.
+
+Compiled on first use and cached on disk beside this module (``cache=True``), so only the
+first process on a machine pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def capstan_friction(
+    hinges: np.ndarray,
+    ten_length: np.ndarray,
+    rest: np.ndarray,
+    stiffness: np.ndarray,
+    crossing: np.ndarray,
+    joint_friction: float,
+    disc_radius: float,
+    mu: float,
+    wrap: float,
+    out: np.ndarray,
+) -> None:
+    """Dry friction of every hinge from the capstan law, written to ``out`` [2n] (N m).
+
+    :func:`fcra_sim.twin.model.guide_friction_torque` of the cable tensions and joint bends
+    (to rounding in the sum of the tensions a joint carries): joint k's two hinges each get
+    ``joint_friction + disc_radius * (1 - exp(-mu (wrap + bend_k))) * sum_i crossing[k, i] T_i``
+    with ``T_i = stiffness_i * max(ten_length_i - rest_i, 0)`` and the bend
+    ``acos(cos a_k cos b_k)`` of the hinge angles ``a_k, b_k``.
+
+    Args:
+        hinges: [2n] hinge angles, rad (joint k's at 2k, 2k + 1).
+        ten_length, rest, stiffness: [3n] cable lengths and unstretched lengths (m), and
+            stiffnesses (N/m).
+        crossing: [n, 3n] 1 where cable i passes through joint k.
+    """
+    for k in range(crossing.shape[0]):
+        carried = 0.0
+        for i in range(crossing.shape[1]):
+            stretch = ten_length[i] - rest[i]
+            if stretch > 0.0:
+                carried += crossing[k, i] * (stiffness[i] * stretch)
+        bend = math.acos(min(math.cos(hinges[2 * k]) * math.cos(hinges[2 * k + 1]), 1.0))
+        loss = 1.0 - math.exp(-mu * (wrap + bend))
+        torque = joint_friction + disc_radius * (loss * carried)
+        out[2 * k] = torque
+        out[2 * k + 1] = torque
+
+
+@numba.njit(cache=True)
+def encoder_reading(
+    qpos: np.ndarray,
+    hinge_start: int,
+    slider_start: int,
+    slider_zero: np.ndarray,
+    screw_gear: float,
+    noise: np.ndarray,
+    noise_start: int,
+    standard_normal: np.ndarray,
+    resolution: np.ndarray,
+    resolution_start: int,
+    out: np.ndarray,
+) -> None:
+    """One reading of every encoder, written to ``out`` [2n + 3n]: the joints, then the motors.
+
+    Joints ``qpos[hinge_start:][:2n]`` (rad), motors ``(qpos[slider_start:][:3n] -
+    slider_zero) * screw_gear`` (rad); then Gaussian noise ``noise * standard_normal`` on the
+    channels from ``noise_start`` (``noise``, ``standard_normal`` [k], std in rad), then
+    quantization ``rint(x / resolution) * resolution`` on the channels from
+    ``resolution_start`` (``resolution`` [k'], rad; empty arrays skip either).
+    """
+    n_motors = slider_zero.shape[0]
+    n_joints = out.shape[0] - n_motors
+    for j in range(n_joints):
+        out[j] = qpos[hinge_start + j]
+    for i in range(n_motors):
+        out[n_joints + i] = (qpos[slider_start + i] - slider_zero[i]) * screw_gear
+    for c in range(noise.shape[0]):
+        out[noise_start + c] += noise[c] * standard_normal[c]
+    for c in range(resolution.shape[0]):
+        x = out[resolution_start + c] / resolution[c]
+        out[resolution_start + c] = np.rint(x) * resolution[c]
+
+
+@numba.njit(cache=True)
+def creep_strains(
+    tensions: np.ndarray,
+    cable_ea: float,
+    recoverable_ratio: float,
+    recoverable_decay: float,
+    permanent_rate_dt: float,
+    permanent_max: float,
+    recoverable: np.ndarray,
+    permanent: np.ndarray,
+) -> None:
+    """Advance the [3n] creep strains ``recoverable`` and ``permanent`` in place over a step
+    ``dt`` under the [3n] ``tensions`` (N) held over it (exact exponential solutions of
+    :class:`fcra_sim.twin.sim_arm.CableCreep`'s laws).
+
+    Args:
+        recoverable_decay: ``exp(-dt / creep_recoverable_time)``.
+        permanent_rate_dt: ``creep_permanent_rate * dt``.
+    """
+    for i in range(tensions.shape[0]):
+        elastic = max(tensions[i], 0.0) / cable_ea
+        target = recoverable_ratio * elastic
+        recoverable[i] = target + (recoverable[i] - target) * recoverable_decay
+        decay = math.exp(-permanent_rate_dt * elastic / permanent_max)
+        permanent[i] = permanent_max - (permanent_max - permanent[i]) * decay
