@@ -115,8 +115,13 @@ class ArmConfig:
         joint_encoder_bits: joint encoder resolution, bits per revolution (0: continuous).
         motor_encoder_noise: standard deviation of motor encoder noise, rad.
         motor_encoder_counts: motor encoder counts per revolution (0: continuous).
-        latency: delay from send_action to the drives acting on the command, s.
-        timestep: physics timestep, s.
+        latency: delay from send_action to the drives acting on the command, s (rounded to
+            whole timesteps).
+        timestep: physics timestep, s (a divisor of control_dt). 2.5 ms: a hinge driven
+            into its stop passes it by up to one step's travel before the limit acts, so the
+            step bounds the overrun (at most 1.9 deg in the soak; 1.2 at 2 ms, 3.8 at 4 ms),
+            and the twin's speed is set by the number of steps per period (165x real time at
+            2.5 ms, 135x at 2 ms; ``benchmarks/bench_twin.py``).
         control_dt: control period, s (50 Hz in the paper).
         gravity: m/s^2.
     """
