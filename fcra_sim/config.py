@@ -117,11 +117,11 @@ class ArmConfig:
         motor_encoder_counts: motor encoder counts per revolution (0: continuous).
         latency: delay from send_action to the drives acting on the command, s (rounded to
             whole timesteps).
-        timestep: physics timestep, s (a divisor of control_dt). 2.5 ms: a hinge driven
-            into its stop passes it by up to one step's travel before the limit acts, so the
-            step bounds the overrun (at most 1.9 deg in the soak; 1.2 at 2 ms, 3.8 at 4 ms),
-            and the twin's speed is set by the number of steps per period (165x real time at
-            2.5 ms, 135x at 2 ms; ``benchmarks/bench_twin.py``).
+        timestep: physics timestep, s (a divisor of control_dt). 2 ms: a hinge driven into
+            its stop passes it by up to one step's travel before the limit acts, and a distal
+            link flung by slack cables reaches 20 rad/s, so the step bounds the overrun (at
+            most 1.6 deg in six hour-long soaks at 2 ms; 2.6 at 2.5 ms, 3.8 at 4 ms). The
+            twin's speed is set by the steps per period (``benchmarks/bench_twin.py``).
         control_dt: control period, s (50 Hz in the paper).
         gravity: m/s^2.
     """
@@ -184,9 +184,9 @@ class ArmConfig:
     joint_encoder_bits: int = 16
     motor_encoder_noise: float = 0.0
     motor_encoder_counts: int = 4096
-    latency: float = 0.005
+    latency: float = 0.004
 
-    timestep: float = 0.0025
+    timestep: float = 0.002
     control_dt: float = 0.02
     gravity: float = 9.81
 

@@ -4,11 +4,11 @@
        options from ArmConfig and adds the bodies, cables, drives and the home keyframe;
        scene.xml holds what surrounds the arm (sky, light, camera). -->
   <compiler angle="degree" autolimits="true" />
-  <option integrator="implicitfast" timestep="0.0025" gravity="0 0 -9.81">
+  <option integrator="implicitfast" timestep="0.002" gravity="0 0 -9.81">
     <flag contact="disable" />
   </option>
   <default>
-    <joint solreffriction="0.005 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.005 1" solimplimit="0.99 0.999 0.001" />
+    <joint solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001" />
     <geom contype="0" conaffinity="0" />
     <default class="hinge">
       <joint type="hinge" damping="0.05" range="-50 50" armature="0.001" />

@@ -60,7 +60,7 @@ Structure (base frame: x along the straight arm, z up):
   motor. Joint limits are hard stops: time constant ``constraint_steps`` timesteps and
   impedance ``constraint_dmin``-``constraint_dmax`` (two, 0.99-0.999 by default; with MuJoCo's
   default 0.9-0.95 a light distal link pressed by a cable sinks several degrees into its
-  stop). The hinges carry ``joint_armature``; with it and the 2.5 ms timestep no bounded
+  stop). The hinges carry ``joint_armature``; with it and the 2 ms timestep no bounded
   command diverges the simulation (``fcra_sim.twin.stress``, ``benchmarks/bench_soak.py``).
 
 Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm axis, so the
