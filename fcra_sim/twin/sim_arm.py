@@ -8,7 +8,9 @@ tensions and joint bends (capstan law, :func:`fcra_sim.twin.model.guide_friction
 ``CREEP_PERIODS`` periods the cables creep (:class:`CableCreep`), which lengthens their
 unstretched lengths (the upper end of each tendon's spring dead band). Observations carry
 the encoder models of the config: Gaussian noise, then quantization to the encoder
-resolution.
+resolution. The arithmetic of these per-period updates is compiled
+(:mod:`fcra_sim.twin.kernels`): between two ``mj_step`` calls Python costs about twice its
+own time, because it evicts MuJoCo's data from the caches.
 """
 
 from __future__ import annotations
