@@ -197,6 +197,7 @@ class SimArm(Arm):
         nj = self.n_joints
         reading = np.empty(nj + self.n_motors)
         noise_start, noise = self._noise
+        resolution_start, resolution = self._resolution
         encoder_reading(
             self.data.qpos,
             self._hinge_q.start,
@@ -206,8 +207,8 @@ class SimArm(Arm):
             noise,
             noise_start,
             self._next_normals(),
-            self._resolution[1],
-            self._resolution[0],
+            resolution,
+            resolution_start,
             reading,
         )
         return Observation(
