@@ -6,11 +6,13 @@ they cost about a microsecond each, mostly the call. Each kernel writes into a p
 array (a view of MuJoCo's model or of the reading buffer) and allocates nothing.
 
 Compiled on first use and cached on disk beside this module (``cache=True``), so only the
-first process on a machine pays the compilation (a few seconds).
+first process on a machine pays the compilation (a few seconds); :func:`load` readies them
+when a twin is built.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -117,3 +119,18 @@ def creep_strains(
         recoverable[i] = target + (recoverable[i] - target) * recoverable_decay
         decay = math.exp(-permanent_rate_dt * elastic / permanent_max)
         permanent[i] = permanent_max - (permanent_max - permanent[i]) * decay
+
+
+@functools.cache
+def load() -> None:
+    """Make every kernel ready for the types the twin calls it with, once per process.
+
+    A numba function's first call in a process reads the cache (or compiles) and starts LLVM,
+    about 0.6 s with the GIL held; :class:`~fcra_sim.twin.sim_arm.SimArm` calls this when it
+    is built, so that cost never falls inside a control period (where it would stall, e.g.,
+    the CANopen threads answering for a twin on the bus).
+    """
+    one, square = np.ones(1), np.ones((1, 1))
+    capstan_friction(np.zeros(2), one, one, one, square, 0.0, 0.0, 0.0, 0.0, np.zeros(2))
+    encoder_reading(one, 0, 0, one, 1.0, one, 0, one, one, 0, np.zeros(2))
+    creep_strains(one, 1.0, 0.0, 1.0, 0.0, 1.0, np.zeros(1), np.zeros(1))

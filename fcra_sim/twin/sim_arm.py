@@ -22,6 +22,7 @@ import numpy as np
 
 from fcra_sim.arm import Arm, ArmError, Observation
 from fcra_sim.config import ArmConfig
+from fcra_sim.twin import kernels
 from fcra_sim.twin.kernels import capstan_friction, creep_strains, encoder_reading
 from fcra_sim.twin.model import (
     build_model,
@@ -49,7 +50,7 @@ def _channels(n_joints: int, n_motors: int, joint: float, motor: float) -> tuple
     """The channels of a [joints, motors] reading with a nonzero value (noise std or
     resolution): the first one and their values (the joints, the motors or both, so they are
     contiguous; no values when both are 0)."""
-    values = np.r_[np.full(n_joints, joint), np.full(n_motors, motor)]
+    values = np.r_[np.full(n_joints, float(joint)), np.full(n_motors, float(motor))]
     start = 0 if joint else n_joints
     stop = len(values) if motor else (n_joints if joint else start)
     return start, values[start:stop].copy()
@@ -141,6 +142,7 @@ class SimArm(Arm):
         super().__init__(
             self.cfg.control_dt, self.cfg.n_motors, self.cfg.n_joints, self.cfg.motor_max_velocity
         )
+        kernels.load()
         self.model = build_model(self.cfg)
         self.data = mujoco.MjData(self.model)
         m = self.model
