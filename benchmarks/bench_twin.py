@@ -5,8 +5,9 @@ issue 10 (hard stops, capstan friction updated every period and creep every fift
 by the compiled kernels of ``fcra_sim/twin/kernels.py``; 2 ms physics step). Baselines in
 the same process: the bare ``mj_step`` of the same model for the same number of substeps
 (what the Arm layer costs), the same twin with a 2.5 ms step (what fewer steps would buy:
-it lets hinges overrun their stops by more than 2 deg, see ``ArmConfig.timestep``),
-and the settings before issue 10 (4 ms timestep, no hinge armature, no capstan or creep
+it lets hinges overrun their stops by more than 2 deg, see ``ArmConfig.timestep``), the
+default with MuJoCo's ``implicitfast`` integrator (the twin's before Euler became the default:
+as accurate here, and slower), and the settings before issue 10 (4 ms timestep, no hinge armature, no capstan or creep
 updates) for what the new mechanics cost. The cases take turns, repeat by repeat, so a
 machine whose speed drifts slows them alike.
 
@@ -66,6 +67,7 @@ def main() -> None:
     cases = {
         "default": ArmConfig(),
         "step_2.5ms": ArmConfig(timestep=0.0025, latency=0.005),
+        "implicitfast": ArmConfig(integrator="implicitfast"),
         "ideal": ArmConfig.ideal(),
         "before_issue_10": before,
     }
@@ -91,7 +93,7 @@ def main() -> None:
             f"{name:15s} period {arm_s * 1e3:.3f} ms (bare mj_step {bare_s * 1e3:.3f} ms, "
             f"x{arm_s / bare_s:.2f}), {cfg.control_dt / arm_s:.0f}x real time"
         )
-    for base in ("step_2.5ms", "before_issue_10"):
+    for base in ("step_2.5ms", "implicitfast", "before_issue_10"):
         ratio = results["default"]["period_ms_median"] / results[base]["period_ms_median"]
         results[f"default_over_{base}"] = ratio
         print(f"default / {base}: x{ratio:.2f}")

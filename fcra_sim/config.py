@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+INTEGRATORS = ("Euler", "implicitfast", "implicit", "RK4")
+"""MuJoCo's integrators, by their MJCF names (``ArmConfig.integrator``)."""
 
 
 @dataclass(frozen=True)
@@ -120,8 +124,14 @@ class ArmConfig:
         timestep: physics timestep, s (a divisor of control_dt). 2 ms: a hinge driven into
             its stop passes it by up to one step's travel before the limit acts, and a distal
             link flung by slack cables reaches 20 rad/s, so the step bounds the overrun (at
-            most 1.6 deg in six hour-long soaks at 2 ms; 2.6 at 2.5 ms, 3.8 at 4 ms). The
-            twin's speed is set by the steps per period (``benchmarks/bench_twin.py``).
+            most 1.7 deg in eight hour-long soaks at 2 ms; 2.4 at 2.5 ms). The twin's speed
+            is set by the steps per period (``benchmarks/bench_twin.py``).
+        integrator: MuJoCo's integrator, ``"Euler"`` (semi-implicit, every damping explicit:
+            as accurate as ``"implicitfast"`` at 2 ms here, and cheaper) or ``"implicitfast"``,
+            ``"implicit"``, ``"RK4"``. Euler integrates the drives' loops explicitly, so it
+            needs ``timestep < 2 (sqrt(1 + zeta^2) - zeta) / omega`` (``omega =
+            sqrt(motor_kp / motor_inertia)``, ``zeta = motor_damping_ratio``: 5.2 ms by
+            default); the implicit integrators take longer steps.
         control_dt: control period, s (50 Hz in the paper).
         gravity: m/s^2.
     """
@@ -187,6 +197,7 @@ class ArmConfig:
     latency: float = 0.004
 
     timestep: float = 0.002
+    integrator: str = "Euler"
     control_dt: float = 0.02
     gravity: float = 9.81
 
@@ -236,6 +247,14 @@ class ArmConfig:
             )
         if self.latency >= self.control_dt:
             problems.append(f"latency ({self.latency}) must be shorter than control_dt")
+        if self.integrator not in INTEGRATORS:
+            problems.append(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        elif self.integrator == "Euler" and self.timestep >= self.euler_step_limit:
+            problems.append(
+                f"timestep ({self.timestep}) must be below {self.euler_step_limit:.4g} s with "
+                "the Euler integrator, which integrates the drives' loops explicitly; use "
+                "integrator='implicitfast' for longer steps"
+            )
         if problems:
             raise ValueError("ArmConfig: " + "; ".join(problems))
 
@@ -285,6 +304,15 @@ class ArmConfig:
         return 2.0 * np.pi / self.leadscrew_lead
 
     @property
+    def euler_step_limit(self) -> float:
+        """Longest stable Euler timestep, s: semi-implicit Euler on a drive's loop (natural
+        frequency ``omega = sqrt(motor_kp / motor_inertia)``, damping ratio ``zeta``, damping
+        explicit) is stable while ``(h omega)^2 + 4 zeta h omega < 4``."""
+        omega = math.sqrt(self.motor_kp / self.motor_inertia)
+        zeta = self.motor_damping_ratio
+        return 2.0 * (math.sqrt(1.0 + zeta**2) - zeta) / omega
+
+    @property
     def reach(self) -> float:
         """Base to end effector on the straight home pose, m."""
         return self.n_segments * self.link_length + self.tool_length
@@ -305,6 +333,10 @@ class ArmConfig:
         if unknown:
             raise ValueError(f"{source}: unknown fields {unknown} (known: {sorted(kinds)})")
         for name, value in d.items():
+            if kinds[name] == "str":
+                if not isinstance(value, str):
+                    raise ValueError(f"{source}: field {name!r} must be a string, got {value!r}")
+                continue
             integral = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
             number = integral or isinstance(value, (float, np.floating))
             if not (integral if kinds[name] == "int" else number):

@@ -4,8 +4,8 @@
        options from ArmConfig and adds the bodies, cables, drives and the home keyframe;
        scene.xml holds what surrounds the arm (sky, light, camera). -->
   <compiler angle="degree" autolimits="true" />
-  <option integrator="implicitfast" timestep="0.002" gravity="0 0 -9.81">
-    <flag contact="disable" />
+  <option integrator="Euler" timestep="0.002" gravity="0 0 -9.81">
+    <flag contact="disable" eulerdamp="disable" />
   </option>
   <default>
     <joint solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001" />

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 
 
 def test_round_trip_keeps_every_field(tmp_path: Path):
-    cfg = ArmConfig(n_segments=2, cable_ea=3.1e4, guide_friction=0.2, joint_encoder_bits=14)
+    cfg = ArmConfig(
+        n_segments=2, cable_ea=3.1e4, guide_friction=0.2, joint_encoder_bits=14, integrator="RK4"
+    )
     path = cfg.to_toml(tmp_path / "arm.toml", "a comment\nover two lines")
     assert path.read_text().startswith("# a comment\n# over two lines\n[arm]\n")
     assert ArmConfig.from_toml(path) == cfg
@@ -61,6 +64,15 @@ def test_a_subset_keeps_the_other_defaults(tmp_path: Path):
         ),
         ("[arm]\nconstraint_dmax = 1.0\n", r"0 < dmin <= dmax < 1, got 0\.99, 1\.0"),
         ("[arm]\nconstraint_steps = 0\n", r"constraint_steps must be positive, got 0"),
+        ("[arm]\nintegrator = 4\n", r"field 'integrator' must be a string, got 4"),
+        (
+            "[arm]\nintegrator = 'euler'\n",
+            r"integrator must be one of \('Euler', 'implicitfast', 'implicit', 'RK4'\), got 'euler'",
+        ),
+        (
+            "[arm]\ntimestep = 0.01\n",
+            r"timestep \(0\.01\) must be below 0\.005207 s with the Euler integrator",
+        ),
         ("cable_ea = 1.0\n", r"arm\.toml: an arm file holds one \[arm\] table"),
         ("[arm]\ncable_ea = \n", r"arm\.toml: not valid TOML"),
     ],
@@ -104,3 +116,21 @@ def test_every_twin_command_takes_an_arm_file():
         if "--arm-config" not in subparsers.choices[name]._option_string_actions
     ]
     assert lacking == []
+
+
+def test_euler_step_limit_is_where_the_drive_loop_turns_unstable():
+    """Semi-implicit Euler on x'' = -omega^2 x - 2 zeta omega x' (damping explicit) has the
+    update matrix [[1 - (h omega)^2, h (1 - 2 zeta h omega)], [-h omega^2, 1 - 2 zeta h omega]]
+    on (x, v); its spectral radius crosses 1 at ArmConfig.euler_step_limit."""
+    cfg = ArmConfig(motor_kp=0.05, motor_inertia=3e-6, motor_damping_ratio=0.6)
+    omega, zeta = (cfg.motor_kp / cfg.motor_inertia) ** 0.5, cfg.motor_damping_ratio
+
+    def radius(h: float) -> float:
+        c = 1 - 2 * zeta * h * omega
+        update = np.array([[1 - (h * omega) ** 2, h * c], [-h * omega**2, c]])
+        return float(np.abs(np.linalg.eigvals(update)).max())
+
+    assert radius(0.999 * cfg.euler_step_limit) < 1 < radius(1.001 * cfg.euler_step_limit)
+    with pytest.raises(ValueError, match="must be below"):
+        ArmConfig(timestep=0.02)
+    assert ArmConfig(timestep=0.02, latency=0.0, integrator="implicitfast").timestep == 0.02

@@ -3,6 +3,8 @@ capstan friction, creep, coupling."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -102,3 +104,26 @@ def test_other_arm_sizes_hold_and_respond(n: int):
         assert payload["min_tension_n"] > 0.0
         assert payload["drift_deg_s"] < 0.05
     assert len(tr.coupling(cfg).numbers["joint_change_deg"]) == 2 * n
+
+
+@pytest.mark.parametrize("payload", [0.0, 2.5])
+def test_the_step_follows_a_four_times_finer_step(payload: float):
+    """The 2 ms Euler step against 0.5 ms steps of MuJoCo's implicitfast integrator (same
+    commands, same 4 ms latency, no creep): the integrator and step change the joints by
+    hundredths of a degree (measured 0.020 / 0.029 deg RMS), far below what the controllers
+    resolve."""
+
+    def joints(cfg: ArmConfig) -> np.ndarray:
+        with SimArm(cfg, payload=payload, seed=0) as arm:
+            out = []
+            for u in tr.probe_excitation(cfg, duration=10.0):
+                arm.send_action(u)
+                out.append(arm.true_joint_angles())
+        return np.rad2deg(out)
+
+    cfg = ArmConfig(creep_recoverable=0.0, creep_permanent_rate=0.0)
+    fine = joints(replace(cfg, timestep=0.0005, integrator="implicitfast"))
+    error = joints(cfg) - fine
+    assert np.sqrt(np.mean(error**2)) < 0.05
+    assert np.abs(error).max() < 0.5
+    assert np.abs(fine).max() > 10.0  # the probe moves the joints

@@ -4,8 +4,8 @@
        options from ArmConfig and adds the bodies, cables, drives and the home keyframe;
        scene.xml holds what surrounds the arm (sky, light, camera). -->
   <compiler angle="degree" autolimits="true"/>
-  <option integrator="implicitfast">
-    <flag contact="disable"/>
+  <option>
+    <flag contact="disable" eulerdamp="disable"/>
   </option>
   <default>
     <joint/>

@@ -62,6 +62,13 @@ Structure (base frame: x along the straight arm, z up):
   default 0.9-0.95 a light distal link pressed by a cable sinks several degrees into its
   stop). The hinges carry ``joint_armature``; with it and the 2 ms timestep no bounded
   command diverges the simulation (``fcra_sim.twin.stress``, ``benchmarks/bench_soak.py``).
+* Integrator: ``ArmConfig.integrator``, by default MuJoCo's semi-implicit Euler with every
+  damping explicit (``arm.xml`` disables its implicit joint damping). Against
+  a 0.5 ms ``implicitfast`` reference it tracks the joints as closely as ``implicitfast`` at
+  the same 2 ms step (0.020 vs 0.021 deg RMS at 0 kg, 0.029 vs 0.030 at 2.5 kg), and the
+  fastest modes it leaves explicit are well inside its stability bound (the motors'
+  velocity loops, ``kv dt / m`` = 0.56 against 2); it skips the factorization of
+  ``implicitfast``, a seventh of the step's cost.
 
 Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm axis, so the
 3n holes of a disc are evenly spaced and each joint's three cables are 120 degrees apart.
@@ -202,7 +209,12 @@ def _symmetric(x: float) -> np.ndarray:
 
 def _fill_classes(root: ET.Element, cfg: ArmConfig) -> None:
     """The numbers of arm.xml's options and default classes, from ``cfg``."""
-    _update(root.find("option"), timestep=cfg.timestep, gravity=(0, 0, -cfg.gravity))
+    _update(
+        root.find("option"),
+        integrator=cfg.integrator,
+        timestep=cfg.timestep,
+        gravity=(0, 0, -cfg.gravity),
+    )
     solref = (cfg.constraint_steps * cfg.timestep, 1)  # critically damped
     solimp = (cfg.constraint_dmin, cfg.constraint_dmax, cfg.constraint_width)
     _update(
