@@ -88,6 +88,28 @@ def test_train_then_run_ddmpc_with_the_inverse_mlps(tmp_path):
     assert report["metrics"]["mae_deg"] < 2.0
 
 
+@pytest.mark.parametrize("command", ["demo", "reproduce"])
+def test_data_of_another_twin_are_refused_by_name(tmp_path, capsys, command: str):
+    """demo and reproduce collect into OUT/data; a file there from another twin model is an
+    error that names the file and --overwrite, and nothing is touched."""
+    from fcra_sim.datasets.collection import collect_payloads
+
+    data = tmp_path / "out" / "data"
+    samples = 2500 if command == "demo" else 6000  # the command's own sample count
+    collect_payloads([0.0], samples, data, jobs=1, show_progress=False)
+    path = data / "load_0.00kg.npz"
+    old = datasets.load(path)
+    old.meta["model"] = "0123456789abcdef"  # as if made by a twin whose MJCF differs
+    datasets.save(old, path)
+    before = path.read_bytes()
+    extra = ["--samples", str(samples)] if command == "demo" else ["--quick"]
+    assert main([command, "--out", str(tmp_path / "out"), "--jobs", "1", *extra]) == 1
+    err = capsys.readouterr().err
+    assert f"fcra {command}: error: {path} was made with other settings: model: file has" in err
+    assert "--overwrite" in err
+    assert path.read_bytes() == before
+
+
 def test_demo_runs_the_story_and_fills_the_readme(tmp_path, capsys):
     from fcra_sim.cli.demo import README_BEGIN, README_END
 

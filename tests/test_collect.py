@@ -337,3 +337,22 @@ def test_cli(tmp_path, capsys):
     assert "seed: file has 4, wanted 5" in capsys.readouterr().err
     assert cli(*common, "--jobs", "0") == 1
     assert "--jobs must be >= 1" in capsys.readouterr().err
+
+
+def test_file_from_another_twin_model_is_refused(tmp_path):
+    """The same settings on a twin whose model changed (here the integrator; or a file that
+    predates the model fingerprint) are not the same data: refused, nothing touched."""
+    collect_payloads([0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False)
+    path = tmp_path / "load_0.50kg.npz"
+    with pytest.raises(CollectError, match=r"model: file has \"[0-9a-f]{16}\", wanted"):
+        collect_payloads(
+            [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
+            cfg=ArmConfig(integrator="implicitfast"),
+        )  # fmt: skip
+    old = datasets.load(path)
+    del old.meta["model"]
+    datasets.save(old, path)
+    before = path.read_bytes()
+    with pytest.raises(CollectError, match="does not record its twin's model"):
+        collect_payloads([0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False)
+    assert path.read_bytes() == before

@@ -4,6 +4,7 @@ number; writes REPORT.md, results.json, markdown tables, figures and Rerun recor
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
@@ -26,6 +27,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
     )
+    p.add_argument(
+        "--overwrite", action="store_true",
+        help="recollect the datasets in OUT/data that were made with other settings or by "
+        "another twin model (default: such files are an error)",
+    )  # fmt: skip
     add_backend_arguments(p)
     add_arm_config_argument(p)
     add_rerun_arguments(p)
@@ -33,19 +39,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fcra_sim.datasets.collection import CollectError
     from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
 
     parallel = backend_options(args)
-    results = reproduce(
-        args.out,
-        QUICK if args.quick else FULL,
-        args.data,
-        parallel["workers"],
-        backend=parallel["backend"],
-        address=parallel["address"],
-        recorder=recorder_factory(args),
-        cfg=arm_config_from_args(args),
-    )
+    try:
+        results = reproduce(
+            args.out,
+            QUICK if args.quick else FULL,
+            args.data,
+            parallel["workers"],
+            backend=parallel["backend"],
+            address=parallel["address"],
+            recorder=recorder_factory(args),
+            cfg=arm_config_from_args(args),
+            overwrite=args.overwrite,
+        )
+    except CollectError as exc:
+        print(f"fcra reproduce: error: {exc}", file=sys.stderr)
+        return 1
     print(f"\n{(args.out / 'REPORT.md').read_text()}")
     print(
         f"wrote {args.out / 'REPORT.md'}, {args.out / 'results.json'}, tables, figures and "

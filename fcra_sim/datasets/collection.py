@@ -39,6 +39,7 @@ from fcra_sim.datasets.excitation import (
 from fcra_sim.loop import run
 from fcra_sim.parallel import Backend, run_jobs
 from fcra_sim.reference import Reference
+from fcra_sim.twin.model import model_fingerprint
 from fcra_sim.twin.sim_arm import SimArm
 
 PAPER_PAYLOADS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
@@ -49,8 +50,16 @@ PAPER_PE_ORDER = 2 + 6 + 15
 """n_ini + l + h of the paper (Sec. IV-B, V): the order of persistency each dataset needs."""
 SUMMARY_NAME = "collect.json"
 _PROGRESS_EVERY = 2000
-_SETTINGS = ("source", "seed", "payload_seed", "n_samples", "excitation", "guard", "arm_config")
-"""Metadata keys that must match for a finished file to count as done on a rerun."""
+_SETTINGS = (
+    "source", "seed", "payload_seed", "n_samples", "excitation", "guard", "arm_config", "model",
+)  # fmt: skip
+"""Metadata keys that must match for a finished file to count as done on a rerun (``model``:
+the twin's MJCF fingerprint, :func:`~fcra_sim.twin.model.model_fingerprint`)."""
+
+_UNRECORDED_MODEL = (
+    "model: the file does not record its twin's model (MJCF fingerprint), so it may come "
+    "from an older twin whose physics differ"
+)
 
 
 def collect_dataset(
@@ -191,6 +200,7 @@ def _expected_settings(
         "excitation": excitation.to_dict(),
         "guard": _without_map(guard),
         "arm_config": cfg.replace(payload=payload).to_dict(),
+        "model": model_fingerprint(cfg.replace(payload=payload)),
     }
 
 
@@ -208,7 +218,9 @@ def _differences(ds: Dataset, expected: dict[str, Any], payload: float) -> list[
         with contextlib.suppress(ValueError):
             found["arm_config"] = ArmConfig.from_dict(found["arm_config"]).to_dict()
     diffs = [
-        f"{key}: file has {json.dumps(found[key])}, wanted {json.dumps(expected[key])}"
+        _UNRECORDED_MODEL
+        if key == "model" and found[key] is None
+        else f"{key}: file has {json.dumps(found[key])}, wanted {json.dumps(expected[key])}"
         for key in _SETTINGS
         if json.loads(json.dumps(found[key])) != json.loads(json.dumps(expected[key]))
     ]

@@ -405,6 +405,7 @@ def reproduce(
     address: str | None = None,
     recorder: Callable[..., Recorder] = Recorder,
     cfg: ArmConfig | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Run every experiment; write ``out/results.json``, ``out/REPORT.md``, tables, figures
     and recordings. Data are collected into ``out/data`` (resumable) unless ``data_dir``
@@ -415,6 +416,8 @@ def reproduce(
     ``recorder`` makes every recording (:func:`fcra_sim.telemetry.recording.recorder_factory`, e.g.
     streaming to a live viewer too). ``cfg`` is the twin (``ArmConfig()`` when None, e.g. a
     calibrated one from ``--arm-config``): data are collected and every experiment runs on it.
+    ``overwrite`` recollects files in ``out/data`` made with other settings or by another twin
+    model (otherwise :class:`~fcra_sim.datasets.collection.CollectError`).
 
     Returns:
         The results (as in ``results.json``).
@@ -428,7 +431,7 @@ def reproduce(
         log(f"collecting {len(PAPER_PAYLOADS)} x {scale.samples} samples into {data_dir}")
         collect_payloads(
             PAPER_PAYLOADS, scale.samples, data_dir, seed=SEED, jobs=jobs, backend=backend,
-            address=address, cfg=cfg, log=log,
+            address=address, cfg=cfg, overwrite=overwrite, log=log,
         )  # fmt: skip
     data_dir = Path(data_dir)
     data = [d[: scale.samples] for d in load_all(data_dir)]

@@ -77,6 +77,7 @@ Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm 
 from __future__ import annotations
 
 import functools
+import hashlib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -274,6 +275,13 @@ def to_xml(cfg: ArmConfig | None = None) -> str:
     includes it in the scene.
     """
     return _arm_text(cfg or ArmConfig())
+
+
+def model_fingerprint(cfg: ArmConfig | None = None) -> str:
+    """16 hex digits of the SHA-256 of :func:`to_xml`'s MJCF for ``cfg``: equal fingerprints,
+    equal physics models (integrator and step included). Datasets record it, so data from a
+    twin whose model has changed since are not taken for this twin's."""
+    return hashlib.sha256(to_xml(cfg).encode()).hexdigest()[:16]
 
 
 @functools.lru_cache(maxsize=32)
