@@ -124,8 +124,9 @@ class ArmConfig:
         timestep: physics timestep, s (a divisor of control_dt). 2 ms: a hinge driven into
             its stop passes it by up to one step's travel before the limit acts, and a distal
             link flung by slack cables reaches 20 rad/s, so the step bounds the overrun (at
-            most 1.7 deg in eight hour-long soaks at 2 ms; 2.4 at 2.5 ms). The twin's speed
-            is set by the steps per period (``benchmarks/bench_twin.py``).
+            most 1.7 deg in eight hour-long soaks at 2 ms; up to 2.0 and 2.35 at 2.5 ms,
+            in six soaks with and without implicit joint damping). The twin's speed is set
+            by the steps per period (``benchmarks/bench_twin.py``).
         integrator: MuJoCo's integrator, ``"Euler"`` (semi-implicit, every damping explicit:
             as accurate as ``"implicitfast"`` at 2 ms here, and cheaper) or ``"implicitfast"``,
             ``"implicit"``, ``"RK4"``. Euler integrates the drives' loops explicitly, so it
