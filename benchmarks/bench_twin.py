@@ -6,10 +6,10 @@ by the compiled kernels of ``fcra_sim/twin/kernels.py``; 2 ms physics step). Bas
 the same process: the bare ``mj_step`` of the same model for the same number of substeps
 (what the Arm layer costs), the same twin with a 2.5 ms step (what fewer steps would buy:
 it lets hinges overrun their stops by more than 2 deg, see ``ArmConfig.timestep``), the
-default with MuJoCo's ``implicitfast`` integrator (the twin's before Euler became the default:
-as accurate here, and slower), and the settings before issue 10 (4 ms timestep, no hinge armature, no capstan or creep
-updates) for what the new mechanics cost. The cases take turns, repeat by repeat, so a
-machine whose speed drifts slows them alike.
+default with MuJoCo's ``implicitfast`` integrator (the twin's before Euler became the
+default: as accurate here, and slower), and the settings before issue 10 (4 ms timestep, no
+hinge armature, no capstan or creep updates) for what the new mechanics cost. The cases
+take turns, repeat by repeat, so a machine whose speed drifts slows them alike.
 
 Run: ``.venv/bin/python benchmarks/bench_twin.py`` (writes benchmarks/results/twin.json).
 """

@@ -67,7 +67,8 @@ def test_a_subset_keeps_the_other_defaults(tmp_path: Path):
         ("[arm]\nintegrator = 4\n", r"field 'integrator' must be a string, got 4"),
         (
             "[arm]\nintegrator = 'euler'\n",
-            r"integrator must be one of \('Euler', 'implicitfast', 'implicit', 'RK4'\), got 'euler'",
+            r"integrator must be one of \('Euler', 'implicitfast', 'implicit', 'RK4'\), "
+            r"got 'euler'",
         ),
         (
             "[arm]\ntimestep = 0.01\n",

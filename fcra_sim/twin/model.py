@@ -66,9 +66,9 @@ Structure (base frame: x along the straight arm, z up):
   damping explicit (``arm.xml`` disables its implicit joint damping). Against
   a 0.5 ms ``implicitfast`` reference it tracks the joints as closely as ``implicitfast`` at
   the same 2 ms step (0.020 vs 0.021 deg RMS at 0 kg, 0.029 vs 0.030 at 2.5 kg), and the
-  fastest modes it leaves explicit are well inside its stability bound (the motors'
-  velocity loops, ``kv dt / m`` = 0.56 against 2); it skips the factorization of
-  ``implicitfast``, a seventh of the step's cost.
+  fastest modes it leaves explicit, the drives' loops, are well inside its stability bound
+  (``(h omega)^2 + 4 zeta h omega`` = 1.3 against 4 at 2 ms; ``ArmConfig.euler_step_limit``,
+  5.2 ms); it skips ``implicitfast``'s factorization, about an eighth of the step's cost.
 
 Cable hole i of joint k lies at angle ``2 pi (n i + k) / (3 n)`` around the arm axis, so the
 3n holes of a disc are evenly spaced and each joint's three cables are 120 degrees apart.
