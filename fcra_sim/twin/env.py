@@ -640,56 +640,83 @@ class FCRAEnvV1(FCRAEnv):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Set the joint targets ``action * target_range`` for one control period (20 ms)."""
+        return self._hold(action, 1)
+
+    def _hold(
+        self, action: np.ndarray, periods: int
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the joint targets ``action * target_range`` for up to ``periods`` control
+        periods (fewer if the simulation diverges). ``reward_tracking`` and ``reward_limit``
+        are the means of their per-period values over the periods run, ``reward_smoothness``
+        counts the target's change once (unless the first period diverges), and the
+        observation and ``info`` are those after the last period. Only the last period's
+        observation is built (the intermediate ones would be discarded)."""
         a = self._clipped_action(action)
         change = a - self._prev_action
         self._prev_action = a
-        velocity = self.loop_gain * (a * self.target_range - self._prev_joints)
-        np.minimum(
-            np.maximum(velocity, -self.joint_speed, out=velocity), self.joint_speed, out=velocity
-        )
-        try:
-            self.arm.send_action(self._joint_to_motor @ velocity)
-        except ArmError as err:
-            if not self.arm.connected:
-                raise
-            return self._diverged(err)
-        obs = self._observation(self.arm.get_observation())
-        beta = self.arm.true_joint_angles()
-        self._last = (obs, beta)
-        distance, worst, at_limit = self._measure(beta)
+        target = a * self.target_range
         band_start = self.cfg.joint_range - self.limit_band
-        over = math.hypot(*(max(abs(b) - band_start, 0.0) for b in beta.tolist()))
-        rewards = {
-            "reward_tracking": -self.tracking_weight * distance,
-            "reward_smoothness": -self.smoothness_weight
-            * math.hypot(*change.tolist()) ** 2
-            / a.size,
-            "reward_limit": -self.limit_weight * (over / self.limit_band) ** 2,
-            "reward_diverged": 0.0,
-        }
-        self._held = self._held + 1 if worst < self.goal_tolerance else 0
-        if self.render_mode == "human":
-            self.render()
-        info = self._info(beta, distance, worst, at_limit, rewards)
-        return obs.copy(), sum(rewards.values()), False, False, info
-
-    def _diverged(self, err: ArmError) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """End the episode on a diverged simulation: last valid observation, the penalty."""
-        gymnasium.logger.warn(f"FCRA-v1: {err}; episode terminated")
+        tracking = limit = 0.0
+        run = 0
+        diverged = False
+        reading = previous = None
+        for _ in range(periods):
+            velocity = self.loop_gain * (target - self._prev_joints)
+            np.minimum(
+                np.maximum(velocity, -self.joint_speed, out=velocity),
+                self.joint_speed,
+                out=velocity,
+            )
+            try:
+                self.arm.send_action(self._joint_to_motor @ velocity)
+            except ArmError as err:
+                if not self.arm.connected:
+                    raise
+                gymnasium.logger.warn(f"FCRA-v1: {err}; episode terminated")
+                diverged = True
+                break
+            reading = self.arm.get_observation()
+            previous, self._prev_joints = self._prev_joints, reading.joint_angles
+            beta = self.arm.true_joint_angles()
+            distance, worst, _ = self._measure(beta)
+            over = math.hypot(*(max(abs(b) - band_start, 0.0) for b in beta.tolist()))
+            tracking += distance
+            limit += (over / self.limit_band) ** 2
+            self._held = self._held + 1 if worst < self.goal_tolerance else 0
+            run += 1
+            if self.render_mode == "human":
+                self.render()
+        if reading is not None:
+            self._last = (self._vector(reading, previous), beta)
         obs, beta = self._last
         distance, worst, at_limit = self._measure(beta)
-        rewards = dict.fromkeys(self.REWARD_TERMS, 0.0)
-        rewards["reward_tracking"] = -self.tracking_weight * distance
-        rewards["reward_diverged"] = -self.diverged_penalty
-        info = self._info(beta.copy(), distance, worst, at_limit, rewards, diverged=True)
-        return obs.copy(), sum(rewards.values()), True, False, info
+        if diverged:  # the period that diverged counts with the last valid state's error
+            tracking += distance
+            run += 1
+        smooth = run > 1 or not diverged  # the target changed in a period that ran
+        change_sq = math.hypot(*change.tolist()) ** 2 if smooth else 0.0
+        rewards = {
+            "reward_tracking": -self.tracking_weight * tracking / run,
+            "reward_smoothness": -self.smoothness_weight * change_sq / a.size,
+            "reward_limit": -self.limit_weight * limit / run,
+            "reward_diverged": -self.diverged_penalty if diverged else 0.0,
+        }
+        info = self._info(
+            beta.copy() if diverged else beta, distance, worst, at_limit, rewards, diverged
+        )
+        return obs.copy(), sum(rewards.values()), diverged, False, info
 
     def _observation(self, obs: Observation) -> np.ndarray:
         """The v1 vector of one reading; keeps the reading for the velocity estimate and the
         low-level loop."""
+        previous = obs.joint_angles if self._prev_joints is None else self._prev_joints
+        self._prev_joints = obs.joint_angles
+        return self._vector(obs, previous)
+
+    def _vector(self, obs: Observation, previous: np.ndarray) -> np.ndarray:
+        """The v1 vector of the reading ``obs``, whose period started at the joint angles
+        ``previous`` (rad)."""
         joints = obs.joint_angles
-        previous = joints if self._prev_joints is None else self._prev_joints
-        self._prev_joints = joints
         return self._in_space(
             np.concatenate(
                 [
@@ -775,19 +802,7 @@ class FCRAEnvV2(FCRAEnvV1):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Hold the joint targets ``action * target_range`` for ``action_repeat`` periods."""
-        totals = dict.fromkeys(self.REWARD_TERMS, 0.0)
-        periods = 0
-        while periods < self.action_repeat:
-            obs, _, terminated, _, info = super().step(action)
-            periods += 1
-            for name in totals:
-                totals[name] += info[name]
-            if terminated:
-                break
-        totals["reward_tracking"] /= periods
-        totals["reward_limit"] /= periods
-        info.update(totals)
-        return obs, sum(totals.values()), terminated, False, info
+        return self._hold(action, self.action_repeat)
 
 
 def _has_display() -> bool:
