@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-INTEGRATORS = ("Euler", "implicitfast", "implicit", "RK4")
-"""MuJoCo's integrators, by their MJCF names (``ArmConfig.integrator``)."""
+INTEGRATORS = ("auto", "Euler", "implicitfast", "implicit", "RK4")
+"""``ArmConfig.integrator``'s choices: MuJoCo's integrators by their MJCF names, or ``auto``."""
 
 
 @dataclass(frozen=True)
@@ -129,10 +129,12 @@ class ArmConfig:
             by the steps per period (``benchmarks/bench_twin.py``).
         integrator: MuJoCo's integrator, ``"Euler"`` (semi-implicit, every damping explicit:
             as accurate as ``"implicitfast"`` at 2 ms here, and cheaper) or ``"implicitfast"``,
-            ``"implicit"``, ``"RK4"``. Euler integrates the drives' loops explicitly, so it
+            ``"implicit"``, ``"RK4"``; ``"auto"`` (the default) is Euler while the timestep is
+            below Euler's stability limit and ``implicitfast`` above it
+            (:attr:`mujoco_integrator`). Euler integrates the drives' loops explicitly, so it
             needs ``timestep < 2 (sqrt(1 + zeta^2) - zeta) / omega`` (``omega =
             sqrt(motor_kp / motor_inertia)``, ``zeta = motor_damping_ratio``: 5.2 ms by
-            default); the implicit integrators take longer steps.
+            default, :attr:`euler_step_limit`); the implicit integrators take longer steps.
         control_dt: control period, s (50 Hz in the paper).
         gravity: m/s^2.
     """
@@ -198,7 +200,7 @@ class ArmConfig:
     latency: float = 0.004
 
     timestep: float = 0.002
-    integrator: str = "Euler"
+    integrator: str = "auto"
     control_dt: float = 0.02
     gravity: float = 9.81
 
@@ -303,6 +305,15 @@ class ArmConfig:
     def screw_gear(self) -> float:
         """Motor angle per slider travel, rad/m (2 pi / lead)."""
         return 2.0 * np.pi / self.leadscrew_lead
+
+    @property
+    def mujoco_integrator(self) -> str:
+        """The MJCF name of the integrator the twin runs: ``integrator``, with ``"auto"``
+        resolved to ``"Euler"`` below :attr:`euler_step_limit` and ``"implicitfast"`` from
+        it on."""
+        if self.integrator != "auto":
+            return self.integrator
+        return "Euler" if self.timestep < self.euler_step_limit else "implicitfast"
 
     @property
     def euler_step_limit(self) -> float:

@@ -67,11 +67,11 @@ def test_a_subset_keeps_the_other_defaults(tmp_path: Path):
         ("[arm]\nintegrator = 4\n", r"field 'integrator' must be a string, got 4"),
         (
             "[arm]\nintegrator = 'euler'\n",
-            r"integrator must be one of \('Euler', 'implicitfast', 'implicit', 'RK4'\), "
-            r"got 'euler'",
+            r"integrator must be one of \('auto', 'Euler', 'implicitfast', 'implicit', "
+            r"'RK4'\), got 'euler'",
         ),
         (
-            "[arm]\ntimestep = 0.01\n",
+            "[arm]\ntimestep = 0.01\nintegrator = 'Euler'\n",
             r"timestep \(0\.01\) must be below 0\.005207 s with the Euler integrator",
         ),
         ("cable_ea = 1.0\n", r"arm\.toml: an arm file holds one \[arm\] table"),
@@ -133,5 +133,9 @@ def test_euler_step_limit_is_where_the_drive_loop_turns_unstable():
 
     assert radius(0.999 * cfg.euler_step_limit) < 1 < radius(1.001 * cfg.euler_step_limit)
     with pytest.raises(ValueError, match="must be below"):
-        ArmConfig(timestep=0.02)
-    assert ArmConfig(timestep=0.02, latency=0.0, integrator="implicitfast").timestep == 0.02
+        ArmConfig(timestep=0.02, integrator="Euler")
+    # the default ("auto") runs Euler where it is stable and implicitfast beyond
+    assert ArmConfig().mujoco_integrator == "Euler"
+    assert ArmConfig(timestep=0.005).mujoco_integrator == "Euler"
+    assert ArmConfig(timestep=0.01).mujoco_integrator == "implicitfast"
+    assert ArmConfig(timestep=0.02, integrator="RK4").mujoco_integrator == "RK4"

@@ -147,11 +147,8 @@ def test_joint_limit_terminates_with_penalty(env):
 
 
 def test_diverged_simulation_ends_the_episode_without_raising():
-    """A twin integrated with a far too long timestep diverges; step() ends the episode.
-    (20 ms of implicitfast: the drives' loops are implicit, so it holds still, but the cables
-    are explicit and pulling diverges.)"""
-    cfg = ArmConfig(timestep=0.02, latency=0.0, integrator="implicitfast")
-    env = FCRAEnv(cfg=cfg, terminate_on_limit=False)
+    """A twin integrated with a far too long timestep diverges; step() ends the episode."""
+    env = FCRAEnv(cfg=ArmConfig(timestep=0.02, latency=0.0), terminate_on_limit=False)
     env.reset(seed=0)
     pull = np.ones(9, dtype=np.float32)
     with pytest.warns(UserWarning, match="diverged"):

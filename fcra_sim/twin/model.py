@@ -62,8 +62,8 @@ Structure (base frame: x along the straight arm, z up):
   default 0.9-0.95 a light distal link pressed by a cable sinks several degrees into its
   stop). The hinges carry ``joint_armature``; with it and the 2 ms timestep no bounded
   command diverges the simulation (``fcra_sim.twin.stress``, ``benchmarks/bench_soak.py``).
-* Integrator: ``ArmConfig.integrator``, by default MuJoCo's semi-implicit Euler with every
-  damping explicit (``arm.xml`` disables its implicit joint damping). Against
+* Integrator: ``ArmConfig.mujoco_integrator``, at the 2 ms step MuJoCo's semi-implicit Euler
+  with every damping explicit (``arm.xml`` disables its implicit joint damping). Against
   a 0.5 ms ``implicitfast`` reference it tracks the joints as closely as ``implicitfast`` at
   the same 2 ms step (0.020 vs 0.021 deg RMS at 0 kg, 0.029 vs 0.030 at 2.5 kg), and the
   fastest modes it leaves explicit, the drives' loops, are well inside its stability bound
@@ -212,7 +212,7 @@ def _fill_classes(root: ET.Element, cfg: ArmConfig) -> None:
     """The numbers of arm.xml's options and default classes, from ``cfg``."""
     _update(
         root.find("option"),
-        integrator=cfg.integrator,
+        integrator=cfg.mujoco_integrator,
         timestep=cfg.timestep,
         gravity=(0, 0, -cfg.gravity),
     )
