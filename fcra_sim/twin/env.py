@@ -678,7 +678,7 @@ class FCRAEnvV1(FCRAEnv):
             reading = self.arm.get_observation()
             previous, self._prev_joints = self._prev_joints, reading.joint_angles
             beta = self.arm.true_joint_angles()
-            distance, worst, _ = self._measure(beta)
+            distance, worst, at_limit = self._measure(beta)
             over = math.hypot(*(max(abs(b) - band_start, 0.0) for b in beta.tolist()))
             tracking += distance
             limit += (over / self.limit_band) ** 2
@@ -686,15 +686,16 @@ class FCRAEnvV1(FCRAEnv):
             run += 1
             if self.render_mode == "human":
                 self.render()
-        if reading is not None:
+        ran = reading is not None  # a period ran, so the target's change acted
+        if ran:
             self._last = (self._vector(reading, previous), beta)
+        else:  # the first period diverged: the state the step started from
+            distance, worst, at_limit = self._measure(self._last[1])
         obs, beta = self._last
-        distance, worst, at_limit = self._measure(beta)
         if diverged:  # the period that diverged counts with the last valid state's error
             tracking += distance
             run += 1
-        smooth = run > 1 or not diverged  # the target changed in a period that ran
-        change_sq = math.hypot(*change.tolist()) ** 2 if smooth else 0.0
+        change_sq = math.hypot(*change.tolist()) ** 2 if ran else 0.0
         rewards = {
             "reward_tracking": -self.tracking_weight * tracking / run,
             "reward_smoothness": -self.smoothness_weight * change_sq / a.size,

@@ -53,7 +53,7 @@ def _channels(n_joints: int, n_motors: int, joint: float, motor: float) -> tuple
     values = np.r_[np.full(n_joints, float(joint)), np.full(n_motors, float(motor))]
     start = 0 if joint else n_joints
     stop = len(values) if motor else (n_joints if joint else start)
-    return start, values[start:stop].copy()
+    return start, values[start:stop]
 
 
 def _as_slice(index: np.ndarray) -> slice:
