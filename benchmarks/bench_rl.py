@@ -28,7 +28,7 @@ one ``benchmarks/results/rl_run_<algo>_<variant>_seed<s>.json`` per training run
    move to the goal and then holding it, for the same 250 periods on the same twin state;
 3. speed (``--part speed``): one ``FCRA-v2``, ``FCRA-v1`` and ``FCRA-v0`` step against the
    Arm layer's 20 ms periods it spans (``send_action`` + ``get_observation``; 5 for v2) in
-   the same process, interleaved repeats, medians; and steps per second of
+   the same process, interleaved repeats, the median of the ratio within each repeat; and steps per second of
    ``gymnasium.make_vec`` (sync with 1 env, async with 2 and 4 worker processes) on random
    actions.
 
@@ -39,8 +39,8 @@ learning rate 1e-3 (actor and critic), replay buffer 2e5, 1000 random steps firs
 step, Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU layers of 64,
 no observation normalization (the observation is of order one by design), torch on one
 thread. On this machine one gradient step costs about 14 ms of CPU (torch's per-call
-overhead, nearly independent of batch and width at this size) against about 3.7 ms for an
-``FCRA-v2`` step (idle), so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
+overhead, nearly independent of batch and width at this size) against under 1 ms for an
+``FCRA-v2`` step (``--part speed``), so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
 TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg after 20k and
 3.4 deg after 45k (10 goals; see ``FCRAEnvV2``).
 
@@ -291,15 +291,18 @@ def baselines(variant: str, n_goals: int, data: list) -> dict:
     return {"episodes": len(episodes), "samples_per_dataset": samples, "final_error_deg": out}
 
 
-def step_cost(repeats: int = 9, steps: int = 500) -> dict:
+def step_cost(repeats: int = 41, steps: int = 200) -> dict:
     """Median ms of one env step (v2, v1, v0), of the Arm periods it spans on the same
-    physics, and their ratio per control period.
+    physics, and the median of their ratio per pair of runs.
 
     Each repeat runs ``steps`` env steps on random actions from ``reset(seed=0)``, then
     replays the motor commands the env sent (recorded once, untimed, on the same start:
     ``action_repeat`` of them per ``FCRA-v2`` step) through ``send_action`` +
     ``get_observation`` on the same twin from the same start: the same motion, so the
-    ratio is what the env layer adds.
+    ratio is what the env layer adds. The ratio is taken within each repeat, whose two
+    runs follow each other within a fraction of a second, so that the machine's drifting
+    speed (up to 2x between runs here) cancels; ``*_over_arm_range`` is its interquartile
+    range over the repeats.
     """
     from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1, FCRAEnvV2
 
@@ -310,7 +313,7 @@ def step_cost(repeats: int = 9, steps: int = 500) -> dict:
         ("v1", FCRAEnvV1(payload=1.0), 0.3),
         ("v0", FCRAEnv(payload=1.0), 0.1),
     )
-    med: dict[str, float] = {}
+    med: dict[str, float | list[float]] = {}
     for name, env, low in envs:
         actions = rng.uniform(-low, low, (steps, *env.action_space.shape)).astype(np.float32)
         arm = env.arm
@@ -333,9 +336,9 @@ def step_cost(repeats: int = 9, steps: int = 500) -> dict:
         env.close()
     med |= {f"{k}_ms_median": float(np.median(v)) for k, v in times.items()}
     for name, *_ in envs:
-        med[f"{name}_over_arm"] = (
-            med[f"{name}_step_ms_median"] / med[f"{name}_arm_periods_ms_median"]
-        )
+        ratios = np.array(times[f"{name}_step"]) / np.array(times[f"{name}_arm_periods"])
+        med[f"{name}_over_arm"] = float(np.median(ratios))
+        med[f"{name}_over_arm_range"] = np.percentile(ratios, [25, 75]).round(3).tolist()
     return med
 
 

@@ -17,6 +17,7 @@ from gymnasium import spaces
 
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
+from fcra_sim.twin.kernels import goal_error, joint_goal_observation, joint_loop_command
 from fcra_sim.twin.model import motor_joint_map
 from fcra_sim.twin.sim_arm import SimArm
 
@@ -346,16 +347,10 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return np.minimum(np.maximum(flat, space.low, out=flat), space.high, out=flat)
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
-        """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit.
-
-        On Python floats: for 2n = 6 values that is several times cheaper than numpy's
-        reductions, which cost microseconds each and run on every step."""
-        error = (beta - self._goal).tolist()
-        return (
-            math.hypot(*error),
-            max(map(abs, error)),
-            max(map(abs, beta.tolist())) >= self.cfg.joint_range - self.limit_margin,
-        )
+        """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit
+        (compiled: numpy's reductions cost microseconds each, on every period)."""
+        limit = self.cfg.joint_range - self.limit_margin
+        return goal_error(beta, self._goal, limit, limit)[:3]
 
     def _info(
         self,
@@ -613,7 +608,8 @@ class FCRAEnvV1(FCRAEnv):
         self.diverged_penalty = float(diverged_penalty)
         self.target_range = self.cfg.joint_range - self.limit_margin
         nj, nm = self.arm.n_joints, self.arm.n_motors
-        self._joint_to_motor = motor_joint_map(self.cfg)  # [3n, 2n], rad per rad
+        self._joint_to_motor = np.ascontiguousarray(motor_joint_map(self.cfg))  # [3n, 2n]
+        self._command = np.empty(nm)  # the loop's motor velocities of a period, rad/s
         self._slider_scale = 1.0 / (self.cfg.slider_range * self.cfg.screw_gear)
         self.action_space = spaces.Box(-1.0, 1.0, (nj,), np.float32)
         high = np.concatenate(
@@ -655,20 +651,24 @@ class FCRAEnvV1(FCRAEnv):
         change = a - self._prev_action
         self._prev_action = a
         target = a * self.target_range
+        at_range = self.cfg.joint_range - self.limit_margin
         band_start = self.cfg.joint_range - self.limit_band
+        command = self._command
         tracking = limit = 0.0
         run = 0
         diverged = False
         reading = previous = None
         for _ in range(periods):
-            velocity = self.loop_gain * (target - self._prev_joints)
-            np.minimum(
-                np.maximum(velocity, -self.joint_speed, out=velocity),
+            joint_loop_command(
+                target,
+                self._prev_joints,
+                self.loop_gain,
                 self.joint_speed,
-                out=velocity,
+                self._joint_to_motor,
+                command,
             )
             try:
-                self.arm.send_action(self._joint_to_motor @ velocity)
+                self.arm.send_action(command)
             except ArmError as err:
                 if not self.arm.connected:
                     raise
@@ -678,8 +678,7 @@ class FCRAEnvV1(FCRAEnv):
             reading = self.arm.get_observation()
             previous, self._prev_joints = self._prev_joints, reading.joint_angles
             beta = self.arm.true_joint_angles()
-            distance, worst, at_limit = self._measure(beta)
-            over = math.hypot(*(max(abs(b) - band_start, 0.0) for b in beta.tolist()))
+            distance, worst, at_limit, over = goal_error(beta, self._goal, at_range, band_start)
             tracking += distance
             limit += (over / self.limit_band) ** 2
             self._held = self._held + 1 if worst < self.goal_tolerance else 0
@@ -717,18 +716,21 @@ class FCRAEnvV1(FCRAEnv):
     def _vector(self, obs: Observation, previous: np.ndarray) -> np.ndarray:
         """The v1 vector of the reading ``obs``, whose period started at the joint angles
         ``previous`` (rad)."""
-        joints = obs.joint_angles
-        return self._in_space(
-            np.concatenate(
-                [
-                    joints,
-                    (joints - previous) / self.dt,
-                    self._goal - joints,
-                    self._prev_action,
-                    obs.motor_angles * self._slider_scale,
-                ]
-            )
+        space = self.observation_space
+        vector = np.empty(space.shape)
+        joint_goal_observation(
+            obs.joint_angles,
+            previous,
+            self._goal,
+            self._prev_action,
+            obs.motor_angles,
+            self.dt,
+            self._slider_scale,
+            space.low,
+            space.high,
+            vector,
         )
+        return vector
 
 
 class FCRAEnvV2(FCRAEnvV1):

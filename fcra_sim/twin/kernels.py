@@ -1,9 +1,11 @@
-"""The twin's per-period arithmetic outside MuJoCo, compiled with numba.
+"""The per-period arithmetic outside MuJoCo of the twin and its environments, compiled
+with numba.
 
 At 50 Hz these few dozen floating-point operations cost the Python interpreter tens of
 microseconds as numpy calls or Python floats, a third of the physics step itself; compiled
 they cost about a microsecond each, mostly the call. Each kernel writes into a preallocated
-array (a view of MuJoCo's model or of the reading buffer) and allocates nothing.
+array (a view of MuJoCo's model or of the reading buffer) or returns a few floats, and
+allocates nothing.
 
 Compiled on first use and cached on disk beside this module (``cache=True``), so only the
 first process on a machine pays the compilation (a few seconds); :func:`load` readies them
@@ -121,6 +123,84 @@ def creep_strains(
         permanent[i] = permanent_max - (permanent_max - permanent[i]) * decay
 
 
+@numba.njit(cache=True)
+def joint_loop_command(
+    target: np.ndarray,
+    joints: np.ndarray,
+    gain: float,
+    speed: float,
+    joint_to_motor: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Motor velocities of a kinematic joint loop, written to ``out`` [3n] (rad/s):
+    ``joint_to_motor @ clip(gain * (target - joints), -speed, speed)``.
+
+    Args:
+        target, joints: [2n] joint targets and measured joint angles, rad.
+        gain: loop gain, 1/s; speed: joint velocity limit, rad/s.
+        joint_to_motor: [3n, 2n] motor rad per joint rad.
+    """
+    out[:] = 0.0
+    for j in range(joints.shape[0]):
+        velocity = min(max(gain * (target[j] - joints[j]), -speed), speed)
+        for i in range(out.shape[0]):
+            out[i] += joint_to_motor[i, j] * velocity
+
+
+@numba.njit(cache=True)
+def goal_error(
+    beta: np.ndarray, goal: np.ndarray, limit: float, band_start: float
+) -> tuple[float, float, bool, float]:
+    """Errors of the [2n] joint angles ``beta`` from ``goal`` (rad): the distance
+    ``||beta - goal||_2``, the worst joint ``max |beta - goal|``, whether some
+    ``|beta_i| >= limit``, and how far they are into the band before the limits,
+    ``||max(|beta| - band_start, 0)||_2`` (all rad)."""
+    distance = worst = overrun = 0.0
+    at_limit = False
+    for j in range(beta.shape[0]):
+        error = abs(beta[j] - goal[j])
+        distance += error * error
+        worst = max(worst, error)
+        bend = abs(beta[j])
+        at_limit = at_limit or bend >= limit
+        if bend > band_start:
+            overrun += (bend - band_start) ** 2
+    return math.sqrt(distance), worst, at_limit, math.sqrt(overrun)
+
+
+@numba.njit(cache=True)
+def joint_goal_observation(
+    joints: np.ndarray,
+    previous: np.ndarray,
+    goal: np.ndarray,
+    action: np.ndarray,
+    motors: np.ndarray,
+    dt: float,
+    motor_scale: float,
+    low: np.ndarray,
+    high: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """The ``FCRA-v1`` observation, written to ``out`` [2n + 2n + 2n + 2n + 3n] and clipped
+    to ``[low, high]``: ``joints``, ``(joints - previous) / dt``, ``goal - joints``,
+    ``action`` and ``motors * motor_scale``.
+
+    Args:
+        joints, previous: [2n] measured joint angles at the end and the start of the period,
+            rad; goal: [2n] rad; action: [2n]; motors: [3n] motor angles, rad.
+    """
+    n = joints.shape[0]
+    for j in range(n):
+        out[j] = joints[j]
+        out[n + j] = (joints[j] - previous[j]) / dt
+        out[2 * n + j] = goal[j] - joints[j]
+        out[3 * n + j] = action[j]
+    for i in range(motors.shape[0]):
+        out[4 * n + i] = motors[i] * motor_scale
+    for c in range(out.shape[0]):
+        out[c] = min(max(out[c], low[c]), high[c])
+
+
 @functools.cache
 def load() -> None:
     """Make every kernel ready for the types the twin calls it with, once per process.
@@ -134,3 +214,6 @@ def load() -> None:
     capstan_friction(np.zeros(2), one, one, one, square, 0.0, 0.0, 0.0, 0.0, np.zeros(2))
     encoder_reading(one, 0, 0, one, 1.0, one, 0, one, one, 0, np.zeros(2))
     creep_strains(one, 1.0, 0.0, 1.0, 0.0, 1.0, np.zeros(1), np.zeros(1))
+    joint_loop_command(one, one, 1.0, 1.0, square, np.zeros(1))
+    goal_error(one, one, 1.0, 1.0)
+    joint_goal_observation(one, one, one, one, one, 1.0, 1.0, one, one, np.zeros(5))

@@ -335,7 +335,7 @@ class SimArm(Arm):
 
     def true_joint_angles(self) -> np.ndarray:
         """[2n] hinge angles without sensor noise or quantization, rad."""
-        return self.data.qpos[self._hinge_adr].copy()
+        return self.data.qpos[self._hinge_q].copy()
 
     def true_motor_angles(self) -> np.ndarray:
         """[3n] motor angles without encoder effects, rad; zero on the settled home pose.
@@ -343,12 +343,12 @@ class SimArm(Arm):
         The encoders are zeroed at reset, after the pretensioned cables have settled, as a
         real arm's are zeroed after tensioning.
         """
-        return (self.data.qpos[self._slider_adr] - self._slider_zero) * self.cfg.screw_gear
+        return (self.data.qpos[self._slider_q] - self._slider_zero) * self.cfg.screw_gear
 
     def slider_positions(self) -> np.ndarray:
         """[3n] leadscrew slider positions from the middle of their travel, m (the travel is
         ``+-cfg.slider_range``; home is near, not at, zero once the cables have settled)."""
-        return self.data.qpos[self._slider_adr].copy()
+        return self.data.qpos[self._slider_q].copy()
 
     def joint_velocities(self) -> np.ndarray:
         """[2n] hinge angular velocities, rad/s."""
