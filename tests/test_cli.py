@@ -129,3 +129,31 @@ def test_demo_runs_the_story_and_fills_the_readme(tmp_path, capsys):
     assert "| ddmpc-online |" in table and table in readme.read_text()
     assert "old table" not in readme.read_text()
     assert "| pid-range |" in capsys.readouterr().out
+
+
+def test_run_repeatability_reports_table_iii_from_the_encoders(tmp_path, capsys):
+    """`--task repeatability`: P1..P5 per cycle, Table III from the forward kinematics of the
+    measured joint angles (the paper's way) and, on the twin, from its end effector; the two
+    agree to the encoders' noise."""
+    data = tmp_path / "data"
+    assert main(["collect", "--payloads", "1.0", "--samples", "3000", "--jobs", "1",
+                 "--quiet", "--out", str(data)]) == 0  # fmt: skip
+    out = tmp_path / "run"
+    assert main(["run", "--data", str(data), "--task", "repeatability", "--cycles", "1",
+                 "--out", str(out)]) == 2  # fmt: skip
+    assert "--cycles must be >= 2" in capsys.readouterr().err
+    assert main(["run", "--data", str(data), "--task", "repeatability", "--cycles", "3",
+                 "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "run.json").read_text())
+    assert report["steps"] == 3 * 5 * 200  # 2 s moves and 2 s dwells at 50 Hz
+    tables = report["repeatability_mm"]
+    assert set(tables) == {"encoders", "end_effector"}
+    enc, true = tables["encoders"], tables["end_effector"]
+    assert np.array(enc["reached_mm"]).shape == (3, 5, 3) and len(enc["per_cycle_mm"]) == 3
+    assert 0 < enc["average"]["mean"] < 2.0
+    # the same positions through the kinematics, off by the encoders' noise (0.01 deg on
+    # each of 6 joints, up to 0.4 m from the tip: about 0.1 mm rms)
+    gap = np.linalg.norm(np.array(enc["reached_mm"]) - np.array(true["reached_mm"]), axis=2)
+    assert np.sqrt(np.mean(gap**2)) < 0.25 and gap.max() < 0.5
+    assert (out / "repeatability.png").stat().st_size > 0
+    assert "forward kinematics of the joint encoders" in capsys.readouterr().out

@@ -1,14 +1,17 @@
 """`fcra reproduce` at a tiny scale: every experiment runs, results.json has the paper's keys,
-shapes and sane numbers; the repeatability statistics on known points."""
+shapes and sane numbers; the repeatability statistics on known points, and its positions
+through the kinematics."""
 
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from fcra_sim.control.task_space import repeatability
+from fcra_sim import ArmConfig, SimArm
+from fcra_sim.control.task_space import reached_positions, repeatability
 from fcra_sim.experiments.report import markdown_table
 from fcra_sim.experiments.reproduce import EXPERIMENTS, Scale, reproduce
 
@@ -113,6 +116,28 @@ def test_repeatability_statistics() -> None:
     row = repeatability(spread)["points"][0]
     # distances 0, 0, 3, 3 mm: mean 1.5, std 1.5, 3-sigma = mean + 3 std = 6
     assert (row["mean"], row["std"], row["three_sigma"]) == pytest.approx((1.5, 1.5, 6.0))
+
+
+def test_positions_from_noise_free_encoders_are_the_end_effectors() -> None:
+    """The forward kinematics of exact joint readings is the twin's end-effector site (rigid
+    links), whatever the payload's sag; without an end effector (a real arm) only the
+    encoders' positions are given."""
+    cfg = ArmConfig.ideal().replace(payload=2.0)
+    rng = np.random.default_rng(0)
+    y, ee = [], []
+    with SimArm(cfg) as arm:
+        for _ in range(40):
+            arm.send_action(rng.uniform(-20.0, 20.0, 9))
+            y.append(arm.get_observation().joint_angles)
+            ee.append(arm.end_effector_position())
+    result = SimpleNamespace(y=np.array(y), ee=np.array(ee))
+    ends = np.array([[10, 20], [30, 39]])
+    reached = reached_positions(result, ends, cfg)
+    assert reached["encoders"].shape == (2, 2, 3)
+    assert np.ptp(reached["encoders"], axis=(0, 1)).max() > 1e-3  # the arm moved
+    np.testing.assert_allclose(reached["encoders"], reached["end_effector"], atol=1e-9)
+    blind = reached_positions(SimpleNamespace(y=result.y, ee=None), ends, cfg)
+    assert set(blind) == {"encoders"}
 
 
 def test_markdown_table() -> None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.control.tasks import TASKS
+from fcra_sim.control.tasks import REPEATABILITY_CYCLES, TASKS
 from fcra_sim.telemetry.recording import Recorder, add_rerun_arguments, recorder_factory
 
 
@@ -24,6 +24,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--text", default="SMC",
         help="--task letters: what to write, capitals A-Z, digits and spaces (default SMC)",
+    )  # fmt: skip
+    p.add_argument(
+        "--cycles", type=int, default=REPEATABILITY_CYCLES,
+        help="--task repeatability: visits of P1..P5 (default and paper: 30)",
     )  # fmt: skip
     p.add_argument("--payload", type=float, default=1.0, help="twin payload, kg (default 1.0)")
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
@@ -72,6 +76,13 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"fcra run: error: --text: {exc}", file=sys.stderr)
             return 2
+    if args.task == "repeatability" and args.cycles < 2:
+        print(
+            f"fcra run: error: --cycles must be >= 2 (a spread needs two visits), got "
+            f"{args.cycles}",
+            file=sys.stderr,
+        )
+        return 2
     data = datasets.load_all(args.data) if args.controller != "pid" else []
     if args.controller != "pid" and not data:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
@@ -103,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
     drawn = info.pop("letters", None)
     if drawn is not None:
         info["letters"] = _letter_report(result, **drawn)
+    visits = info.pop("repeatability", None)
+    if visits is not None:
+        info["repeatability_mm"] = _repeatability_report(result, **visits, out=args.out)
     report = {
         "controller": args.controller,
         "task": args.task,
@@ -125,8 +139,49 @@ def run(args: argparse.Namespace) -> int:
         for e in [let, *let["per_letter"]]:
             name = f"letter {e['letter']}" if "letter" in e else "all"
             print(f"    {name:10s} RMS {e['path_rms_mm']:7.3f}  max {e['path_max_mm']:7.3f}")
+    if visits is not None:
+        _print_repeatability(info["repeatability_mm"])
     print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
     return 0
+
+
+def _repeatability_report(result, ends, cfg, out: Path) -> dict:
+    """Table III of ``fcra run --task repeatability`` (mm): from the forward kinematics of the
+    measured joint angles (the paper's way, any arm) and, on the twin, from its end effector;
+    the figure of the reached positions to ``out/repeatability.png``."""
+    from fcra_sim.control import task_space as ts
+
+    reached = ts.reached_positions(result, ends, cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    ts.plot_repeatability(reached["encoders"], out / "repeatability.png")
+    return {source: ts.repeatability(positions) for source, positions in reached.items()}
+
+
+def _print_repeatability(tables: dict) -> None:
+    enc = tables["encoders"]
+    cycles = enc["per_cycle_mm"]
+    print(
+        f"  repeatability over {enc['cycles']} cycles (forward kinematics of the joint "
+        "encoders, as the paper), mm:"
+    )
+    for row in [*enc["points"], {"point": "average", **enc["average"]}]:
+        print(
+            f"    {row['point']:8s} mean {row['mean']:7.3f}  std {row['std']:7.3f}  "
+            f"3-sigma {row['three_sigma']:7.3f}"
+        )
+    if len(cycles) >= 10:
+        print(
+            "    mean distance over the first / last 5 cycles: "
+            f"{sum(cycles[:5]) / 5:.3f} / {sum(cycles[-5:]) / 5:.3f}"
+        )
+    else:
+        print("    mean distance per cycle: " + ", ".join(f"{c:.3f}" for c in cycles))
+    if "end_effector" in tables:
+        true = tables["end_effector"]["average"]
+        print(
+            f"    the twin's end effector: mean {true['mean']:.3f}  std {true['std']:.3f}  "
+            f"3-sigma {true['three_sigma']:.3f}"
+        )
 
 
 def _letter_report(result, path, first: int, cfg) -> dict:
@@ -151,7 +206,8 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
     from fcra_sim.control.episode import episode
     from fcra_sim.control.policies import pid_policy, pooled_mpc, selecting_mpc
     from fcra_sim.control.task_space import letters_reference
-    from fcra_sim.control.tasks import task_reference
+    from fcra_sim.control.tasks import repeatability_reference, task_reference
+    from fcra_sim.twin.kinematics import Kinematics
 
     info: dict = {}
 
@@ -188,6 +244,10 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
         if args.task == "letters":
             ref, path, first = letters_reference(cfg, start, args.text)
             info["letters"] = {"path": path, "first": first, "cfg": cfg}
+            return ref
+        if args.task == "repeatability":
+            ref, ends = repeatability_reference(Kinematics(cfg), start, args.cycles, cfg.control_dt)
+            info["repeatability"] = {"ends": ends, "cfg": cfg}
             return ref
         return task_reference(args.task, cfg, start)
 

@@ -1,7 +1,9 @@
-"""Task-space experiments of the paper on the twin: position repeatability (Sec. V-C, Table
-III) and the letters "SMC" (Sec. V-D, Fig. 10; any text of the stroke font with ``fcra run
---task letters --text ...``), both with DDMPC tracking IK joint targets and the end effector
-measured on the twin (``SimArm.end_effector_position``).
+"""Task-space experiments of the paper: position repeatability (Sec. V-C, Table III; ``fcra
+run --task repeatability`` on any arm) and the letters "SMC" (Sec. V-D, Fig. 10; any text of
+the stroke font with ``fcra run --task letters --text ...``), both with the controller
+tracking IK joint targets. Positions come from the forward kinematics of the measured joint
+angles, as the paper computes them (any arm), and on the twin also from its end effector
+(``SimArm.end_effector_position``).
 """
 
 from __future__ import annotations
@@ -11,31 +13,24 @@ from pathlib import Path
 import numpy as np
 
 from fcra_sim.config import ArmConfig
-from fcra_sim.control.tasks import FIVE_POINTS, LetterPath, letters
+from fcra_sim.control.tasks import (  # noqa: F401 (the test's reference, re-exported)
+    LetterPath,
+    letters,
+    repeatability_reference,
+)
 from fcra_sim.loop import RunResult
 from fcra_sim.reference import Reference
 from fcra_sim.twin.kinematics import Kinematics
 
-MOVE_S, DWELL_S = 2.0, 2.0
-"""Repeatability: each move to the next point takes MOVE_S, then the arm rests DWELL_S, s."""
 
-
-def repeatability_reference(
-    kin: Kinematics, start: np.ndarray, cycles: int, dt: float
-) -> tuple[Reference, np.ndarray]:
-    """P1 -> P2 -> ... -> P5, ``cycles`` times, from the joint angles ``start`` [c] (rad).
-
-    Returns:
-        The reference, and [cycles, 5] indices of its samples at the end of each dwell (where
-        the reached position is measured).
-    """
-    goals = np.vstack([kin.inverse(p).joint_angles for p in FIVE_POINTS])
-    ref = Reference.via_points(
-        np.vstack([start, np.tile(goals, (cycles, 1))]), MOVE_S, dt, dwell_time=DWELL_S
-    )
-    per_visit = round((MOVE_S + DWELL_S) / dt)
-    ends = per_visit * np.arange(1, cycles * len(FIVE_POINTS) + 1)
-    return ref, ends.reshape(cycles, len(FIVE_POINTS))
+def reached_positions(result: RunResult, ends: np.ndarray, cfg: ArmConfig) -> dict:
+    """Positions [cycles, P, 3] (m) reached at the samples ``ends`` [cycles, P] of ``result``:
+    ``"encoders"`` through the forward kinematics of the measured joint angles (the paper's
+    way, on any arm), and ``"end_effector"`` the twin's own end effector (simulated arms)."""
+    reached = {"encoders": Kinematics(cfg).forward(result.y[ends])}
+    if result.ee is not None:
+        reached["end_effector"] = result.ee[ends]
+    return reached
 
 
 def repeatability(reached: np.ndarray) -> dict:
@@ -43,7 +38,8 @@ def repeatability(reached: np.ndarray) -> dict:
 
     Per point: the distances of its reached positions to their mean, their mean, standard
     deviation and ``3-sigma = mean + 3 std`` (the paper's: 2.820 + 3 * 2.132 = 9.216), in mm;
-    and the same three averaged over the points.
+    the same three averaged over the points; and ``per_cycle_mm``, each cycle's distance
+    averaged over the points (whether the error grows with the cycles).
     """
     dist = np.linalg.norm(reached - reached.mean(axis=0), axis=2) * 1e3  # [cycles, P] mm
     mean, std = dist.mean(axis=0), dist.std(axis=0)
@@ -58,6 +54,7 @@ def repeatability(reached: np.ndarray) -> dict:
         "cycles": int(reached.shape[0]),
         "points": rows,
         "average": average,
+        "per_cycle_mm": dist.mean(axis=1).tolist(),
         "reached_mm": (reached * 1e3).tolist(),
     }
 

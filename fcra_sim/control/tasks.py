@@ -18,8 +18,14 @@ from fcra_sim.control.stroke_font import ADVANCE, CHARACTERS, GLYPHS, WIDTH
 from fcra_sim.reference import Reference
 from fcra_sim.twin.kinematics import E_E, E_S, Kinematics
 
-TASKS = ("es-ee", "five", "letters")
+TASKS = ("es-ee", "five", "letters", "repeatability")
 """The standard tasks of :func:`task_reference` (``fcra run --task``)."""
+
+MOVE_S, DWELL_S = 2.0, 2.0
+"""Five points and repeatability: each move to the next point takes MOVE_S, then the arm
+rests DWELL_S, s."""
+REPEATABILITY_CYCLES = 30
+"""Visits of P1..P5 in the repeatability test (the paper's Table III)."""
 
 FIVE_POINTS = np.array(
     [
@@ -121,12 +127,36 @@ def letters(
     return LetterPath(np.vstack(pieces), letter >= 0, letter, text, h)
 
 
-def task_reference(task: str, cfg: ArmConfig, start: np.ndarray) -> Reference:
+def repeatability_reference(
+    kin: Kinematics, start: np.ndarray, cycles: int, dt: float
+) -> tuple[Reference, np.ndarray]:
+    """P1 -> P2 -> ... -> P5, ``cycles`` times, from the joint angles ``start`` [c] (rad), on
+    IK joint targets; moves of ``MOVE_S`` and dwells of ``DWELL_S``.
+
+    Returns:
+        The reference, and [cycles, 5] indices of its samples at the end of each dwell (where
+        the reached position is measured).
+    """
+    if cycles < 1:
+        raise ValueError(f"repeatability: cycles must be >= 1, got {cycles}")
+    goals = np.vstack([kin.inverse(p).joint_angles for p in FIVE_POINTS])
+    ref = Reference.via_points(
+        np.vstack([start, np.tile(goals, (cycles, 1))]), MOVE_S, dt, dwell_time=DWELL_S
+    )
+    per_visit = round((MOVE_S + DWELL_S) / dt)
+    ends = per_visit * np.arange(1, cycles * len(FIVE_POINTS) + 1)
+    return ref, ends.reshape(cycles, len(FIVE_POINTS))
+
+
+def task_reference(
+    task: str, cfg: ArmConfig, start: np.ndarray, cycles: int = REPEATABILITY_CYCLES
+) -> Reference:
     """The joint reference of a standard task, from the arm's current joint angles ``start``.
 
     ``es-ee``: to E_s in 4 s, held 8 s, then to E_e in 4 s, held 8 s (1200 steps, the
     paper's T_a). ``five``: P1..P5 in turn, 2 s moves and 2 s dwells (TT1..TT5). ``letters``:
-    to the start of "SMC" in 3 s, then the letters at 10 mm/s.
+    to the start of "SMC" in 3 s, then the letters at 10 mm/s. ``repeatability``: ``five``
+    ``cycles`` times (:func:`repeatability_reference`, which also says where to measure).
     """
     kin = Kinematics(cfg)
     dt = cfg.control_dt
@@ -135,7 +165,9 @@ def task_reference(task: str, cfg: ArmConfig, start: np.ndarray) -> Reference:
         return Reference.via_points(np.vstack([start, *goals]), 4.0, dt, dwell_time=8.0)
     if task == "five":
         goals = [kin.inverse(p).joint_angles for p in FIVE_POINTS]
-        return Reference.via_points(np.vstack([start, *goals]), 2.0, dt, dwell_time=2.0)
+        return Reference.via_points(np.vstack([start, *goals]), MOVE_S, dt, dwell_time=DWELL_S)
+    if task == "repeatability":
+        return repeatability_reference(kin, start, cycles, dt)[0]
     if task == "letters":
         path = kin.inverse_path(letters(dt=dt).points)
         lead = Reference.via_points(np.vstack([start, path[0]]), 3.0, dt, dwell_time=1.0)

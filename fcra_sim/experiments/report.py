@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from fcra_sim.experiments.paper import PAPER
 
 
@@ -104,11 +106,17 @@ def repeatability(out: Path, table: dict) -> None:
     )
     header = ["pose", "mean [mm]", "std [mm]", "3-sigma [mm]"]
     header += ["paper mean", "paper std", "paper 3-sigma"]
-    shipped = table["shipped"]["average"]
+    shipped, true = table["shipped"]["average"], table["end_effector"]["average"]
+    cycles = table["per_cycle_mm"]
+    first, last = np.mean(cycles[:5]), np.mean(cycles[-5:])
     note = (
         f"{table['cycles']} cycles, the paper's DDMPC (eq. 12, its weights, the DSA's dataset "
-        f"for the whole run). The DDMPC as shipped (velocity form, online selection): mean "
-        f"{shipped['mean']:.3f}, std {shipped['std']:.3f}, 3-sigma {shipped['three_sigma']:.3f} mm"
+        f"for the whole run); positions from the forward kinematics of the measured joint "
+        f"angles, as in the paper. Mean distance over the first / last 5 cycles: {first:.3f} / "
+        f"{last:.3f} mm. The twin's end effector in the same run: mean {true['mean']:.3f}, "
+        f"std {true['std']:.3f}, 3-sigma {true['three_sigma']:.3f} mm. The DDMPC as shipped "
+        f"(velocity form, online selection): mean {shipped['mean']:.3f}, std "
+        f"{shipped['std']:.3f}, 3-sigma {shipped['three_sigma']:.3f} mm"
     )
     write_table(out, "repeatability", header, rows, note)
 
@@ -198,7 +206,8 @@ SECTIONS = [
         "repeatability",
         "repeatability.png",
         "DDMPC on IK joint targets, P1 -> ... -> P5 per cycle (2 s moves, 2 s dwells); the "
-        "reached position is the twin's end-effector site at the end of each dwell. The twin's "
+        "reached position is the forward kinematics of the measured joint angles at the end of "
+        "each dwell, as the paper computes it (the twin's end-effector site beside it). The twin's "
         "cables creep under tension (recoverable and permanent, `ArmConfig.creep_*`), the "
         "paper's stated main cause; the first visit of P1 comes from the home pose.",
     ),

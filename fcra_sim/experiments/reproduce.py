@@ -298,12 +298,13 @@ def sweep(ctx: Context) -> dict:
 def repeatability(ctx: Context) -> dict:
     """Table III: P1..P5 visited ``cycles`` times on IK targets with the paper's DDMPC
     (``dsa_policy(paper=True)``: the test compares the twin with the paper's arm, so it runs
-    the paper's controller), and the same with the DDMPC as shipped (``"shipped"``: the
-    statistics of :func:`~fcra_sim.control.task_space.repeatability` without the reached
-    positions)."""
+    the paper's controller), positions from the forward kinematics of the measured joint
+    angles as in the paper; ``"end_effector"``: the same run's statistics from the twin's end
+    effector; ``"shipped"``: the run with the DDMPC as shipped (the statistics of
+    :func:`~fcra_sim.control.task_space.repeatability` without the reached positions)."""
     kin = Kinematics(ctx.cfg)
 
-    def reached(name: str, paper: bool) -> np.ndarray:
+    def reached(name: str, paper: bool) -> dict:
         ends: list[np.ndarray] = []
 
         def reference(start):
@@ -312,13 +313,18 @@ def repeatability(ctx: Context) -> dict:
             return ref
 
         res = closed_loop(ctx, name, dsa_policy(ctx, paper=paper), reference)
-        return res.ee[ends[0]]  # [cycles, 5, 3]
+        return ts.reached_positions(res, ends[0], ctx.cfg)  # each [cycles, 5, 3]
+
+    def summary(table: dict) -> dict:
+        return {k: table[k] for k in ("points", "average", "per_cycle_mm")}
 
     paper = reached("repeatability", paper=True)
-    table = ts.repeatability(paper)
-    shipped = ts.repeatability(reached("repeatability_shipped", paper=False))
-    table["shipped"] = {k: shipped[k] for k in ("points", "average")}
-    ts.plot_repeatability(paper, ctx.out / "repeatability.png")
+    table = ts.repeatability(paper["encoders"])
+    table["end_effector"] = summary(ts.repeatability(paper["end_effector"]))
+    table["shipped"] = summary(
+        ts.repeatability(reached("repeatability_shipped", paper=False)["encoders"])
+    )
+    ts.plot_repeatability(paper["encoders"], ctx.out / "repeatability.png")
     report.repeatability(ctx.out, table)
     return table
 
