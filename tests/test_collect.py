@@ -183,7 +183,7 @@ def test_other_settings_are_refused_then_overwritten(tmp_path):
     with pytest.raises(CollectError, match=r"(?s)load_0\.50kg\.npz was made with other settings: "
                        r"seed: file has 1, wanted 2.*--overwrite"):  # fmt: skip
         collect_payloads([0.5], N_SMALL, tmp_path, seed=2, jobs=1, show_progress=False)
-    with pytest.raises(CollectError, match="excitation: file has"):
+    with pytest.raises(CollectError, match=r"excitation\.amplitude: file has 40\.0, wanted 30\.0"):
         collect_payloads(
             [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
             excitation=PRBS(amplitude=30.0),
@@ -356,3 +356,22 @@ def test_file_from_another_twin_model_is_refused(tmp_path):
     with pytest.raises(CollectError, match="does not record its twin's model"):
         collect_payloads([0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False)
     assert path.read_bytes() == before
+
+
+def test_arm_settings_are_compared_as_the_twin_they_build(tmp_path):
+    """A file collected with ``integrator = "Euler"`` resumes under the default ``"auto"``
+    (Euler at the default step: the same twin); a changed field is named by itself."""
+    collect_payloads(
+        [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
+        cfg=ArmConfig(integrator="Euler"),
+    )  # fmt: skip
+    again = collect_payloads([0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False)
+    assert [f["status"] for f in again["files"]] == ["skipped"]
+    with pytest.raises(CollectError) as refused:
+        collect_payloads(
+            [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
+            cfg=ArmConfig(latency=0.008),
+        )  # fmt: skip
+    message = str(refused.value)
+    assert "arm_config.latency: file has 0.004, wanted 0.008" in message
+    assert "cable_ea" not in message  # only what differs

@@ -12,7 +12,6 @@ whose settings match are skipped, files with other settings are an error (or rep
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import time
@@ -209,21 +208,44 @@ def _without_map(guard: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in guard.items() if k != "J"}
 
 
+def _comparable_arm(arm: Any) -> Any:
+    """An ``arm_config`` dict as the resume check compares it: fields added since it was
+    written take their defaults, and the integrator is the one it resolves to (``"auto"`` is
+    Euler at the default step, the same model); anything unreadable as it is."""
+    if not isinstance(arm, dict):
+        return arm
+    try:
+        cfg = ArmConfig.from_dict(arm)
+    except ValueError:
+        return arm
+    return cfg.replace(integrator=cfg.mujoco_integrator).to_dict()
+
+
+def _difference(key: str, found: Any, wanted: Any) -> list[str]:
+    """``key``'s difference between a file and the settings, field by field for tables."""
+    found, wanted = json.loads(json.dumps(found)), json.loads(json.dumps(wanted))
+    if found == wanted:
+        return []
+    if key == "model" and found is None:
+        return [_UNRECORDED_MODEL]
+    if isinstance(found, dict) and isinstance(wanted, dict):
+        return [
+            f"{key}.{field}: file has {json.dumps(found.get(field))}, wanted "
+            f"{json.dumps(wanted.get(field))}"
+            for field in sorted(found.keys() | wanted.keys())
+            if found.get(field) != wanted.get(field)
+        ]
+    return [f"{key}: file has {json.dumps(found)}, wanted {json.dumps(wanted)}"]
+
+
 def _differences(ds: Dataset, expected: dict[str, Any], payload: float) -> list[str]:
     """What differs between an existing dataset and the settings (empty when it is done)."""
     found = {k: ds.meta.get(k) for k in _SETTINGS}
     if isinstance(found["guard"], dict):
         found["guard"] = _without_map(found["guard"])
-    if isinstance(found["arm_config"], dict):  # fields added since it was written: defaults
-        with contextlib.suppress(ValueError):
-            found["arm_config"] = ArmConfig.from_dict(found["arm_config"]).to_dict()
-    diffs = [
-        _UNRECORDED_MODEL
-        if key == "model" and found[key] is None
-        else f"{key}: file has {json.dumps(found[key])}, wanted {json.dumps(expected[key])}"
-        for key in _SETTINGS
-        if json.loads(json.dumps(found[key])) != json.loads(json.dumps(expected[key]))
-    ]
+    found["arm_config"] = _comparable_arm(found["arm_config"])
+    wanted = {**expected, "arm_config": _comparable_arm(expected["arm_config"])}
+    diffs = [line for key in _SETTINGS for line in _difference(key, found[key], wanted[key])]
     if ds.payload != payload:
         diffs.append(f"payload: file has {ds.payload} kg, wanted {payload} kg")
     if ds.n_samples != expected["n_samples"] and not diffs:
