@@ -10,7 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fcra_sim import ArmConfig, SimArm
-from fcra_sim.twin.kernels import goal_error, joint_goal_observation, joint_loop_command
+from fcra_sim.twin.kernels import (
+    goal_error,
+    joint_goal_observation,
+    joint_loop_command,
+    motor_goal_observation,
+)
 from fcra_sim.twin.model import motor_joint_map
 from fcra_sim.twin.sim_arm import NOISE_BLOCK, CableCreep
 
@@ -114,3 +119,17 @@ def test_joint_goal_observation_is_the_clipped_concatenation(
         high,
     )
     np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    joints=angles,
+    goal=angles,
+    motors=st.lists(st.floats(-800.0, 800.0), min_size=9, max_size=9).map(np.array),
+)
+def test_motor_goal_observation_is_the_clipped_concatenation(joints, motors, goal):
+    high = np.concatenate([np.full(6, 1.0), np.full(9, 500.0), np.full(6, 0.8)])
+    out = np.full(21, np.nan)
+    motor_goal_observation(joints, motors, goal, -high, high, out)
+    expected = np.clip(np.concatenate([joints, motors, goal]), -high, high)
+    np.testing.assert_array_equal(out, expected)

@@ -17,7 +17,12 @@ from gymnasium import spaces
 
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
-from fcra_sim.twin.kernels import goal_error, joint_goal_observation, joint_loop_command
+from fcra_sim.twin.kernels import (
+    goal_error,
+    joint_goal_observation,
+    joint_loop_command,
+    motor_goal_observation,
+)
 from fcra_sim.twin.model import motor_joint_map
 from fcra_sim.twin.sim_arm import SimArm
 
@@ -332,7 +337,12 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return goal.copy()
 
     def _observation(self, obs: Any) -> np.ndarray:
-        return self._in_space(np.concatenate([obs.joint_angles, obs.motor_angles, self._goal]))
+        space = self.observation_space
+        vector = np.empty(space.shape)
+        motor_goal_observation(
+            obs.joint_angles, obs.motor_angles, self._goal, space.low, space.high, vector
+        )
+        return vector
 
     def _clipped_action(self, action: Any) -> np.ndarray:
         """``action`` as floats clipped to [-1, 1]; ValueError on a wrong shape."""
@@ -340,11 +350,6 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         return a
-
-    def _in_space(self, flat: np.ndarray) -> np.ndarray:
-        """``flat`` clipped in place to the observation space's bounds."""
-        space = self.observation_space
-        return np.minimum(np.maximum(flat, space.low, out=flat), space.high, out=flat)
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
         """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit

@@ -201,6 +201,28 @@ def joint_goal_observation(
         out[c] = min(max(out[c], low[c]), high[c])
 
 
+@numba.njit(cache=True)
+def motor_goal_observation(
+    joints: np.ndarray,
+    motors: np.ndarray,
+    goal: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """The ``FCRA-v0`` observation, written to ``out`` [2n + 3n + 2n] and clipped to
+    ``[low, high]``: ``joints`` and ``motors`` (the measured joint and motor angles, rad),
+    then ``goal`` (rad)."""
+    n, m = joints.shape[0], motors.shape[0]
+    for j in range(n):
+        out[j] = joints[j]
+        out[n + m + j] = goal[j]
+    for i in range(m):
+        out[n + i] = motors[i]
+    for c in range(out.shape[0]):
+        out[c] = min(max(out[c], low[c]), high[c])
+
+
 @functools.cache
 def load() -> None:
     """Make every kernel ready for the types the twin calls it with, once per process.
@@ -217,3 +239,4 @@ def load() -> None:
     joint_loop_command(one, one, 1.0, 1.0, square, np.zeros(1))
     goal_error(one, one, 1.0, 1.0)
     joint_goal_observation(one, one, one, one, one, 1.0, 1.0, one, one, np.zeros(5))
+    motor_goal_observation(one, one, one, one, one, np.zeros(3))
