@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from fcra_sim.config import ArmConfig
-from fcra_sim.control.tasks import (  # noqa: F401 (the test's reference, re-exported)
+from fcra_sim.control.tasks import (  # noqa: F401 (the test's reference and timing, re-exported)
+    DWELL_S,
+    MOVE_S,
     LetterPath,
     letters,
     repeatability_reference,
