@@ -12,8 +12,10 @@ import pytest
 
 from fcra_sim import ArmConfig, SimArm
 from fcra_sim.control.task_space import reached_positions, repeatability
+from fcra_sim.control.tasks import FIVE_POINTS, repeatability_reference, task_reference
 from fcra_sim.experiments.report import markdown_table
 from fcra_sim.experiments.reproduce import EXPERIMENTS, Scale, reproduce
+from fcra_sim.twin.kinematics import Kinematics
 
 TINY = Scale(
     samples=2000,
@@ -116,6 +118,24 @@ def test_repeatability_statistics() -> None:
     row = repeatability(spread)["points"][0]
     # distances 0, 0, 3, 3 mm: mean 1.5, std 1.5, 3-sigma = mean + 3 std = 6
     assert (row["mean"], row["std"], row["three_sigma"]) == pytest.approx((1.5, 1.5, 6.0))
+
+
+def test_repeatability_reference_dwells_on_each_point_where_it_is_measured() -> None:
+    """``cycles`` x P1..P5, 2 s moves and 2 s dwells; the measuring samples are the ends of
+    the dwells, where the reference sits on the point's IK target; the standard task is the
+    same reference."""
+    cfg = ArmConfig()
+    kin = Kinematics(cfg)
+    start = np.zeros(6)
+    ref, ends = repeatability_reference(kin, start, 3, cfg.control_dt)
+    assert ends.shape == (3, 5) and ref.steps == 3 * 5 * 200 == ends[-1, -1]
+    goals = np.array([kin.inverse(p).joint_angles for p in FIVE_POINTS])
+    np.testing.assert_allclose(ref.y[ends], np.broadcast_to(goals, (3, 5, 6)), atol=1e-12)
+    np.testing.assert_allclose(ref.y[ends - 99], ref.y[ends], atol=1e-12)  # resting 2 s
+    same = task_reference("repeatability", cfg, start, cycles=3)
+    np.testing.assert_array_equal(same.y, ref.y)
+    with pytest.raises(ValueError, match="cycles must be >= 1"):
+        repeatability_reference(kin, start, 0, cfg.control_dt)
 
 
 def test_positions_from_noise_free_encoders_are_the_end_effectors() -> None:
