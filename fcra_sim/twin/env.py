@@ -203,6 +203,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.action_weight = float(action_weight)
         self.limit_penalty = float(limit_penalty)
         self.limit_margin = float(limit_margin)
+        self._limit = self.cfg.joint_range - self.limit_margin  # "at the limit" from here, rad
         self.terminate_on_limit = bool(terminate_on_limit)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
@@ -331,9 +332,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ValueError(
                 f"goal must be {self.arm.n_joints} finite joint angles (rad), got {goal!r}"
             )
-        limit = self.cfg.joint_range - self.limit_margin
-        if np.any(np.abs(goal) >= limit):
-            raise ValueError(f"goal must lie within +-{limit:.4f} rad of home, got {goal}")
+        if np.any(np.abs(goal) >= self._limit):
+            raise ValueError(f"goal must lie within +-{self._limit:.4f} rad of home, got {goal}")
         return goal.copy()
 
     def _observation(self, obs: Any) -> np.ndarray:
@@ -354,8 +354,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
         """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit
         (compiled: numpy's reductions cost microseconds each, on every period)."""
-        limit = self.cfg.joint_range - self.limit_margin
-        return goal_error(beta, self._goal, limit, limit)[:3]
+        return goal_error(beta, self._goal, self._limit, self._limit)[:3]
 
     def _info(
         self,
@@ -611,7 +610,8 @@ class FCRAEnvV1(FCRAEnv):
         self.limit_weight = float(limit_weight)
         self.limit_band = float(limit_band)
         self.diverged_penalty = float(diverged_penalty)
-        self.target_range = self.cfg.joint_range - self.limit_margin
+        self.target_range = self._limit
+        self._band_start = self.cfg.joint_range - self.limit_band  # the limit term from here
         nj, nm = self.arm.n_joints, self.arm.n_motors
         self._joint_to_motor = np.ascontiguousarray(motor_joint_map(self.cfg))  # [3n, 2n]
         self._command = np.empty(nm)  # the loop's motor velocities of a period, rad/s
@@ -656,8 +656,6 @@ class FCRAEnvV1(FCRAEnv):
         change = a - self._prev_action
         self._prev_action = a
         target = a * self.target_range
-        at_range = self.cfg.joint_range - self.limit_margin
-        band_start = self.cfg.joint_range - self.limit_band
         command = self._command
         tracking = limit = 0.0
         run = 0
@@ -683,7 +681,9 @@ class FCRAEnvV1(FCRAEnv):
             reading = self.arm.get_observation()
             previous, self._prev_joints = self._prev_joints, reading.joint_angles
             beta = self.arm.true_joint_angles()
-            distance, worst, at_limit, over = goal_error(beta, self._goal, at_range, band_start)
+            distance, worst, at_limit, over = goal_error(
+                beta, self._goal, self._limit, self._band_start
+            )
             tracking += distance
             limit += (over / self.limit_band) ** 2
             self._held = self._held + 1 if worst < self.goal_tolerance else 0
