@@ -259,16 +259,13 @@ class HankelMPCBase(ABC):
         triangle of ``P_qp`` is passed); ``_l``, ``_u`` are clipped to +-:data:`OSQP_INFTY`
         in place. ``fixed_bounds``: ``_l`` and ``_u`` never change, only ``_q`` is updated.
 
-        :meth:`solve` drives OSQP's compiled solver (``OSQP._solver``) directly: the Python
-        ``OSQP.solve`` of osqp 1.x copies every info field and four solution vectors into a
-        new namespace per call, and ``OSQP.update`` clips ``l`` and ``u`` again, together
-        several times the cost of this problem's Python side.
+        :meth:`solve` goes through OSQP's public interface only: ``update`` of the vectors,
+        ``solve`` (warm-started from the last solution) and ``warm_start`` after a failure.
         """
         np.clip(self._l, -OSQP_INFTY, OSQP_INFTY, out=self._l)
         np.clip(self._u, -OSQP_INFTY, OSQP_INFTY, out=self._u)
         self._solver = osqp.OSQP()
         self._solver.setup(sp.triu(P_qp, format="csc"), self._q, A_qp, self._l, self._u, **settings)
-        self._osqp = self._solver._solver
         self._fixed_bounds = fixed_bounds
 
     def solve(
@@ -304,17 +301,15 @@ class HankelMPCBase(ABC):
         )
         y_ter = y_tar[-1] if y_terminal is None else _terminal(y_terminal, c)
         self._set_vectors(past, y_tar, u_tar, y_ter)
-        solver = self._osqp
         if self._fixed_bounds:
-            solver.update_data_vec(q=self._q, l=None, u=None)
+            self._solver.update(q=self._q)
         else:
-            solver.update_data_vec(q=self._q, l=self._l, u=self._u)
-        solver.solve()
-        info = solver.info
-        x = solver.solution.x
+            self._solver.update(q=self._q, l=self._l, u=self._u)
+        result = self._solver.solve(raise_error=False)
+        info, x = result.info, result.x
         usable = info.status in USABLE_STATUSES and bool(np.isfinite(x).all())
         if not usable:
-            solver.warm_start(x=np.zeros_like(self._q), y=None)
+            self._solver.warm_start(x=np.zeros_like(self._q))
         u, slack_max, details = self._answer(x, info, usable, past, y_tar, u_tar, y_ter)
         return MPCResult(
             u=u,
