@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import socket
-import time
 
 import numpy as np
 import pytest
@@ -116,14 +115,21 @@ def test_blueprint_is_stored_and_missing_entity_is_a_clear_error(tmp_path):
         read_scalars(path, "/dsa/scores")  # never given -> no rows, and the message says so
 
 
-def test_log_step_is_cheap(tmp_path):
-    """The per-step call only buffers; a 1000-step run with every field costs little."""
-    T = 1000
+def test_log_step_only_buffers_until_flush_every(tmp_path):
+    """Per step nothing reaches the recording stream: each entity is sent once per block of
+    ``flush_every`` steps (as one column batch) and once more for the rest on close."""
+    T, block = 1000 + 123, 500
     run = synthetic_run(T)
-    with Recorder(tmp_path / "speed.rrd", N_J, N_M, flush_every=500) as rec:
-        per_step = []
+    with Recorder(tmp_path / "blocks.rrd", N_J, N_M, flush_every=block) as rec:
+        sent: list[tuple[int, str]] = []
+        send_columns = rec._rec.send_columns
+
+        def counting(entity, indexes, columns):
+            sent.append((rec.n_steps, entity))
+            return send_columns(entity, indexes=indexes, columns=columns)
+
+        rec._rec.send_columns = counting
         for k in range(T):
-            t0 = time.perf_counter()
             rec.log_step(
                 run["t"][k],
                 run["y"][k],
@@ -135,9 +141,14 @@ def test_log_step_is_cheap(tmp_path):
                 choice=int(run["choice"][k]),
                 body_positions=run["links"][k],
             )
-            per_step.append(time.perf_counter() - t0)
-    # Median excludes the two block flushes; generous bound for a loaded CI machine.
-    assert np.median(per_step) < 100e-6
+    at = sorted({n for n, _ in sent})
+    assert at == [block, 2 * block, T]  # the two full blocks, then the rest on close
+    per_block = [sorted(e for n, e in sent if n == m) for m in at]
+    assert per_block[0] == per_block[1] == per_block[2]
+    assert len(per_block[0]) == len(set(per_block[0]))  # one send per entity and block
+    assert "/world/arm/links" in per_block[0] and "/solver/solve_time" in per_block[0]
+    _, st = read_scalars(tmp_path / "blocks.rrd", "/solver/solve_time", timeline="time")
+    np.testing.assert_array_equal(st[:, 0], run["solve_time"])
 
 
 def test_needs_a_sink():

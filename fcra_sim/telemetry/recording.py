@@ -85,9 +85,8 @@ import numpy as np
 
 from fcra_sim.telemetry.geometry import SHAPES, ArmGeometry, quaternions, z_to
 
-if TYPE_CHECKING:  # rerun and pyarrow load on first use: the CLI builds its flags without them
+if TYPE_CHECKING:  # rerun loads on first use: the CLI builds its flags without it
     import mujoco
-    import pyarrow as pa
     import rerun.blueprint as rrb
 
 _MEASURED_COLOR = (31, 119, 180)
@@ -412,15 +411,13 @@ class Recorder:
         mask = col.given[:n]
         if not mask.any():
             return
-        chains = col.values[:n][mask]  # [T, B, 3]
+        chains = col.values[:n][mask]  # [T, B, 3]: one strip of B points per row
         rows, n_points = chains.shape[:2]
         indexes = self._indexes(step, time, mask)
         self._rec.send_columns(
             "/world/arm/links",
             indexes=indexes,
-            columns=rr.LineStrips3D.columns(
-                strips=_strips(chains.reshape(-1, 3), np.full(rows, n_points))
-            ).partition(np.ones(rows, int)),
+            columns=rr.LineStrips3D.columns(strips=chains).partition(np.ones(rows, int)),
         )
         self._rec.send_columns(
             "/world/arm/joints",
@@ -617,22 +614,6 @@ class Recorder:
         tb: TracebackType | None,
     ) -> None:
         self.close()
-
-
-def _strips(points: np.ndarray, lengths: np.ndarray) -> pa.Array:
-    """Line strips as one Arrow array: [P, 3] points, m, cut into strips of ``lengths``.
-
-    Built directly (offsets + flat float32) because ``rr.LineStrips3D`` converts a list of
-    strips one by one, at about 40 us a strip.
-    """
-    import pyarrow as pa
-    from rerun.components import LineStrip3DBatch
-
-    arrow_type = LineStrip3DBatch._ARROW_DATATYPE
-    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
-    inner = pa.FixedSizeListArray.from_arrays(flat, type=arrow_type.value_type)
-    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=arrow_type)
 
 
 # -- command-line flags ---------------------------------------------------------------------
