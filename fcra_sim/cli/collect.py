@@ -51,9 +51,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
-        "--arm", choices=("sim", "can"), default="sim",
+        "--arm", default="sim", metavar="sim|can|MODULE:FACTORY",
         help="sim: the twin, one process per payload (default); can: the arm on the CAN bus "
-        "of --config, one dataset labelled with the single --payloads value",
+        "of --config, one dataset labelled with the single --payloads value; MODULE:FACTORY: "
+        "your arm, factory(payload, seed) -> fcra_sim.Arm, one dataset per payload in turn",
     )  # fmt: skip
     p.add_argument(
         "--config", default=None, metavar="TOML",
@@ -78,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         excitation = make_excitation(args.excitation, **params)
         parallel = backend_options(args)
-        if args.arm == "can":
-            return _collect_can(args, excitation)
+        if args.arm != "sim":
+            return _collect_on_arm(args, excitation)
         summary = collect_payloads(
             args.payloads, args.samples, args.out, seed=args.seed, jobs=parallel["workers"],
             backend=parallel["backend"], address=parallel["address"], excitation=excitation,
@@ -102,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _collect_can(args: argparse.Namespace, excitation) -> int:
-    """One dataset from the arm on the CAN bus (or the twin on `virtual`), same format."""
+def _collect_on_arm(args: argparse.Namespace, excitation) -> int:
+    """Datasets, same format, from the arm on the CAN bus (or the twin on `virtual`): one, at
+    the payload hanging on it; or from a factory's arm: one per payload, in turn."""
     from pathlib import Path
 
     import numpy as np
@@ -113,31 +115,33 @@ def _collect_can(args: argparse.Namespace, excitation) -> int:
     from fcra_sim.datasets.dataset import save
     from fcra_sim.hardware import make_arm
 
-    if len(args.payloads) != 1:
+    if args.arm == "can" and len(args.payloads) != 1:
         raise ValueError(
             "with --arm can give exactly one --payloads value: the payload hanging on the arm"
         )
-    payload = args.payloads[0]
-    path = Path(args.out) / file_name(payload)
-    if path.exists() and not args.overwrite and not args.dry_run:
-        raise ValueError(f"{path} exists; pass --overwrite to replace it")
-    seed = payload_seed(args.seed, payload)
-    arm = make_arm("can", args.config, payload=payload, seed=args.seed, dry_run=args.dry_run,
-                   reset_faults=args.reset_faults, cfg=arm_config_from_args(args))  # fmt: skip
-    meta = {"source": "can", "seed": args.seed, "payload_seed": seed,
-            "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
-    with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:
-        ds = collect_dataset(
-            arm, excitation, args.samples, payload=payload, rng=np.random.default_rng(seed),
-            meta=meta, progress=bar.update,
-        )  # fmt: skip
-    if args.dry_run:
-        low, high = np.rad2deg(ds.y.min(axis=0)), np.rad2deg(ds.y.max(axis=0))
-        spans = [f"beta_{k + 1} {low[k]:+.2f}..{high[k]:+.2f}" for k in range(len(low))]
-        print(f"dry run: {ds.n_samples} samples read, drives left disabled, nothing written; "
-              f"joint angles (deg) {', '.join(spans)}")  # fmt: skip
-        return 0
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save(ds, path)
-    print(f"wrote {path} ({ds.n_samples} samples from the CAN arm)")
+    if args.dry_run and args.arm != "can":
+        raise ValueError("--dry-run is for --arm can")
+    cfg = None if args.arm_config is None else arm_config_from_args(args)
+    for payload in args.payloads:
+        path = Path(args.out) / file_name(payload)
+        if path.exists() and not args.overwrite and not args.dry_run:
+            raise ValueError(f"{path} exists; pass --overwrite to replace it")
+        seed = payload_seed(args.seed, payload)
+        arm = make_arm(args.arm, args.config, payload=payload, seed=args.seed,
+                       dry_run=args.dry_run, reset_faults=args.reset_faults, cfg=cfg)  # fmt: skip
+        meta = {"source": args.arm, "seed": args.seed, "payload_seed": seed,
+                "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
+        with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:
+            ds = collect_dataset(
+                arm, excitation, args.samples, payload=payload, rng=np.random.default_rng(seed),
+                meta=meta, progress=bar.update,
+            )  # fmt: skip
+        if args.dry_run:
+            low, high = np.rad2deg(ds.y.min(axis=0)), np.rad2deg(ds.y.max(axis=0))
+            spans = [f"beta_{k + 1} {low[k]:+.2f}..{high[k]:+.2f}" for k in range(len(low))]
+            print(f"dry run: {ds.n_samples} samples read, drives left disabled, nothing "
+                  f"written; joint angles (deg) {', '.join(spans)}")  # fmt: skip
+            return 0
+        save(ds, path)
+        print(f"wrote {path} ({ds.n_samples} samples from --arm {args.arm})")
     return 0

@@ -46,7 +46,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=None, help="use the first N samples per set")
     p.add_argument("--n-ini", type=int, default=2, help="DDMPC past window (paper: 2)")
     p.add_argument("--horizon", type=int, default=6, help="DDMPC horizon l (paper: 6)")
-    p.add_argument("--arm", choices=("sim", "can"), default="sim", help="twin or CAN arm")
+    p.add_argument(
+        "--arm", default="sim", metavar="sim|can|MODULE:FACTORY",
+        help="the twin (default), the CAN arm, or your arm: factory(payload, seed) -> fcra_sim.Arm",
+    )  # fmt: skip
     p.add_argument("--config", type=Path, default=None, help="hardware config TOML (--arm can)")
     p.add_argument(
         "--dry-run", action="store_true",
@@ -66,7 +69,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fcra_sim.datasets import dataset as datasets
-    from fcra_sim.hardware import make_arm, twin_answers
+    from fcra_sim.hardware import make_arm, payload_known
 
     if args.task == "letters":
         from fcra_sim.control.tasks import letters
@@ -95,13 +98,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         arm = make_arm(
             args.arm, args.config, payload=args.payload, seed=args.seed,
-            dry_run=args.dry_run, reset_faults=args.reset_faults, cfg=arm_config_from_args(args),
+            dry_run=args.dry_run, reset_faults=args.reset_faults,
+            cfg=None if args.arm_config is None else arm_config_from_args(args),
         )  # fmt: skip
     except ValueError as exc:
         print(f"fcra run: error: {exc}", file=sys.stderr)
         return 2
-    # the payload is known on the twin; on the real arm it is whatever hangs on it
-    payload = args.payload if twin_answers(args.arm, args.config) else None
+    # the payload is known on the twin and a factory's arm; on the real arm it is what hangs on it
+    payload = args.payload if payload_known(args.arm, args.config) else None
     try:
         result, info = _run_on(arm, args, data)
     except ArmError as exc:  # the arm has stopped and disconnected: drives at zero, holding

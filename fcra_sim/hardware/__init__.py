@@ -13,12 +13,20 @@ import each other (config and bus first, then the arm, then the twin on the bus,
 
 from __future__ import annotations
 
-from fcra_sim.hardware.arms import ARM_KINDS, make_arm, twin_answers
+from fcra_sim.hardware.arms import (
+    ARM_KINDS,
+    ArmSourceError,
+    make_arm,
+    make_factory_arm,
+    payload_known,
+    twin_answers,
+)
 from fcra_sim.hardware.can_arm import CanArm
 from fcra_sim.hardware.hw_config import DEFAULT_CONFIG, HwConfig, HwConfigError, load_hw_config
 from fcra_sim.hardware.twin_on_bus import TwinCanArm, TwinOnBus
 
 __all__ = [
-    "ARM_KINDS", "DEFAULT_CONFIG", "CanArm", "HwConfig", "HwConfigError", "TwinCanArm",
-    "TwinOnBus", "load_hw_config", "make_arm", "twin_answers",
+    "ARM_KINDS", "DEFAULT_CONFIG", "ArmSourceError", "CanArm", "HwConfig", "HwConfigError",
+    "TwinCanArm", "TwinOnBus", "load_hw_config", "make_arm", "make_factory_arm",
+    "payload_known", "twin_answers",
 ]  # fmt: skip

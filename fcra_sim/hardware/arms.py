@@ -1,7 +1,24 @@
-"""The arm a command asked for: ``--arm sim|can`` of ``fcra run`` and ``fcra collect``."""
+"""The arm a command asked for: ``--arm sim|can|MODULE:FACTORY`` of ``fcra run``, ``fcra
+collect`` and ``fcra transfer``.
+
+Any :class:`~fcra_sim.arm.Arm` a user writes joins through a factory named
+``MODULE:FACTORY`` (``FACTORY`` may be dotted, e.g. ``mylab.arm:MyArm.make``), or through an
+installed entry point of the group :data:`ENTRY_POINT_GROUP` named by itself. The factory's
+signature is :data:`ArmFactory`::
+
+    def factory(payload: float, seed: int) -> Arm: ...
+
+called with keywords: ``payload`` is the mass on the end effector, kg (the factory's arm
+carries it; on a real arm the factory is told what hangs on it), ``seed`` seeds its random
+draws (sensor noise). It returns the arm unconnected; the command connects it (``with arm``).
+"""
 
 from __future__ import annotations
 
+import importlib
+import inspect
+from collections.abc import Callable
+from importlib.metadata import entry_points
 from pathlib import Path
 
 from fcra_sim.arm import Arm
@@ -11,19 +28,112 @@ from fcra_sim.hardware.hw_config import HwConfig, as_hw_config, load_hw_config
 from fcra_sim.hardware.twin_on_bus import TwinCanArm
 from fcra_sim.twin.sim_arm import SimArm
 
-ARM_KINDS = ("sim", "can")
-"""What ``--arm`` of ``fcra run`` / ``fcra collect`` accepts."""
+ARM_KINDS = ("sim", "can", "MODULE:FACTORY")
+"""What ``--arm`` of ``fcra run`` / ``fcra collect`` / ``fcra transfer`` accepts."""
+ENTRY_POINT_GROUP = "fcra_sim.arms"
+"""Entry-point group of installed arm factories, ``--arm NAME`` (``[project.entry-points]``)."""
+ArmFactory = Callable[..., Arm]
+"""``factory(payload: float, seed: int) -> Arm``, called with keywords, returning it unconnected."""
+
+
+class ArmSourceError(ValueError):
+    """A ``--arm MODULE:FACTORY`` that cannot give an arm; the message names it and why."""
 
 
 def twin_answers(kind: str, config: HwConfig | str | Path | None = None) -> bool:
     """Whether :func:`make_arm` builds the twin for this choice: ``"sim"``, or ``"can"`` on
-    python-can's in-process ``virtual`` bus, where nobody but the twin can answer. Then the
-    payload is the one the command gave; on the real arm it is whatever hangs on it.
+    python-can's in-process ``virtual`` bus, where nobody but the twin can answer.
 
     Raises:
         HwConfigError: a bad hardware config (``"can"``).
     """
-    return kind == "sim" or as_hw_config(config).bus.interface == "virtual"
+    return kind == "sim" or (kind == "can" and as_hw_config(config).bus.interface == "virtual")
+
+
+def payload_known(kind: str, config: HwConfig | str | Path | None = None) -> bool:
+    """Whether the payload a command gave is the one on the arm: on the twin
+    (:func:`twin_answers`) and on a factory's arm (the factory was given it); on the real
+    CAN arm it is whatever hangs on it."""
+    return kind != "can" or twin_answers(kind, config)
+
+
+def arm_factory(spec: str) -> ArmFactory:
+    """The factory ``spec`` names: ``MODULE:FACTORY`` (imported), or an installed entry point
+    of :data:`ENTRY_POINT_GROUP`.
+
+    Raises:
+        ArmSourceError: a malformed spec, a module that cannot be imported, a missing
+            attribute, or one that is not callable; the message names the spec.
+    """
+    if ":" not in spec:
+        found = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+        if spec not in found:
+            known = ", ".join(sorted(found)) or "none installed"
+            raise ArmSourceError(
+                f"--arm {spec!r}: not sim, can, MODULE:FACTORY or an installed arm "
+                f"(entry points {ENTRY_POINT_GROUP!r}: {known})"
+            )
+        spec = found[spec].value
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr or ":" in attr:
+        raise ArmSourceError(
+            f"--arm {spec!r}: expected MODULE:FACTORY, e.g. mylab.arm:make (one colon)"
+        )
+    try:
+        target = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name is not None and module_name.startswith(exc.name):
+            raise ArmSourceError(
+                f"--arm {spec!r}: no module named {exc.name!r} (is it installed or on "
+                "PYTHONPATH?)"
+            ) from None
+        raise ArmSourceError(f"--arm {spec!r}: importing {module_name!r} failed: {exc}") from exc
+    except Exception as exc:
+        raise ArmSourceError(
+            f"--arm {spec!r}: importing {module_name!r} failed: {type(exc).__name__}: {exc}"
+        ) from exc
+    for part in attr.split("."):
+        if not hasattr(target, part):
+            raise ArmSourceError(
+                f"--arm {spec!r}: {getattr(target, '__name__', module_name)!r} has no "
+                f"attribute {part!r}"
+            )
+        target = getattr(target, part)
+    if not callable(target):
+        raise ArmSourceError(
+            f"--arm {spec!r}: {attr!r} is a {type(target).__name__}, not a callable "
+            "factory(payload, seed) -> Arm"
+        )
+    return target
+
+
+def make_factory_arm(spec: str, payload: float = 0.0, seed: int = 0) -> Arm:
+    """``factory(payload=payload, seed=seed)`` of :func:`arm_factory`, checked to be an Arm.
+
+    Raises:
+        ArmSourceError: as :func:`arm_factory`, a factory whose signature does not take
+            ``payload`` and ``seed``, or one that does not return an unconnected Arm.
+    """
+    factory = arm_factory(spec)
+    kwargs = {"payload": float(payload), "seed": int(seed)}
+    try:
+        inspect.signature(factory).bind(**kwargs)
+    except TypeError as exc:
+        raise ArmSourceError(
+            f"--arm {spec!r}: its signature does not take factory(payload: float, seed: int) "
+            f"as keywords ({exc})"
+        ) from None
+    except ValueError:  # a builtin without a signature: let the call say
+        pass
+    arm = factory(**kwargs)
+    if not isinstance(arm, Arm):
+        raise ArmSourceError(
+            f"--arm {spec!r}: the factory returned a {type(arm).__name__}, not an "
+            "fcra_sim.Arm (subclass fcra_sim.arm.Arm)"
+        )
+    if arm.connected:
+        raise ArmSourceError(f"--arm {spec!r}: the factory returned a connected arm")
+    return arm
 
 
 def make_arm(
@@ -42,25 +152,28 @@ def make_arm(
             the CAN bus of the hardware config (:class:`~fcra_sim.CanArm`); when that bus is
             python-can's in-process ``virtual`` interface nobody else can be on it, so the
             twin answers there in this process (:class:`~fcra_sim.hardware.twin_on_bus.TwinCanArm`).
+            ``"MODULE:FACTORY"`` (or an installed entry point's name): the arm a user's
+            factory makes (module docstring).
         config_path: the hardware config TOML for ``"can"`` (the shipped twin config when
-            None); not allowed for ``"sim"``.
-        payload: the twin's payload, kg (``"sim"``, or ``"can"`` on ``virtual``); on the real
-            arm the payload is whatever hangs on it.
-        seed: the twin's sensor-noise seed (as payload).
+            None); not allowed otherwise.
+        payload: the payload, kg (the twin's, or given to a factory; 0 when None); on the
+            real arm the payload is whatever hangs on it.
+        seed: the twin's (or the factory's) sensor-noise seed (0 when None).
         dry_run: ``"can"`` only: read the sensors, leave the drives disabled.
         reset_faults: ``"can"`` only: reset drives found in FAULT at connect (reported).
         cfg: the twin's physics (``"sim"``, or ``"can"`` on ``virtual``; ``--arm-config``);
-            ``ArmConfig()`` when None.
+            ``ArmConfig()`` when None. Not allowed for a factory (its arm is its own).
 
     Raises:
-        ValueError: an unknown kind or an option that does not apply to it.
+        ValueError: an option that does not apply to the kind.
+        ArmSourceError: a factory that cannot give an arm (:func:`make_factory_arm`).
         HwConfigError: a bad hardware config (the message names the file and the field).
     """
+    if kind != "can" and (config_path is not None or dry_run or reset_faults):
+        raise ValueError(
+            f"make_arm: --config, --dry-run and --reset-faults are for --arm can, not {kind}"
+        )
     if kind == "sim":
-        if config_path is not None or dry_run or reset_faults:
-            raise ValueError(
-                "make_arm: --config, --dry-run and --reset-faults are for --arm can, not sim"
-            )
         return SimArm(cfg, payload=payload, seed=seed)
     if kind == "can":
         hw = load_hw_config(config_path)
@@ -69,4 +182,8 @@ def make_arm(
                 hw, payload=payload, seed=seed, cfg=cfg, dry_run=dry_run, reset_faults=reset_faults
             )
         return CanArm(hw, dry_run=dry_run, reset_faults=reset_faults)
-    raise ValueError(f"make_arm: unknown arm kind {kind!r}; expected one of {ARM_KINDS}")
+    if cfg is not None:
+        raise ValueError(
+            f"make_arm: --arm-config is the twin's; the arm of --arm {kind} is its factory's own"
+        )
+    return make_factory_arm(kind, 0.0 if payload is None else payload, 0 if seed is None else seed)
