@@ -25,7 +25,8 @@ LAYERS: dict[str, int] = {
     "datasets": 3,
     "control": 4,
     "experiments": 5,
-    "cli": 6,
+    "identification": 6,
+    "cli": 7,
 }
 
 
