@@ -7,9 +7,14 @@ import argparse
 import json
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fcra_sim.config import ArmConfig
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from fcra_sim.config import add_arm_config_argument
     from fcra_sim.parallel import add_backend_arguments
 
     p = subparsers.add_parser(
@@ -57,6 +62,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--evaluations", type=int, default=60, help="candidates per tuning (default 60)")
     p.add_argument("--out", type=Path, default=Path("models/pid_gains.json"), help="gains file")
     add_backend_arguments(p)
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
@@ -70,6 +76,11 @@ def run(args: argparse.Namespace) -> int:
     if not data:
         print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
         return 2
+    try:
+        cfg = _tuning_config(args, data)
+    except ValueError as err:
+        print(f"fcra tune-pid: error: {err}")
+        return 2
     ds = data[nearest(data, args.payload)][: args.samples]
     mapper = partial(map_jobs, **backend_options(args))
     try:
@@ -77,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
             result = tune_schedule(
                 [d[: args.samples] for d in data],
                 args.schedule,
+                cfg=cfg,
                 max_evaluations=args.evaluations,
                 seeds=args.seeds,
                 margin=args.margin,
@@ -85,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             result = tune_pid(
                 ds,
+                cfg=cfg,
                 max_evaluations=args.evaluations,
                 payloads=args.payloads or (ds.payload,),
                 seeds=args.seeds,
@@ -108,3 +121,18 @@ def run(args: argparse.Namespace) -> int:
     history = [{"gains": h[0], "mae_deg": h[1]} for part in parts for h in part.history]
     args.out.with_suffix(".history.json").write_text(json.dumps(history))
     return 0
+
+
+def _tuning_config(args: argparse.Namespace, data: list) -> ArmConfig | None:
+    """The twin tuned on: ``--arm-config``, else None (the twin the datasets record, as they
+    do when collected on it); recordings of another arm record none: then it is an error."""
+    from fcra_sim.config import arm_config_from_args
+
+    if args.arm_config is not None:
+        return arm_config_from_args(args)
+    if data[0].arm_config is None:
+        raise ValueError(
+            f"the datasets in {args.data} record no twin (meta arm_config): pass "
+            "--arm-config FILE, e.g. from `fcra calibrate` on them"
+        )
+    return None
