@@ -66,7 +66,7 @@ def main() -> None:
     )
     cases = {
         "default": ArmConfig(),
-        "step_2.5ms": ArmConfig(timestep=0.0025, latency=0.005),
+        "step_2.5ms": ArmConfig(timestep=0.0025, latency_steps=2),
         "implicitfast": ArmConfig(integrator="implicitfast"),
         "ideal": ArmConfig.ideal(),
         "before_issue_10": before,

@@ -27,6 +27,117 @@ INTEGRATORS = ("auto", "Euler", "implicitfast", "implicit", "RK4")
 """``ArmConfig.integrator``'s choices: MuJoCo's integrators by their MJCF names, or ``auto``."""
 
 
+VECTOR_FIELDS = {
+    "drive_gain": "n_motors",
+    "motor_backlash": "n_motors",
+    "joint_encoder_offset": "n_joints",
+}
+"""Fields with one value per motor or per joint (name -> the length's attribute): a scalar
+applies to every channel, a sequence names each (stored as a tuple, or as the scalar when its
+values are all equal, so equal arms compare equal)."""
+
+MAX_DELAY_PERIODS = 10
+"""Longest command delay ``latency_steps`` may hold, control periods."""
+
+
+@dataclass(frozen=True)
+class Range:
+    """The physical range of an :class:`ArmConfig` field: ``low <= x <= high`` (``<`` where
+    ``open_low`` / ``open_high``), finite; ``integer`` fields take whole numbers."""
+
+    low: float
+    high: float
+    unit: str = ""
+    open_low: bool = False
+    open_high: bool = False
+    integer: bool = False
+
+    def holds(self, x: float) -> bool:
+        """Whether the finite number ``x`` lies in the range (NaN and infinities never do)."""
+        above = x > self.low if self.open_low else x >= self.low
+        below = x < self.high if self.open_high else x <= self.high
+        return math.isfinite(x) and above and below
+
+    def __str__(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        left, right = "(" if self.open_low else "[", ")" if self.open_high else "]"
+        return f"{left}{self.low:g}, {self.high:g}{right}{unit}"
+
+
+def _positive(high: float, unit: str = "") -> Range:
+    return Range(0.0, high, unit, open_low=True)
+
+
+def _count(low: int, high: int) -> Range:
+    return Range(low, high, integer=True)
+
+
+RANGES: dict[str, Range] = {
+    "n_segments": _count(1, 8),
+    "link_length": _positive(1.0, "m"),
+    "tool_length": _positive(1.0, "m"),
+    "link_radius": _positive(0.2, "m"),
+    "link_mass": _positive(20.0, "kg"),
+    "disc_radius": _positive(0.2, "m"),
+    "disc_offset": _positive(0.5, "m"),
+    "disc_outer_radius": _positive(0.25, "m"),
+    "disc_thickness": _positive(0.05, "m"),
+    "guide_hole_radius": _positive(0.01, "m"),
+    "tool_radius": _positive(0.2, "m"),
+    "cable_radius": _positive(0.005, "m"),
+    "joint_range": Range(0.0, math.pi / 2, "rad", open_low=True, open_high=True),
+    "base_length": _positive(2.0, "m"),
+    "base_disc_thickness": _positive(0.05, "m"),
+    "base_frame_width": _positive(1.0, "m"),
+    "base_frame_thickness": _positive(0.1, "m"),
+    "base_frame_drop": Range(0.0, 0.5, "m"),
+    "cable_ea": _positive(1.0e6, "N"),
+    "cable_damping": Range(0.0, 1.0e3, "N s/m"),
+    "cable_pretension": Range(0.0, 1.0e3, "N"),
+    "guide_friction": Range(0.0, 1.0),
+    "guide_wrap": Range(0.0, math.pi, "rad"),
+    "creep_recoverable": Range(0.0, 10.0),
+    "creep_recoverable_time": _positive(1.0e7, "s"),
+    "creep_permanent_rate": Range(0.0, 1.0, "1/s"),
+    "creep_permanent_max": _positive(0.1),
+    "joint_damping": Range(0.0, 10.0, "N m s/rad"),
+    "joint_friction": Range(0.0, 10.0, "N m"),
+    "joint_armature": Range(0.0, 1.0, "kg m^2"),
+    "constraint_steps": _count(1, 1000),
+    "constraint_dmin": Range(0.0, 1.0, open_low=True, open_high=True),
+    "constraint_dmax": Range(0.0, 1.0, open_low=True, open_high=True),
+    "constraint_width": _positive(1.0, "rad or m"),
+    "leadscrew_lead": _positive(0.05, "m"),
+    "drive_gain": Range(0.5, 2.0),
+    "motor_backlash": Range(0.0, 0.5, "rad"),
+    "motor_max_velocity": _positive(5.0e3, "rad/s"),
+    "motor_max_torque": _positive(100.0, "N m"),
+    "motor_inertia": _positive(1.0, "kg m^2"),
+    "motor_kp": _positive(1.0e4, "N m/rad"),
+    "motor_damping_ratio": _positive(10.0),
+    "slider_range": _positive(0.5, "m"),
+    "slider_mass": _positive(10.0, "kg"),
+    "slider_length": _positive(0.2, "m"),
+    "slider_width": _positive(0.2, "m"),
+    "payload": Range(0.0, 50.0, "kg"),
+    "payload_max": _positive(50.0, "kg"),
+    "payload_radius": _positive(0.2, "m"),
+    "joint_encoder_noise": Range(0.0, 0.1, "rad"),
+    "joint_encoder_offset": Range(-0.2, 0.2, "rad"),
+    "joint_encoder_bits": _count(0, 32),
+    "motor_encoder_noise": Range(0.0, 1.0, "rad"),
+    "motor_encoder_counts": _count(0, 2**24),
+    "latency_steps": _count(0, 10**6),
+    "timestep": Range(1.0e-5, 0.1, "s"),
+    "control_dt": Range(1.0e-3, 1.0, "s"),
+    "gravity": Range(0.0, 50.0, "m/s^2"),
+}
+"""Every numeric :class:`ArmConfig` field's physical range (a vector field's, for each value).
+Wide enough for any arm of this kind, narrow enough that a typo (a unit off by 1000, a sign)
+is refused; fields that depend on others are checked together after (payload within
+payload_max, the timestep dividing control_dt, ...)."""
+
+
 @dataclass(frozen=True)
 class ArmConfig:
     """Geometry, mass, cable, drive, sensor and timing parameters of the twin.
@@ -96,6 +207,17 @@ class ArmConfig:
         motor_max_velocity: motor velocity limit, rad/s (commands are clipped to it).
         motor_max_torque: motor torque limit, N m.
         motor_inertia: rotor plus screw inertia, kg m^2 (reflected to the slider as armature).
+        drive_gain: actual motor velocity per commanded velocity, one per motor (a scalar in
+            the TOML or here applies to every motor): a drive's scale error (a wrong encoder
+            resolution or gear ratio in its configuration), 1 when it turns as commanded.
+            Commands are clipped to ``motor_max_velocity`` before the gain, as the drive sees
+            them.
+        motor_backlash: play between each motor's shaft (where its encoder sits) and its
+            leadscrew, rad of motor angle (one per motor or a scalar; 0: none). The shaft turns
+            through the play before the screw follows: the motor encoder sees the whole motion,
+            the slider all but the play (a play operator on the travel of each control
+            period; it starts centred at reset). Optional: a few mrad move the slider about
+            a micrometre, too little for the joint angles to show.
         motor_kp: stiffness of the drive's position loop on the integrated velocity command,
             N m/rad (motor side).
         motor_damping_ratio: damping ratio of the drive's velocity loop on the rotor inertia
@@ -116,11 +238,20 @@ class ArmConfig:
 
     Sensors and timing:
         joint_encoder_noise: standard deviation of joint encoder noise, rad.
+        joint_encoder_offset: zero error of each joint encoder, rad, one per joint (a scalar
+            applies to every joint): a reading is ``true angle + offset``, then noise, then
+            quantization.
         joint_encoder_bits: joint encoder resolution, bits per revolution (0: continuous).
         motor_encoder_noise: standard deviation of motor encoder noise, rad.
         motor_encoder_counts: motor encoder counts per revolution (0: continuous).
-        latency: delay from send_action to the drives acting on the command, s (rounded to
-            whole timesteps).
+        latency_steps: command delay, physics timesteps from send_action to the drives acting
+            on the command (0 to ``MAX_DELAY_PERIODS`` control periods; 2 steps, 4 ms, by
+            default). A delay of ``q`` whole periods and ``r`` steps runs the command of ``q +
+            1`` periods ago for the first ``r`` steps of a period, then the one of ``q`` periods
+            ago. :attr:`latency` is it in seconds. Arm files and datasets written before it
+            carry ``latency`` in seconds: :meth:`from_dict` converts it to ``round(latency /
+            timestep)`` steps, what the twin always ran for it (a delay acts at a step
+            boundary), so an old file builds the same twin.
         timestep: physics timestep, s (a divisor of control_dt). 2 ms: a hinge driven into
             its stop passes it by up to one step's travel before the limit acts, and a distal
             link flung by slack cables reaches 20 rad/s, so the step bounds the overrun (at
@@ -179,6 +310,8 @@ class ArmConfig:
     constraint_width: float = 0.001
 
     leadscrew_lead: float = 0.002
+    drive_gain: float | tuple[float, ...] = 1.0
+    motor_backlash: float | tuple[float, ...] = 0.0
     motor_max_velocity: float = 200.0
     motor_max_torque: float = 0.35
     motor_inertia: float = 2.0e-6
@@ -194,10 +327,11 @@ class ArmConfig:
     payload_radius: float = 0.03
 
     joint_encoder_noise: float = float(np.deg2rad(0.01))
+    joint_encoder_offset: float | tuple[float, ...] = 0.0
     joint_encoder_bits: int = 16
     motor_encoder_noise: float = 0.0
     motor_encoder_counts: int = 4096
-    latency: float = 0.004
+    latency_steps: int = 2
 
     timestep: float = 0.002
     integrator: str = "auto"
@@ -205,30 +339,10 @@ class ArmConfig:
     gravity: float = 9.81
 
     def __post_init__(self) -> None:
-        problems = []
-        if self.n_segments < 1:
-            problems.append(f"n_segments must be >= 1, got {self.n_segments}")
-        for name in (
-            "link_length", "tool_length", "link_radius", "link_mass", "disc_radius",
-            "disc_offset", "disc_outer_radius", "disc_thickness", "guide_hole_radius",
-            "tool_radius", "cable_radius", "joint_range", "base_length", "base_disc_thickness",
-            "base_frame_width", "base_frame_thickness", "cable_ea", "constraint_steps",
-            "constraint_width", "leadscrew_lead", "motor_max_velocity", "motor_max_torque",
-            "motor_inertia", "motor_kp", "motor_damping_ratio", "slider_range", "slider_mass",
-            "slider_length", "slider_width", "payload_max", "payload_radius", "timestep",
-            "control_dt", "creep_recoverable_time", "creep_permanent_max",
-        ):  # fmt: skip
-            if not getattr(self, name) > 0:
-                problems.append(f"{name} must be positive, got {getattr(self, name)}")
-        for name in (
-            "cable_damping", "cable_pretension", "guide_friction", "guide_wrap",
-            "creep_recoverable", "creep_permanent_rate", "joint_damping", "joint_friction",
-            "joint_armature", "joint_encoder_noise", "motor_encoder_noise", "latency",
-            "joint_encoder_bits", "motor_encoder_counts", "payload", "base_frame_drop",
-        ):  # fmt: skip
-            if getattr(self, name) < 0:
-                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
-        if not 0 <= self.payload <= self.payload_max:
+        problems = [problem for name in RANGES for problem in self._normalize(name)]
+        if problems:  # the cross-field checks below need every field to be a number in range
+            raise ValueError("ArmConfig: " + "; ".join(problems))
+        if self.payload > self.payload_max:
             problems.append(f"payload must be in [0, {self.payload_max}] kg, got {self.payload}")
         if self.disc_offset * 2 >= self.link_length:
             problems.append("disc_offset must be less than half of link_length")
@@ -237,19 +351,28 @@ class ArmConfig:
                 f"disc_outer_radius ({self.disc_outer_radius}) must exceed disc_radius "
                 f"({self.disc_radius}): the guide holes lie on the disc"
             )
-        if not 0 < self.constraint_dmin <= self.constraint_dmax < 1:
+        if self.constraint_dmin > self.constraint_dmax:
             problems.append(
                 "constraint_dmin and constraint_dmax must satisfy 0 < dmin <= dmax < 1, got "
                 f"{self.constraint_dmin}, {self.constraint_dmax}"
             )
+        stall = self.screw_gear * self.motor_max_torque
+        if self.cable_pretension >= stall:
+            problems.append(
+                f"cable_pretension ({self.cable_pretension} N) must be below the force that "
+                f"stalls a motor, 2 pi motor_max_torque / leadscrew_lead = {stall:.4g} N"
+            )
         ratio = self.control_dt / self.timestep
-        if abs(ratio - round(ratio)) > 1e-9:
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
             problems.append(
                 f"control_dt ({self.control_dt}) must be a whole number of timesteps "
                 f"({self.timestep})"
             )
-        if self.latency >= self.control_dt:
-            problems.append(f"latency ({self.latency}) must be shorter than control_dt")
+        elif self.latency_steps > MAX_DELAY_PERIODS * self.substeps:
+            problems.append(
+                f"latency_steps ({self.latency_steps}) must be at most {MAX_DELAY_PERIODS} "
+                f"control periods ({MAX_DELAY_PERIODS * self.substeps} steps)"
+            )
         if self.integrator not in INTEGRATORS:
             problems.append(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         elif self.integrator == "Euler" and self.timestep >= self.euler_step_limit:
@@ -261,9 +384,42 @@ class ArmConfig:
         if problems:
             raise ValueError("ArmConfig: " + "; ".join(problems))
 
+    def _normalize(self, name: str) -> list[str]:
+        """Check field ``name`` against :data:`RANGES` (every value of a vector field) and
+        store a vector field in its canonical form; the problems found, as text."""
+        value, bound = getattr(self, name), RANGES[name]
+        integral = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+        if bound.integer and not integral:
+            return [f"{name} must be an integer, got {value!r}"]
+        try:
+            values = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            values = None
+        scalar_only = name not in VECTOR_FIELDS
+        if values is None or values.ndim > 1 or (scalar_only and values.ndim) or not values.size:
+            kind = "a number" if scalar_only else "a number or a sequence of numbers"
+            return [f"{name} must be {kind}, got {value!r}"]
+        outside = [float(x) for x in values.ravel() if not bound.holds(float(x))]
+        if outside:
+            shown = value if values.ndim == 0 else outside
+            return [f"{name} = {shown} is outside {bound}"]
+        if values.ndim and not self._normalize("n_segments"):
+            length = VECTOR_FIELDS[name]
+            if len(values) != getattr(self, length):
+                return [
+                    f"{name} must hold one value per {length[2:-1]} ({getattr(self, length)} "
+                    f"for n_segments = {self.n_segments}) or one for all, got {len(values)}"
+                ]
+        if not scalar_only:
+            canonical = float(values.flat[0]) if np.all(values == values.flat[0]) else None
+            object.__setattr__(self, name, canonical if canonical is not None else
+                               tuple(float(x) for x in values))  # fmt: skip
+        return []
+
     @classmethod
     def ideal(cls, **overrides: Any) -> ArmConfig:
-        """The same arm with no friction, creep, sensor noise, quantization or latency."""
+        """The same arm with no friction, creep, sensor noise, quantization or latency (drive
+        gains, offsets and backlash at their defaults: none)."""
         values: dict[str, Any] = dict(
             guide_friction=0.0,
             joint_friction=0.0,
@@ -273,7 +429,7 @@ class ArmConfig:
             joint_encoder_bits=0,
             motor_encoder_noise=0.0,
             motor_encoder_counts=0,
-            latency=0.0,
+            latency_steps=0,
         )
         values.update(overrides)
         return cls(**values)
@@ -297,9 +453,15 @@ class ArmConfig:
         return round(self.control_dt / self.timestep)
 
     @property
-    def latency_steps(self) -> int:
-        """Physics steps of command latency (latency rounded to the timestep)."""
-        return round(self.latency / self.timestep)
+    def latency(self) -> float:
+        """Command delay, s (``latency_steps`` timesteps)."""
+        return self.latency_steps * self.timestep
+
+    def per_channel(self, name: str) -> np.ndarray:
+        """The vector field ``name`` (:data:`VECTOR_FIELDS`) as its [n_motors] or [n_joints]
+        array, a scalar broadcast."""
+        length = getattr(self, VECTOR_FIELDS[name])
+        return np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (length,)).copy()
 
     @property
     def screw_gear(self) -> float:
@@ -337,10 +499,13 @@ class ArmConfig:
     def from_dict(cls, d: dict[str, Any], source: str = "ArmConfig") -> ArmConfig:
         """Inverse of :meth:`to_dict` (any subset of the fields; the rest keep their defaults).
 
-        Unknown keys and values of the wrong type are errors naming ``source``, the field and
-        the value.
+        A vector field (:data:`VECTOR_FIELDS`) takes a number or a list of numbers. A
+        ``latency`` in seconds (files written before ``latency_steps``) becomes
+        ``round(latency / timestep)`` steps. Unknown keys and values of the wrong type are
+        errors naming ``source``, the field and the value.
         """
         kinds = {f.name: f.type for f in dataclasses.fields(cls)}
+        d = _latency_as_steps(d, source) if "latency" in d else dict(d)
         unknown = sorted(set(d) - set(kinds))
         if unknown:
             raise ValueError(f"{source}: unknown fields {unknown} (known: {sorted(kinds)})")
@@ -349,11 +514,14 @@ class ArmConfig:
                 if not isinstance(value, str):
                     raise ValueError(f"{source}: field {name!r} must be a string, got {value!r}")
                 continue
-            integral = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-            number = integral or isinstance(value, (float, np.floating))
-            if not (integral if kinds[name] == "int" else number):
+            vector = name in VECTOR_FIELDS and isinstance(value, (list, tuple))
+            if not all(_is_number(x, kinds[name] == "int") for x in (value if vector else [value])):
                 expected = "an integer" if kinds[name] == "int" else "a number"
+                if name in VECTOR_FIELDS:
+                    expected += " or a list of numbers"
                 raise ValueError(f"{source}: field {name!r} must be {expected}, got {value!r}")
+            if vector:
+                d[name] = tuple(value)
         try:
             return cls(**d)
         except ValueError as err:
@@ -387,6 +555,38 @@ class ArmConfig:
                 f"(found top-level keys {sorted(doc)})"
             )
         return cls.from_dict({**doc["arm"], **overrides}, source=f"{path} [arm]")
+
+
+def _is_number(value: Any, integral: bool) -> bool:
+    """Whether ``value`` is an integer (``integral``) or any real number; booleans are not."""
+    if isinstance(value, bool):
+        return False
+    if integral:
+        return isinstance(value, (int, np.integer))
+    return isinstance(value, (int, float, np.integer, np.floating))
+
+
+def _latency_as_steps(d: dict[str, Any], source: str) -> dict[str, Any]:
+    """``d`` with its ``latency`` (s, as arm files and datasets held it before
+    ``latency_steps``) replaced by ``latency_steps = round(latency / timestep)``: the twin
+    always rounded it to whole steps, so the file builds the twin it built then."""
+    d = dict(d)
+    latency = d.pop("latency")
+    timestep = d.get("timestep", ArmConfig.timestep)
+    if not (_is_number(latency, False) and _is_number(timestep, False)) or not (
+        math.isfinite(latency) and latency >= 0 and timestep > 0
+    ):
+        raise ValueError(
+            f"{source}: field 'latency' must be a number of seconds >= 0 (with a positive "
+            f"timestep), got latency = {latency!r}, timestep = {timestep!r}"
+        )
+    steps = round(latency / timestep)
+    if d.setdefault("latency_steps", steps) != steps:
+        raise ValueError(
+            f"{source}: latency = {latency} s is {steps} steps of {timestep} s, but "
+            f"latency_steps = {d['latency_steps']!r}: give one of them"
+        )
+    return d
 
 
 def add_arm_config_argument(parser: argparse.ArgumentParser) -> None:

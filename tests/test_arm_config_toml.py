@@ -55,15 +55,16 @@ def test_a_subset_keeps_the_other_defaults(tmp_path: Path):
         ("[arm]\njoint_encoder_bits = true\n", r"field 'joint_encoder_bits' must be an integer"),
         (
             "[arm]\ncable_ea = -5.0\n",
-            r"arm\.toml \[arm\]: ArmConfig: cable_ea must be positive, got -5\.0",
+            r"arm\.toml \[arm\]: ArmConfig: cable_ea = -5\.0 is outside \(0, 1e\+06\] N",
         ),
         ("[arm]\npayload = 3.0\n", r"payload must be in \[0, 2\.5\] kg, got 3\.0"),
         (
             "[arm]\ndisc_outer_radius = 0.03\n",
             r"disc_outer_radius \(0\.03\) must exceed disc_radius",
         ),
-        ("[arm]\nconstraint_dmax = 1.0\n", r"0 < dmin <= dmax < 1, got 0\.99, 1\.0"),
-        ("[arm]\nconstraint_steps = 0\n", r"constraint_steps must be positive, got 0"),
+        ("[arm]\nconstraint_dmax = 1.0\n", r"constraint_dmax = 1\.0 is outside \(0, 1\)"),
+        ("[arm]\nconstraint_dmin = 0.9995\n", r"0 < dmin <= dmax < 1, got 0\.9995, 0\.999"),
+        ("[arm]\nconstraint_steps = 0\n", r"constraint_steps = 0 is outside \[1, 1000\]"),
         ("[arm]\nintegrator = 4\n", r"field 'integrator' must be a string, got 4"),
         (
             "[arm]\nintegrator = 'euler'\n",

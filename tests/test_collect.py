@@ -370,8 +370,8 @@ def test_arm_settings_are_compared_as_the_twin_they_build(tmp_path):
     with pytest.raises(CollectError) as refused:
         collect_payloads(
             [0.5], N_SMALL, tmp_path, seed=1, jobs=1, show_progress=False,
-            cfg=ArmConfig(latency=0.008),
+            cfg=ArmConfig(latency_steps=4),
         )  # fmt: skip
     message = str(refused.value)
-    assert "arm_config.latency: file has 0.004, wanted 0.008" in message
+    assert "arm_config.latency_steps: file has 2, wanted 4" in message
     assert "cable_ea" not in message  # only what differs

@@ -148,7 +148,7 @@ def test_joint_limit_terminates_with_penalty(env):
 
 def test_diverged_simulation_ends_the_episode_without_raising():
     """A twin integrated with a far too long timestep diverges; step() ends the episode."""
-    env = FCRAEnv(cfg=ArmConfig(timestep=0.02, latency=0.0), terminate_on_limit=False)
+    env = FCRAEnv(cfg=ArmConfig(timestep=0.02, latency_steps=0), terminate_on_limit=False)
     env.reset(seed=0)
     pull = np.ones(9, dtype=np.float32)
     with pytest.warns(UserWarning, match="diverged"):

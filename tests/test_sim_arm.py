@@ -62,8 +62,8 @@ def test_motor_angle_integrates_the_velocity_command():
 
 
 def test_latency_delays_the_response():
-    lag = ArmConfig(latency=0.012)
-    with SimArm(lag, seed=0) as slow, SimArm(lag.replace(latency=0.0), seed=0) as fast:
+    lag = ArmConfig(latency_steps=6)
+    with SimArm(lag, seed=0) as slow, SimArm(lag.replace(latency_steps=0), seed=0) as fast:
         u = np.zeros(9)
         u[0] = 100.0
         slow.send_action(u)

@@ -68,6 +68,8 @@ def encoder_reading(
     slider_start: int,
     slider_zero: np.ndarray,
     screw_gear: float,
+    joint_offset: np.ndarray,
+    motor_play: np.ndarray,
     noise: np.ndarray,
     noise_start: int,
     standard_normal: np.ndarray,
@@ -77,23 +79,55 @@ def encoder_reading(
 ) -> None:
     """One reading of every encoder, written to ``out`` [2n + 3n]: the joints, then the motors.
 
-    Joints ``qpos[hinge_start:][:2n]`` (rad), motors ``(qpos[slider_start:][:3n] -
-    slider_zero) * screw_gear`` (rad); then Gaussian noise ``noise * standard_normal`` on the
-    channels from ``noise_start`` (``noise``, ``standard_normal`` [k], std in rad), then
-    quantization ``rint(x / resolution) * resolution`` on the channels from
-    ``resolution_start`` (``resolution`` [k'], rad; empty arrays skip either).
+    Joints ``qpos[hinge_start:][:2n] + joint_offset`` (rad), motors
+    ``(qpos[slider_start:][:3n] - slider_zero) * screw_gear + motor_play`` (rad: the slider's
+    travel as motor angle plus the shaft's position in its backlash); then Gaussian noise
+    ``noise * standard_normal`` on the channels from ``noise_start`` (``noise``,
+    ``standard_normal`` [k], std in rad), then quantization ``rint(x / resolution) *
+    resolution`` on the channels from ``resolution_start`` (``resolution`` [k'], rad). Empty
+    ``joint_offset`` [2n], ``motor_play`` [3n], ``noise`` or ``resolution`` skip that step.
     """
     n_motors = slider_zero.shape[0]
     n_joints = out.shape[0] - n_motors
     for j in range(n_joints):
         out[j] = qpos[hinge_start + j]
+    for j in range(joint_offset.shape[0]):
+        out[j] += joint_offset[j]
     for i in range(n_motors):
         out[n_joints + i] = (qpos[slider_start + i] - slider_zero[i]) * screw_gear
+    for i in range(motor_play.shape[0]):
+        out[n_joints + i] += motor_play[i]
     for c in range(noise.shape[0]):
         out[noise_start + c] += noise[c] * standard_normal[c]
     for c in range(resolution.shape[0]):
         x = out[resolution_start + c] / resolution[c]
         out[resolution_start + c] = np.rint(x) * resolution[c]
+
+
+@numba.njit(cache=True)
+def drive_command(
+    command: np.ndarray,
+    gain: np.ndarray,
+    backlash: np.ndarray,
+    play: np.ndarray,
+    dt: float,
+    out: np.ndarray,
+) -> None:
+    """The slider velocities (as motor rad/s) that a [3n] motor velocity ``command`` held for
+    ``dt`` s makes, written to ``out`` [3n]: the shaft turns ``gain * command * dt``, of
+    which it spends on its backlash what moves its position ``play`` [3n] (rad, kept in
+    ``[-backlash / 2, backlash / 2]``, updated in place) and the slider follows with the
+    rest, spread over the period (a play operator). ``backlash`` [3n] full play, rad; empty
+    ``backlash`` and ``play`` mean none.
+    """
+    for i in range(command.shape[0]):
+        out[i] = gain[i] * command[i]
+    for i in range(backlash.shape[0]):
+        half = 0.5 * backlash[i]
+        shaft = out[i] * dt
+        moved = min(max(play[i] + shaft, -half), half)
+        out[i] = (shaft - (moved - play[i])) / dt
+        play[i] = moved
 
 
 @numba.njit(cache=True)
@@ -234,7 +268,8 @@ def load() -> None:
     """
     one, square = np.ones(1), np.ones((1, 1))
     capstan_friction(np.zeros(2), one, one, one, square, 0.0, 0.0, 0.0, 0.0, np.zeros(2))
-    encoder_reading(one, 0, 0, one, 1.0, one, 0, one, one, 0, np.zeros(2))
+    encoder_reading(one, 0, 0, one, 1.0, one, one, one, 0, one, one, 0, np.zeros(2))
+    drive_command(one, one, one, np.zeros(1), 1.0, np.zeros(1))
     creep_strains(one, 1.0, 0.0, 1.0, 0.0, 1.0, np.zeros(1), np.zeros(1))
     joint_loop_command(one, one, 1.0, 1.0, square, np.zeros(1))
     goal_error(one, one, 1.0, 1.0)

@@ -1,13 +1,17 @@
 """The MuJoCo twin behind the :class:`~fcra_sim.arm.Arm` interface.
 
-Each :meth:`SimArm.send_action` advances one control period (``cfg.control_dt``): the
-previous command stays on the drives for ``cfg.latency`` seconds, then the new one acts for
-the rest of the period (one ``mj_step`` call with ``nstep`` each, no Python per physics step).
+Each :meth:`SimArm.send_action` advances one control period (``cfg.control_dt``) with the
+command delayed by ``cfg.latency_steps`` physics steps: ``q`` whole periods of it through a
+queue of commands, the remaining ``r`` steps by leaving the previous command on the drives for
+the period's first ``r`` steps (one ``mj_step`` call with ``nstep`` each, no Python per
+physics step). A command reaching the drives turns each motor at ``drive_gain`` times it, and
+the slider follows but for the motor's backlash (:func:`~fcra_sim.twin.kernels.drive_command`).
 At the start of each period the hinges' guide-hole friction is recomputed from the cable
 tensions and joint bends (capstan law, :func:`fcra_sim.twin.model.guide_friction_torque`); every
 ``CREEP_PERIODS`` periods the cables creep (:class:`CableCreep`), which lengthens their
 unstretched lengths (the upper end of each tendon's spring dead band). Observations carry
-the encoder models of the config: Gaussian noise, then quantization to the encoder
+the encoder models of the config: the joint encoders' offsets (and the motor shaft's place in
+its backlash on the motor angles), Gaussian noise, then quantization to the encoder
 resolution. The arithmetic of these per-period updates is compiled
 (:mod:`fcra_sim.twin.kernels`): between two ``mj_step`` calls Python costs about twice its
 own time, because it evicts MuJoCo's data from the caches.
@@ -23,7 +27,12 @@ import numpy as np
 from fcra_sim.arm import Arm, ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.twin import kernels
-from fcra_sim.twin.kernels import capstan_friction, creep_strains, encoder_reading
+from fcra_sim.twin.kernels import (
+    capstan_friction,
+    creep_strains,
+    drive_command,
+    encoder_reading,
+)
 from fcra_sim.twin.model import (
     build_model,
     cable_rest_lengths,
@@ -177,8 +186,19 @@ class SimArm(Arm):
         joint_res = 2 * np.pi / 2**cfg.joint_encoder_bits if cfg.joint_encoder_bits else 0
         motor_res = 2 * np.pi / cfg.motor_encoder_counts if cfg.motor_encoder_counts else 0
         self._resolution = _channels(self.n_joints, self.n_motors, joint_res, motor_res)
-        self._lead_steps = self.cfg.latency_steps
-        self._rest_steps = self.cfg.substeps - self._lead_steps
+        self._lead_steps = cfg.latency_steps % cfg.substeps
+        self._rest_steps = cfg.substeps - self._lead_steps
+        # the commands sent, oldest next: row _head is the one reaching the drives
+        self._commands = np.zeros((cfg.latency_steps // cfg.substeps + 1, self.n_motors))
+        self._head = 0
+        self._gain = cfg.per_channel("drive_gain")
+        backlash = cfg.per_channel("motor_backlash")
+        self._backlash = backlash if backlash.any() else np.empty(0)  # empty: none
+        self._play = np.zeros(len(self._backlash))  # the shafts' places in their play, rad
+        self._drive = np.zeros(self.n_motors)  # the slider velocities of the acting command
+        self._drive_effects = bool(len(self._backlash) or np.any(self._gain != 1.0))
+        offset = cfg.per_channel("joint_encoder_offset")
+        self._joint_offset = offset if offset.any() else np.empty(0)
         self._settled: dict[float, np.ndarray] = {}
         self._slider_zero = np.zeros(self.n_motors)
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -206,6 +226,8 @@ class SimArm(Arm):
             self._slider_q.start,
             self._slider_zero,
             self.cfg.screw_gear,
+            self._joint_offset,
+            self._play,
             noise,
             noise_start,
             self._next_normals(),
@@ -237,7 +259,16 @@ class SimArm(Arm):
             self._update_friction()
         if self._lead_steps:
             mujoco.mj_step(m, d, nstep=self._lead_steps)
-        self._ctrl[:] = u[:, None]
+        commands = self._commands
+        commands[self._head] = u
+        self._head = (self._head + 1) % len(commands)
+        acting = commands[self._head]
+        if self._drive_effects:
+            drive_command(
+                acting, self._gain, self._backlash, self._play, self.cfg.control_dt, self._drive
+            )
+            acting = self._drive
+        self._ctrl[:] = acting[:, None]
         mujoco.mj_step(m, d, nstep=self._rest_steps)
         if self._badqacc.number:
             self._ctrl[:] = 0.0
@@ -274,7 +305,9 @@ class SimArm(Arm):
         self.model.tendon_lengthspring[:, 1] = self._rest
 
     def _write_stop(self) -> None:
+        """Stop the drives now, dropping the commands still on their way."""
         self._ctrl[:] = 0.0
+        self._commands[:] = 0.0
 
     def simulation(self) -> SimArm:
         """The twin is its own :class:`~fcra_sim.arm.Simulation` (config, payload, end
@@ -300,7 +333,8 @@ class SimArm(Arm):
         """Straight home pose with the sliders at zero, settled under gravity; time restarts at 0.
 
         The cables are re-tensioned: their creep is cleared, as when a real arm's cables are
-        tensioned before an experiment.
+        tensioned before an experiment. No command is on its way, and each motor shaft sits in
+        the middle of its backlash.
 
         Args:
             payload: new payload, kg (the current one when None).
@@ -317,6 +351,9 @@ class SimArm(Arm):
         self._lengthen_cables()
         self._frictionloss[:] = self._friction0
         self._periods = 0
+        self._commands[:] = 0.0
+        self._head = 0
+        self._play[:] = 0.0
         mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters
         if settle:
             state = self._settled.get(self._payload)
@@ -338,12 +375,16 @@ class SimArm(Arm):
         return self.data.qpos[self._hinge_q].copy()
 
     def true_motor_angles(self) -> np.ndarray:
-        """[3n] motor angles without encoder effects, rad; zero on the settled home pose.
+        """[3n] motor shaft angles without encoder effects, rad; zero on the settled home pose
+        (the slider's travel as motor angle, plus the shaft's place in its backlash).
 
         The encoders are zeroed at reset, after the pretensioned cables have settled, as a
         real arm's are zeroed after tensioning.
         """
-        return (self.data.qpos[self._slider_q] - self._slider_zero) * self.cfg.screw_gear
+        angles = (self.data.qpos[self._slider_q] - self._slider_zero) * self.cfg.screw_gear
+        if len(self._play):
+            angles += self._play
+        return angles
 
     def slider_positions(self) -> np.ndarray:
         """[3n] leadscrew slider positions from the middle of their travel, m (the travel is
