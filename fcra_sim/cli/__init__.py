@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.cli.compare",
     "fcra_sim.cli.calibrate",
     "fcra_sim.cli.import_recordings",
+    "fcra_sim.cli.transfer",
 )
 
 

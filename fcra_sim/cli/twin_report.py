@@ -15,6 +15,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("out/twin-report"), help="output folder")
     p.add_argument("--segments", type=int, default=None, help="number of segments (default 3)")
+    p.add_argument(
+        "--against", type=Path, nargs="+", default=None, metavar="DIR",
+        help="instead: the twin side by side with recordings of an arm (dataset folders or "
+        "files): replay error per joint and payload, step responses, quasi-static hysteresis, "
+        "frequency response; OUT/against.json and figures",
+    )  # fmt: skip
     add_arm_config_argument(p)
     p.set_defaults(func=run)
 
@@ -28,6 +34,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"fcra twin-report: error: {err}")
         return 2
+    if args.against is not None:
+        return _against(args, cfg)
     numbers = run_report(args.out, cfg)
     hold = numbers["holding"]
     print(
@@ -70,3 +78,39 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"wrote {args.out / 'twin_report.json'} and {args.out / 'twin_report.png'}")
     return 0
+
+
+def _against(args: argparse.Namespace, cfg) -> int:
+    """``--against``: the twin of ``cfg`` against the recordings; a table per payload."""
+    import numpy as np
+
+    from fcra_sim.identification.against import report
+    from fcra_sim.identification.recordings import RecordingError, load_recordings
+
+    twin = str(args.arm_config) if args.arm_config is not None else "ArmConfig()"
+    try:
+        numbers = report(load_recordings(args.against), cfg, args.out, twin)
+    except RecordingError as err:
+        print(f"fcra twin-report: error: {err}")
+        return 2
+    print(f"the twin ({twin}) against {len(numbers['recordings'])} recording(s):")
+    print("  payload kg: replay RMSE deg, all joints and per joint")
+    for kg, p in numbers["by_payload"].items():
+        per_joint = " ".join(f"{v:.3f}" for v in p["rmse_deg_per_joint"])
+        print(f"  {kg:>10}: {p['rmse_deg']:.3f}  ({per_joint})")
+    print("  recording: step final value arm/twin, loop width deg arm/twin (means over joints)")
+    for r in numbers["recordings"]:
+        arm, twin_ = r["arm"], r["twin"]
+        print(
+            f"  {r['name']}: {np.mean(arm['step_final']):.3f}/{np.mean(twin_['step_final']):.3f}, "
+            f"{_mean(arm['hysteresis_width_deg']):.3f}/"
+            f"{_mean(twin_['hysteresis_width_deg']):.3f}"
+        )
+    print(f"wrote {args.out / 'against.json'} and figures against*.png in {args.out}")
+    return 0
+
+
+def _mean(values: list) -> float:
+    """Mean of the numbers of ``values`` (None where a joint had no loop)."""
+    known = [v for v in values if v is not None]
+    return sum(known) / len(known) if known else float("nan")
