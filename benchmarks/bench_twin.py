@@ -7,9 +7,13 @@ the same process: the bare ``mj_step`` of the same model for the same number of 
 (what the Arm layer costs), the same twin with a 2.5 ms step (what fewer steps would buy:
 it lets hinges overrun their stops by more than 2 deg, see ``ArmConfig.timestep``), the
 default with MuJoCo's ``implicitfast`` integrator (the twin's before Euler became the
-default: as accurate here, and slower), and the settings before issue 10 (4 ms timestep, no
-hinge armature, no capstan or creep updates) for what the new mechanics cost. The cases
-take turns, repeat by repeat, so a machine whose speed drifts slows them alike.
+default: as accurate here, and slower), and the default with every effect of a real arm's
+drives and sensors on (per-motor drive gains, a command delay of one period and two steps,
+motor backlash, joint-encoder offsets) for what they cost. The cases take turns, repeat by
+repeat, so a machine whose speed drifts slows them alike. (The settings before issue 10, a
+4 ms step with no hinge armature, are no longer built: their distal hinges' mode grows x1.75
+per step once a joint slips, so ``SimArm`` refuses them; their last figure, 1.8x faster than
+the default, is in the JSON of earlier commits.)
 
 Run: ``.venv/bin/python benchmarks/bench_twin.py`` (writes benchmarks/results/twin.json).
 """
@@ -55,21 +59,18 @@ def bare_period(arm: SimArm, u: np.ndarray) -> float:
 
 def main() -> None:
     results = {"machine": platform.processor() or platform.machine(), "periods": PERIODS}
-    # for speed only: the old constant hinge friction stands in for the capstan law
-    before = ArmConfig(
-        timestep=0.004,
-        joint_armature=0.0,
-        guide_friction=0.0,
-        joint_friction=0.6,
-        creep_recoverable=0.0,
-        creep_permanent_rate=0.0,
+    effects = ArmConfig(
+        drive_gain=tuple(np.linspace(0.9, 1.1, 9)),
+        latency_steps=12,
+        motor_backlash=0.003,
+        joint_encoder_offset=0.005,
     )
     cases = {
         "default": ArmConfig(),
         "step_2.5ms": ArmConfig(timestep=0.0025, latency_steps=2),
         "implicitfast": ArmConfig(integrator="implicitfast"),
         "ideal": ArmConfig.ideal(),
-        "before_issue_10": before,
+        "effects": effects,
     }
     arms = {name: SimArm(cfg, payload=1.0, seed=0) for name, cfg in cases.items()}
     u = probe_excitation(ArmConfig(), duration=PERIODS * ArmConfig().control_dt)
@@ -93,7 +94,7 @@ def main() -> None:
             f"{name:15s} period {arm_s * 1e3:.3f} ms (bare mj_step {bare_s * 1e3:.3f} ms, "
             f"x{arm_s / bare_s:.2f}), {cfg.control_dt / arm_s:.0f}x real time"
         )
-    for base in ("step_2.5ms", "implicitfast", "before_issue_10"):
+    for base in ("step_2.5ms", "implicitfast", "effects"):
         ratio = results["default"]["period_ms_median"] / results[base]["period_ms_median"]
         results[f"default_over_{base}"] = ratio
         print(f"default / {base}: x{ratio:.2f}")

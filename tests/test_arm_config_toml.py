@@ -1,14 +1,27 @@
-"""TOML arm files: ArmConfig round trip, named errors for bad fields, --arm-config."""
+"""TOML arm files: ArmConfig round trip, named errors for bad fields, every field in its
+physical range, twins that cannot run refused, --arm-config."""
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
+from fcra_sim import SimArm
+from fcra_sim.config import (
+    RANGES,
+    VECTOR_FIELDS,
+    ArmConfig,
+    Range,
+    add_arm_config_argument,
+    arm_config_from_args,
+)
 
 
 def test_round_trip_keeps_every_field(tmp_path: Path):
@@ -140,3 +153,95 @@ def test_euler_step_limit_is_where_the_drive_loop_turns_unstable():
     assert ArmConfig(timestep=0.005).mujoco_integrator == "Euler"
     assert ArmConfig(timestep=0.01).mujoco_integrator == "implicitfast"
     assert ArmConfig(timestep=0.02, integrator="RK4").mujoco_integrator == "RK4"
+
+
+NUMERIC_FIELDS = sorted(RANGES)
+
+
+def _outside(bound: Range) -> st.SearchStrategy[float | int]:
+    """Numbers outside ``bound``: NaN, the infinities, and values beyond either end (whole
+    numbers for a count)."""
+    if bound.integer:
+        below = st.integers(-(2**62), int(bound.low) - 1)
+        return st.one_of(below, st.integers(int(bound.high) + 1, 2**62))
+    beyond = [st.just(bound.low) if bound.open_low else st.just(bound.low - 1)]
+    beyond.append(st.just(bound.high) if bound.open_high else st.just(bound.high + 1))
+    beyond.append(st.floats(bound.high, 1e30, exclude_min=not bound.open_high))
+    beyond.append(st.floats(-1e30, bound.low, exclude_max=not bound.open_low))
+    return st.one_of(st.sampled_from([math.nan, math.inf, -math.inf]), *beyond)
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), name=st.sampled_from(NUMERIC_FIELDS))
+def test_every_field_outside_its_range_is_refused_naming_file_field_and_value(
+    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, name: str
+):
+    """An arm file is checked whole at load: a value outside a field's physical range (NaN
+    and infinities included; TOML writes them `nan`, `inf`) is refused, the error naming the
+    file, the field and the value (a vector field's values outside it)."""
+    bound = RANGES[name]
+    value = data.draw(_outside(bound))
+    written: object = value
+    if name in VECTOR_FIELDS and data.draw(st.booleans()):  # one bad value among good ones
+        values = [float(x) for x in ArmConfig().per_channel(name)]
+        values[data.draw(st.integers(0, len(values) - 1))] = value
+        written = values
+    path = tmp_path_factory.mktemp("arm") / "arm.toml"
+    path.write_text(tomli_w.dumps({"arm": {name: written}}))
+    with pytest.raises(ValueError) as refused:
+        ArmConfig.from_toml(path)
+    shown = [value] if isinstance(written, list) else value
+    assert f"{path} [arm]: ArmConfig: {name} = {shown} is outside {bound}" in str(refused.value)
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(NUMERIC_FIELDS), where=st.floats(0.0, 1.0))
+def test_any_value_inside_a_fields_range_passes_its_own_check(name: str, where: float):
+    """The ranges refuse only what lies outside them: a value inside one is not reported as
+    outside (it may still break a rule between fields, e.g. payload above payload_max)."""
+    bound = RANGES[name]
+    value = bound.low + where * (bound.high - bound.low)
+    if bound.integer:
+        value = round(value)
+    elif (value == bound.low and bound.open_low) or (value == bound.high and bound.open_high):
+        value = (bound.low + bound.high) / 2
+    try:
+        ArmConfig(**{name: value})
+    except ValueError as err:
+        assert f"{name} = " not in str(err), err
+
+
+def test_the_reported_cases_are_refused_at_load(tmp_path: Path):
+    """``cable_ea = inf`` loaded and diverged on the first period; ``timestep = 1e-9``
+    loaded and ended in a TypeError from mj_step."""
+    for text, match in (
+        ("cable_ea = inf", r"cable_ea = inf is outside \(0, 1e\+06\] N"),
+        ("timestep = 1e-9", r"timestep = 1e-09 is outside \[1e-05, 0\.1\] s"),
+        ("cable_damping = nan", r"cable_damping = nan is outside \[0, 1000\] N s/m"),
+        ("drive_gain = [1, 1, 1, 1, 1, 1, 1, 1, -1]", r"drive_gain = \[-1\.0\] is outside"),
+        ("latency_steps = 201", r"latency_steps \(201\) must be at most 10 control periods"),
+        (
+            "cable_pretension = 400\nmotor_max_torque = 0.1",
+            r"cable_pretension \(400 N\) .* stalls a motor, .* = 314\.2 N",
+        ),
+    ):
+        path = tmp_path / "arm.toml"
+        path.write_text(f"[arm]\n{text}\n")
+        with pytest.raises(ValueError, match=rf"arm\.toml \[arm\]: ArmConfig: {match}"):
+            ArmConfig.from_toml(path)
+
+
+def test_a_twin_that_cannot_integrate_is_refused_naming_the_field():
+    """In range but too stiff or too damped for the step: the linearized step grows, and
+    the error names the field whose default would make it run."""
+    from fcra_sim.twin.sim_arm import GROWTH_LIMIT, integration_growth
+
+    assert integration_growth(ArmConfig()) <= GROWTH_LIMIT
+    for cfg, field in (
+        (ArmConfig(cable_ea=9.0e5), "cable_ea = 900000.0 (default 25000.0)"),
+        (ArmConfig(joint_damping=3.0), "joint_damping = 3.0 (default 0.05)"),
+        (ArmConfig(timestep=0.02, latency_steps=0), "timestep = 0.02 (default 0.002)"),
+    ):
+        with pytest.raises(ValueError, match="the twin cannot run") as refused:
+            SimArm(cfg)
+        assert field in str(refused.value)

@@ -147,9 +147,11 @@ def test_joint_limit_terminates_with_penalty(env):
 
 
 def test_diverged_simulation_ends_the_episode_without_raising():
-    """A twin integrated with a far too long timestep diverges; step() ends the episode."""
-    env = FCRAEnv(cfg=ArmConfig(timestep=0.02, latency_steps=0), terminate_on_limit=False)
+    """A twin integrated with a far too long timestep diverges; step() ends the episode. (A
+    config with that step is refused, so the step is lengthened on the built model.)"""
+    env = FCRAEnv(terminate_on_limit=False)
     env.reset(seed=0)
+    env.arm.model.opt.timestep = 0.02
     pull = np.ones(9, dtype=np.float32)
     with pytest.warns(UserWarning, match="diverged"):
         for _ in range(200):
@@ -159,6 +161,7 @@ def test_diverged_simulation_ends_the_episode_without_raising():
     assert terminated and info["diverged"]
     assert reward == pytest.approx(-500.0 + info["reward_tracking"])
     assert env.observation_space.contains(obs)
+    env.arm.model.opt.timestep = ArmConfig().timestep
     obs, info = env.reset(seed=0)  # and the twin runs again after a reset
     _, _, terminated, _, info = env.step(np.zeros(9, dtype=np.float32))
     assert not terminated and not info["diverged"]

@@ -122,7 +122,15 @@ def test_the_step_follows_a_four_times_finer_step(payload: float):
         return np.rad2deg(out)
 
     cfg = ArmConfig(creep_recoverable=0.0, creep_permanent_rate=0.0)
-    fine = joints(replace(cfg, timestep=0.0005, integrator="implicitfast"))
+    fine_step = 0.0005  # the same delay in seconds: latency_steps counts steps
+    fine = joints(
+        replace(
+            cfg,
+            timestep=fine_step,
+            latency_steps=round(cfg.latency / fine_step),
+            integrator="implicitfast",
+        )
+    )
     error = joints(cfg) - fine
     assert np.sqrt(np.mean(error**2)) < 0.05
     assert np.abs(error).max() < 0.5

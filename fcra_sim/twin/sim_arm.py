@@ -19,6 +19,8 @@ own time, because it evicts MuJoCo's data from the caches.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import mujoco
@@ -70,6 +72,86 @@ def _as_slice(index: np.ndarray) -> slice:
     if not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
         raise ValueError(f"expected consecutive indices, got {index.tolist()}")
     return slice(int(index[0]), int(index[0]) + len(index))
+
+
+STABILITY_FIELDS = (
+    "timestep", "integrator", "cable_ea", "cable_damping", "joint_damping", "joint_armature",
+    "motor_kp", "motor_inertia", "motor_damping_ratio", "link_mass", "slider_mass",
+    "disc_radius", "leadscrew_lead",
+)  # fmt: skip
+"""The :class:`~fcra_sim.config.ArmConfig` fields :func:`check_integration` tries at their
+defaults to name what makes an unstable twin unstable."""
+
+
+@functools.lru_cache(maxsize=64)
+def integration_growth(cfg: ArmConfig) -> float:
+    """How much the twin's fastest mode grows per physics step: the spectral radius of one
+    step of ``cfg``'s integrator linearized on the home pose (sliders at home, cables
+    pretensioned), with no payload (the lightest arm has the fastest modes) and no
+    constraints (stops and dry friction off: nonsmooth, and a stuck joint hides the mode it
+    would have when it slips). Above 1 the twin diverges, or with its cables going slack
+    rings at the joint limits; 1 is the drives' integrators (marginal by construction).
+    """
+    model = build_model(cfg.replace(payload=0.0))
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    rk4 = model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    if rk4:  # MuJoCo linearizes no RK4 step: take the dynamics from an Euler step
+        model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    nv, size = model.nv, 2 * model.nv + model.na
+    transition = np.zeros((size, size))
+    mujoco.mjd_transitionFD(model, data, 1e-6, True, transition, None, None, None)
+    if rk4:
+        # Euler's velocity rows are [h dqacc/dq, I + h dqacc/dv, h dqacc/dact]; positions
+        # integrate velocities and the drives' integrators their commands (no state)
+        h = model.opt.timestep
+        rate = np.zeros((size, size))
+        rate[:nv, nv : 2 * nv] = np.eye(nv)
+        rate[nv : 2 * nv] = (transition[nv : 2 * nv] - np.eye(size)[nv : 2 * nv]) / h
+        step = h * rate  # RK4 on a linear system: the exponential's 4th-order Taylor series
+        transition = np.eye(size) + step @ (
+            np.eye(size) + step @ (np.eye(size) + step @ (np.eye(size) + step / 4) / 3) / 2
+        )
+    return float(np.abs(np.linalg.eigvals(transition)).max())
+
+
+GROWTH_LIMIT = 1.0 + 1e-6
+"""Largest :func:`integration_growth` a runnable twin has (1 and rounding)."""
+
+
+def check_integration(cfg: ArmConfig) -> None:
+    """Refuse a config whose twin cannot run: its linearized step grows
+    (:func:`integration_growth` above :data:`GROWTH_LIMIT`). The error names the fields of
+    :data:`STABILITY_FIELDS` that, each back at its default, would make it stable.
+
+    Raises:
+        ValueError: naming the growth, the integrator and step, and those fields.
+    """
+    growth = integration_growth(cfg)
+    if growth <= GROWTH_LIMIT:
+        return
+    defaults = {f.name: f.default for f in dataclasses.fields(ArmConfig)}
+    culprits = []
+    for name in STABILITY_FIELDS:
+        if getattr(cfg, name) == defaults[name]:
+            continue
+        try:
+            fixed = cfg.replace(**{name: defaults[name]})
+        except ValueError:
+            continue
+        if integration_growth(fixed) <= GROWTH_LIMIT:
+            culprits.append(f"{name} = {getattr(cfg, name)!r} (default {defaults[name]!r})")
+    blame = (
+        "it runs with any one of these at its default: " + ", ".join(culprits)
+        if culprits
+        else "no single field back at its default makes it stable"
+    )
+    raise ValueError(
+        f"ArmConfig: the twin cannot run: linearized on the home pose its fastest mode grows "
+        f"x{growth:.3g} per {cfg.timestep} s step of {cfg.mujoco_integrator} (stable: at most "
+        f"1), so it diverges; {blame} (a shorter timestep steadies any of them)"
+    )
 
 
 class CableCreep:
@@ -136,7 +218,8 @@ class SimArm(Arm):
     """The twin: the MJCF arm of ``cfg`` with payload and seeded sensor noise.
 
     Args:
-        cfg: the arm; ``ArmConfig()`` when None.
+        cfg: the arm; ``ArmConfig()`` when None. One that cannot run is refused
+            (:func:`check_integration`, a ValueError naming the fields).
         payload: end-effector payload, kg; ``cfg.payload`` when None.
         seed: seed of the sensor-noise generator.
 
@@ -152,6 +235,7 @@ class SimArm(Arm):
             self.cfg.control_dt, self.cfg.n_motors, self.cfg.n_joints, self.cfg.motor_max_velocity
         )
         kernels.load()
+        check_integration(self.cfg)
         self.model = build_model(self.cfg)
         self.data = mujoco.MjData(self.model)
         m = self.model
