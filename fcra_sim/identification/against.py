@@ -17,8 +17,9 @@ both (:func:`compare_recording`):
   the width of the loop is the difference of the median gap when that angle rises and when it
   falls, deg (friction, backlash, cable stretch under friction);
 * **frequency response** (:func:`frequency_response`): from the commanded joint rate to the
-  joint angle, ``H = P_vy / P_vv`` (``scipy.signal.csd`` / ``welch``), gain in dB and phase in
-  deg at :data:`FREQUENCIES_HZ`, with the coherence of the recording.
+  joint angle, ``H = P_vy / P_vv`` (``scipy.signal.csd`` / ``welch``, segments linearly detrended:
+  the angle of a rate-driven joint wanders), gain in dB and phase in deg at
+  :data:`FREQUENCIES_HZ`, with the coherence of the recording.
 
 :func:`report` writes ``against.json`` and one figure per recording plus a summary figure.
 """
@@ -120,10 +121,10 @@ def frequency_response(
     [F, 2n]."""
     v = joint_rates(u, cfg)
     nperseg = min(len(v), round(NPERSEG_S / dt))
-    fs = 1.0 / dt
-    f, pvv = signal.welch(v, fs=fs, nperseg=nperseg, axis=0)
-    _, pvy = signal.csd(v, y, fs=fs, nperseg=nperseg, axis=0)
-    _, coh = signal.coherence(v, y, fs=fs, nperseg=nperseg, axis=0)
+    options = {"fs": 1.0 / dt, "nperseg": nperseg, "detrend": "linear", "axis": 0}
+    f, pvv = signal.welch(v, **options)
+    _, pvy = signal.csd(v, y, **options)
+    _, coh = signal.coherence(v, y, **options)
     h = pvy / np.where(pvv > 0, pvv, np.nan)
     return {
         "freq_hz": f,
