@@ -208,7 +208,7 @@ def test_any_value_inside_a_fields_range_passes_its_own_check(name: str, where: 
     try:
         ArmConfig(**{name: value})
     except ValueError as err:
-        assert f"{name} = " not in str(err), err
+        assert "is outside" not in str(err), err
 
 
 def test_the_reported_cases_are_refused_at_load(tmp_path: Path):

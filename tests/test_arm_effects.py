@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcra_sim import ArmConfig, SimArm
+from fcra_sim import Arm, ArmConfig, Observation, SimArm
+from fcra_sim.datasets import Dataset, load, save
 from fcra_sim.twin.model import model_fingerprint, motor_joint_map
 
 ROLLOUTS = Path(__file__).with_name("data") / "twin_rollouts_fc55fd9.npz"
@@ -215,3 +216,90 @@ def test_vector_fields_round_trip_and_broadcast(tmp_path: Path):
     with pytest.raises(ValueError, match=r"arm\.toml \[arm\]: .*drive_gain must hold one value "
                        r"per motor \(9 for n_segments = 3\) or one for all, got 2"):  # fmt: skip
         ArmConfig.from_toml(path)
+
+
+def test_datasets_written_before_the_effects_load_as_the_same_twin(tmp_path: Path):
+    """A dataset's metadata from before these fields (``latency`` in seconds, no gains,
+    offsets or backlash) gives the default twin, and one with them keeps its vectors."""
+    old = ArmConfig().to_dict()
+    for name in ("latency_steps", *EXPLICIT_DEFAULTS):
+        del old[name]
+    old["latency"] = 0.004
+    n = 20
+    ds = Dataset(
+        u=np.zeros((n, 9)), y=np.zeros((n, 6)), motor_angles=np.zeros((n, 9)),
+        time=np.arange(n) * 0.02, payload=0.0, dt=0.02, meta={"arm_config": old},
+    )  # fmt: skip
+    assert load(save(ds, tmp_path / "old.npz")).arm_config == ArmConfig()
+    fitted = ArmConfig(drive_gain=tuple(np.linspace(0.95, 1.05, 9)), latency_steps=13)
+    ds.meta["arm_config"] = fitted.to_dict()
+    assert load(save(ds, tmp_path / "new.npz")).arm_config == fitted
+
+
+class _EffectsOutside(Arm):
+    """The same effects written outside the twin on the public Arm interface, as a user's
+    arm would have them: a queue of whole periods of delay, the drive gain and the play on
+    the command, offsets and the shaft's play on the readings, around a plain SimArm."""
+
+    def __init__(self, cfg: ArmConfig, payload: float):
+        super().__init__(cfg.control_dt, cfg.n_motors, cfg.n_joints, cfg.motor_max_velocity)
+        inner_delay = cfg.latency_steps % cfg.substeps
+        plain = cfg.replace(
+            drive_gain=1.0, motor_backlash=0.0, joint_encoder_offset=0.0,
+            latency_steps=inner_delay,
+        )  # fmt: skip
+        self.inner = SimArm(plain, payload=payload, seed=0)
+        self.inner.u_max = 10 * cfg.motor_max_velocity  # the gains may exceed the clip
+        self.cfg = cfg
+        self.queue = [np.zeros(9)] * (cfg.latency_steps // cfg.substeps)
+        self.play = np.zeros(9)
+
+    def _connect(self) -> None:
+        self.inner.connect()
+
+    def _disconnect(self) -> None:
+        self.inner.disconnect()
+
+    def _read(self) -> Observation:
+        obs = self.inner.get_observation()
+        return Observation(
+            time=obs.time,
+            motor_angles=obs.motor_angles + self.play,
+            joint_angles=obs.joint_angles + self.cfg.per_channel("joint_encoder_offset"),
+        )
+
+    def _write(self, u: np.ndarray) -> None:
+        self.queue.append(u.copy())
+        shaft = self.cfg.per_channel("drive_gain") * self.queue.pop(0) * self.dt
+        half = self.cfg.per_channel("motor_backlash") / 2
+        moved = np.minimum(np.maximum(self.play + shaft, -half), half)
+        screw = shaft - (moved - self.play)
+        self.play = moved
+        self.inner.send_action(screw / self.dt)
+
+
+def test_an_arm_file_replays_an_arm_with_these_effects_measured_angles_included(
+    tmp_path: Path,
+):
+    """``SimArm(ArmConfig.from_toml(FILE))`` records what an arm with the file's gains, delay,
+    backlash and offsets built outside the twin records: measured joint and motor angles."""
+    cfg = ArmConfig(
+        drive_gain=tuple(np.linspace(0.9, 1.1, 9)),
+        latency_steps=13,
+        motor_backlash=tuple(np.linspace(0.002, 0.01, 9)),
+        joint_encoder_offset=tuple(np.deg2rad(np.linspace(-0.3, 0.3, 6))),
+        joint_encoder_noise=0.0,
+        joint_encoder_bits=0,
+        motor_encoder_counts=0,
+    )
+    twin = ArmConfig.from_toml(cfg.to_toml(tmp_path / "arm.toml"))
+    commands = _pulses(60, seed=3) + np.random.default_rng(3).normal(0.0, 3.0, (60, 9))
+    recorded, replayed = [], []
+    for arm, rows in ((_EffectsOutside(cfg, 1.0), recorded), (SimArm(twin, 1.0, 0), replayed)):
+        with arm:
+            for u in commands:
+                obs = arm.get_observation()
+                rows.append(np.r_[obs.joint_angles, obs.motor_angles])
+                arm.send_action(u)
+    assert np.array_equal(np.array(replayed), np.array(recorded))
+    assert np.ptp(np.array(recorded)[:, :6], axis=0).min() > np.deg2rad(1.0)  # it moved

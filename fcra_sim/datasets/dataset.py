@@ -97,9 +97,11 @@ class Dataset:
 
     @property
     def arm_config(self) -> ArmConfig | None:
-        """The ArmConfig recorded in ``meta["arm_config"]``, or None if there is none."""
+        """The ArmConfig recorded in ``meta["arm_config"]``, or None if there is none (a
+        ``latency`` in seconds, as files written before ``latency_steps`` hold, converts:
+        :meth:`ArmConfig.from_dict`)."""
         d = self.meta.get("arm_config")
-        return None if d is None else ArmConfig.from_dict(d)
+        return None if d is None else ArmConfig.from_dict(d, source="dataset meta arm_config")
 
     def segment(self, start: int | None = None, stop: int | None = None) -> Dataset:
         """Samples ``start:stop`` (Python slice rules) as a Dataset sharing this one's arrays.
