@@ -15,6 +15,16 @@ hand their independent runs to :func:`run_jobs`::
   ``"ray://host:10001"``: a running cluster). A Ray session already initialised by the caller
   is used as it is. Needs the optional extra ``fcra-sim[ray]``.
 
+No worker outlives the process that runs :func:`run_jobs`: each spawned worker asks the kernel
+for ``SIGKILL`` when its parent dies (Linux ``prctl(PR_SET_PDEATHSIG)``; the parent is the
+thread that iterates :func:`run_jobs`, so iterate it from one thread) and watches the pipe its
+parent holds open (``multiprocessing.parent_process().sentinel``, every platform), so after a
+``kill -9`` of the command its workers are gone within a second or two. A local Ray instance
+started here is fate-shared with this process by Ray itself (its processes get the same kernel
+signal, or Ray's reaper kills them). Each worker, and each Ray task, limits its BLAS/OpenMP
+pools (:func:`limit_threads`, threadpoolctl; numba's too) to its share of the cores, so the
+pool never runs more threads than cores.
+
 Both backends call the same top-level ``fn`` on the same jobs, so a job that carries its own
 seed gives the same result on either (tested in ``tests/test_parallel.py``). ``fn`` and the
 jobs must be picklable (a module-level function, frozen dataclasses); what a job reads from
@@ -28,12 +38,20 @@ disk must be reachable on the node that runs it, so large inputs go through ``sh
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import queue
+import signal
+import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Literal, TypeVar
+
+from threadpoolctl import threadpool_limits
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -121,7 +139,7 @@ def _dispatch(
         return iter(())
     if backend == "ray":
         return _run_ray(fn, jobs, address, workers, shared, progress, return_exceptions)
-    n = min(workers or os.cpu_count() or 1, len(jobs))
+    n = min(workers or available_cpus(), len(jobs))
     if n == 1:
         return _run_here(fn, jobs, shared, progress, return_exceptions)
     return _run_processes(fn, jobs, n, shared, progress, return_exceptions)
@@ -152,7 +170,10 @@ def _run_here(fn, jobs, shared, progress, return_exceptions) -> Iterator[tuple[i
 _worker_state: dict[str, Any] = {}
 
 
-def _init_process(shared: Any, progress_queue: Any) -> None:
+def _init_process(shared: Any, progress_queue: Any, parent_pid: int, threads: int) -> None:
+    """Each worker's start: die with the parent, limit the thread pools, keep ``shared``."""
+    die_with_parent(parent_pid)
+    limit_threads(threads)
     _worker_state["shared"] = shared
     _worker_state["queue"] = progress_queue
 
@@ -182,7 +203,7 @@ def _run_processes(
         max_workers=workers,
         mp_context=ctx,
         initializer=_init_process,
-        initargs=(shared, progress_queue),
+        initargs=(shared, progress_queue, os.getpid(), threads_per_worker(workers)),
     ) as pool:
         waiting = list(range(len(jobs)))[::-1]
         running: dict[Future[Any], int] = {}
@@ -217,9 +238,11 @@ def _import_ray():
 
 
 def _ray_call(fn: Callable[..., Any], job: Any, shared: Any, progress_queue: Any) -> Any:
-    """The body of every Ray task (``shared`` arrives dereferenced from the object store)."""
+    """The body of every Ray task (``shared`` arrives dereferenced from the object store),
+    on one BLAS/OpenMP thread: the task holds one of the node's CPUs."""
     report = None if progress_queue is None else progress_queue.put
-    return fn(job, **_kwargs(shared, report))
+    with threadpool_limits(limits=1):
+        return fn(job, **_kwargs(shared, report))
 
 
 def _run_ray(
@@ -229,6 +252,8 @@ def _run_ray(
     ray = _import_ray()
     if not ray.is_initialized():
         ray.init(address=address, log_to_driver=False)
+        if address is None:
+            _local_ray_reaper().watch()
     if workers is None:
         workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
     task = ray.remote(_ray_call)
@@ -254,6 +279,8 @@ def _run_ray(
                 i = waiting.pop()
                 running[task.remote(fn, jobs[i], shared_ref, progress_queue)] = i
             finished, _ = ray.wait(list(running), num_returns=1, timeout=_POLL_S)
+            if _ray_reaper is not None:
+                _ray_reaper.watch()
             drain()
             for ref in finished:
                 i = running.pop(ref)
@@ -271,6 +298,145 @@ def _run_ray(
             ray.cancel(ref)
         if progress_queue is not None:
             progress_queue.shutdown()
+
+
+class _Reaper:
+    """A watchdog process that kills what this process started when this process dies.
+
+    Ray fate-shares most of the local instance it starts with its driver (raylet, GCS and
+    task workers get the kernel's ``SIGKILL`` or Ray's reaper), but after a ``kill -9`` of
+    the driver its ``DashboardAgent`` and ``RuntimeEnvAgent`` stay (measured with Ray 2.61:
+    still there minutes later). The reaper, in its own session so that Ctrl-C does not stop
+    it first, is told every descendant of this process (pid and start time, so a reused pid
+    is left alone); when its stdin, which only this process holds, closes (this process
+    ended, however) it kills those still running, then exits.
+    """
+
+    def __init__(self) -> None:
+        import subprocess
+
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", "from fcra_sim.parallel import _reap; _reap()"],
+            stdin=subprocess.PIPE,
+            start_new_session=True,
+            close_fds=True,
+        )
+        self._told: set[tuple[int, float]] = set()
+
+    def watch(self) -> None:
+        """Tell the reaper this process's descendants it does not know yet."""
+        import psutil
+
+        for child in psutil.Process().children(recursive=True):
+            try:
+                entry = (child.pid, child.create_time())
+            except psutil.NoSuchProcess:
+                continue
+            if child.pid != self._proc.pid and entry not in self._told:
+                self._told.add(entry)
+                self._proc.stdin.write(f"{entry[0]} {entry[1]!r}\n".encode())
+        self._proc.stdin.flush()
+
+
+_ray_reaper: _Reaper | None = None
+
+
+def _local_ray_reaper() -> _Reaper:
+    global _ray_reaper
+    if _ray_reaper is None:
+        _ray_reaper = _Reaper()
+    return _ray_reaper
+
+
+def _reap() -> None:
+    """The reaper's body: read ``pid start_time`` lines until EOF, then kill those pids that
+    still have that start time."""
+    import psutil
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watched = [line.split() for line in sys.stdin]
+    for pid, created in watched:
+        with contextlib.suppress(psutil.Error):
+            process = psutil.Process(int(pid))
+            if process.create_time() == float(created):
+                process.kill()
+
+
+# -- workers' life and threads --------------------------------------------------------------
+_PR_SET_PDEATHSIG = 1
+"""``prctl`` option: the signal the kernel sends this process when its parent dies (Linux)."""
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """End this process as soon as ``parent_pid`` (its parent) dies, however it dies.
+
+    Two guards: on Linux the kernel sends ``SIGKILL`` at the parent's death
+    (``prctl(PR_SET_PDEATHSIG)``: it needs no Python thread, so it works while this process
+    holds the GIL in a long C call); everywhere, a daemon thread waits on the pipe the parent
+    holds open (``multiprocessing.parent_process().sentinel``, or polls ``os.getppid`` in a
+    process not started by multiprocessing) and calls ``os._exit``. Exits at once if the
+    parent is already gone.
+    """
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent_pid:  # died before the guards were set
+        os._exit(1)
+    parent = mp.parent_process()
+    threading.Thread(
+        target=_exit_when_parent_dies,
+        args=(None if parent is None else parent.sentinel, parent_pid),
+        name="die-with-parent",
+        daemon=True,
+    ).start()
+
+
+def _exit_when_parent_dies(sentinel: int | None, parent_pid: int) -> None:
+    if sentinel is not None:
+        mp.connection.wait([sentinel])
+    else:
+        while os.getppid() == parent_pid:
+            threading.Event().wait(_POLL_S)
+    os._exit(1)
+
+
+def available_cpus() -> int:
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    with contextlib.suppress(AttributeError):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int) -> int:
+    """BLAS/OpenMP threads each of ``workers`` processes may use: its share of the cores,
+    at least 1."""
+    return max(1, available_cpus() // workers)
+
+
+THREAD_VARIABLES: tuple[str, ...] = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "NUMBA_NUM_THREADS",
+)
+"""Environment variables the BLAS, OpenMP and numba runtimes read when they are loaded."""
+
+
+def limit_threads(threads: int) -> None:
+    """Limit this process's BLAS, OpenMP and numba thread pools to ``threads`` for the rest
+    of its life (a worker's start): the pools already loaded through threadpoolctl (and
+    ``numba.set_num_threads``), those loaded later through :data:`THREAD_VARIABLES`."""
+    if threads < 1:
+        raise ParallelError(f"threads must be >= 1, got {threads}")
+    for var in THREAD_VARIABLES:
+        os.environ[var] = str(threads)
+    threadpool_limits(limits=threads)
+    if "numba" in sys.modules:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
 # -- command-line flags ---------------------------------------------------------------------

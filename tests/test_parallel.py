@@ -1,10 +1,13 @@
 """The job runner: the same results on this process, spawned processes and a local Ray
-instance (started here, 2 CPUs); progress, failures, the command-line flags."""
+instance (started here, 2 CPUs); progress, failures, the command-line flags; no worker
+outlives a ``kill -9`` of its parent; workers run on their share of the BLAS threads."""
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +21,11 @@ from fcra_sim.parallel import (
     backend_options,
     map_jobs,
     run_jobs,
+    threads_per_worker,
 )
+
+sys.path.insert(0, str(Path(__file__).parent))
+import process_tree
 
 HAS_RAY = importlib.util.find_spec("ray") is not None
 N_SMALL = 300
@@ -33,6 +40,21 @@ def noisy_sum(job: tuple[int, int], shared: np.ndarray, progress=None) -> float:
         progress(n // 2)
         progress(n - n // 2)
     return float(np.random.default_rng(seed).normal(size=n) @ shared[:n])
+
+
+def blas_threads(_job: int) -> tuple[int, int]:
+    """(the worker's pid, the most threads any of its BLAS/OpenMP pools may use)."""
+    from threadpoolctl import threadpool_info
+
+    return os.getpid(), max(pool["num_threads"] for pool in threadpool_info())
+
+
+def sleep_forever(_job: int) -> None:
+    """A job that never ends by itself (its process must end with its parent)."""
+    import time
+
+    while True:
+        time.sleep(0.05)
 
 
 JOBS = [(seed, 50) for seed in range(5)]
@@ -123,3 +145,54 @@ def test_collection_on_ray_matches_the_process_pool(ray_local, tmp_path) -> None
         assert a.payload == b.payload
         for field in ("u", "y", "motor_angles", "time"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
+def test_workers_use_their_share_of_the_cores() -> None:
+    """2 workers on this machine's cores: each on cores // 2 threads (at least 1), not all."""
+    results = map_jobs(blas_threads, [0, 1, 2, 3], workers=2)
+    assert {threads for _, threads in results} == {threads_per_worker(2)}
+    assert len({pid for pid, _ in results}) >= 1 and all(pid != os.getpid() for pid, _ in results)
+    assert threads_per_worker(1) == process_tree.psutil.Process().cpu_affinity().__len__()
+    assert threads_per_worker(10**6) == 1
+
+
+POOL_SCRIPT = """
+import sys
+from fcra_sim.parallel import map_jobs
+from test_parallel import sleep_forever
+map_jobs(sleep_forever, [0, 1], backend=sys.argv[1], workers=2)
+"""
+
+
+def _kill_the_parent(backend: str, ready, timeout: float) -> dict[int, str]:
+    proc = process_tree.start(
+        [sys.executable, "-c", POOL_SCRIPT, backend], env={"PYTHONPATH": str(Path(__file__).parent)}
+    )
+    members = process_tree.wait_for_workers(proc, ready, timeout)
+    return process_tree.kill_and_survivors(proc, members)
+
+
+def test_process_workers_die_with_their_parent() -> None:
+    """``kill -9`` of the process running the pool: its 2 workers are gone within 10 s."""
+    survivors = _kill_the_parent(
+        "process", lambda members: len(process_tree.python_workers(members)) >= 2, 60
+    )
+    assert survivors == {}
+
+
+def test_ray_processes_die_with_their_driver() -> None:
+    """The local Ray instance ``run_jobs`` starts (raylet, GCS, workers running the tasks)
+    ends with a ``kill -9`` of the driver."""
+    if not HAS_RAY:
+        pytest.skip("ray is not installed (pip install 'fcra-sim[ray]')")
+
+    def tasks_running(members: set[int]) -> bool:
+        names = []
+        for p in members:
+            try:
+                names.append(" ".join(process_tree.psutil.Process(p).cmdline()))
+            except process_tree.psutil.NoSuchProcess:
+                continue
+        return sum("ray::_ray_call" in n for n in names) >= 2
+
+    assert _kill_the_parent("ray", tasks_running, 120) == {}
