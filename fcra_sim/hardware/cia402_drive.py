@@ -93,6 +93,8 @@ class VelocityDrive(Cia301Device):
         self.on_target = on_target
         self.quick_stop_input = False
         self.undervoltage = False
+        self.position = 0
+        self.velocity = 0
         self._initial()
         super().__init__(network, node_id, dictionary, lock)
 
@@ -100,8 +102,6 @@ class VelocityDrive(Cia301Device):
         self.state = od.SWITCH_ON_DISABLED
         self.controlword = 0
         self.fault_code = 0
-        self.position = 0
-        self.velocity = 0
 
     # -- what the motor does ------------------------------------------------------------
     @property
@@ -175,6 +175,8 @@ class VelocityDrive(Cia301Device):
         self.publish()
 
     def reset_application(self) -> None:
+        """The drive back to SWITCH ON DISABLED, no fault (the motor's encoder keeps
+        counting)."""
         self._initial()
 
     def on_communication_lost(self, why: str) -> None:

@@ -136,6 +136,9 @@ class TwinOnBus:
         self.network.connect()
         for device in self.devices:
             device.muted = False
+        for drive in self.drives:
+            drive.quick_stop_input = drive.undervoltage = False
+        for device in self.devices:
             device.power_on()
         self._stop_monitor.clear()
         self._monitor = threading.Thread(target=self._watch_heartbeats, daemon=True)
