@@ -53,6 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fcra_sim import storage
     from fcra_sim.cli.compare import replace_block
     from fcra_sim.config import arm_config_from_args
     from fcra_sim.datasets import dataset as datasets
@@ -110,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
     for name, info in camp.pid.items():
         if info["error"]:
             print(f"{name}: {info['error']}")
-    cp.write_atomic(out / "demo.md", md)
-    cp.write_atomic(
+    storage.write_text(out / "demo.md", md)
+    storage.write_text(
         out / "demo.json",
         compare_report.report_json(camp, summary, command),
     )
@@ -131,6 +132,7 @@ def _plot(camp, summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from fcra_sim import storage
     from fcra_sim.experiments import compare as cp
 
     table = summary["table"]
@@ -171,5 +173,5 @@ def _plot(camp, summary: dict, path: Path) -> None:
     )
     bx.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    storage.save_figure(fig, path, dpi=110)
     plt.close(fig)

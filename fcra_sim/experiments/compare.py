@@ -23,9 +23,13 @@ seconds from the change until the joint error (mean over joints, as in the MAE) 
 :data:`RECOVERY_DEG` for the rest of the dwell (None if it does not within the dwell's 2 s),
 and the error's time series.
 
-Resumable: every cell is one JSON file under ``out/cells`` written atomically (temporary
-file + ``os.replace``) with a fingerprint of what it depends on (data, settings, PID gains); a
-rerun reuses the cells whose fingerprint matches and runs the rest. The jobs (one controller
+Resumable: every cell is one result file under ``out/cells``
+(:func:`fcra_sim.storage.save_result`: atomic, checksummed) with a fingerprint of what it
+depends on: the data, the settings, the PID gains, and the code (:func:`code_fingerprint`:
+the first-party sources this module imports, transitively, the twin's MJCF files and the
+versions of the libraries, derived by :func:`fcra_sim.provenance.fingerprint`). A rerun reuses
+the cells whose fingerprint matches and runs the rest; a missing, partial or corrupt file is
+run again. The jobs (one controller
 on one task and seed, all payloads: the controller is built once per job) go through
 :func:`fcra_sim.parallel.run_jobs` (all cores, or a Ray cluster).
 """
@@ -34,8 +38,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -46,6 +48,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from fcra_sim import provenance, storage
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
@@ -63,6 +66,7 @@ from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.experiments import pid_tuning
 from fcra_sim.loop import Policy, RunResult, StepInfo
 from fcra_sim.parallel import map_jobs, run_jobs
+from fcra_sim.twin.model import ARM_XML, SCENE_XML
 from fcra_sim.twin.sim_arm import SimArm
 
 MPC_CONTROLLERS = ("ddmpc-online", "ddmpc-pooled")
@@ -343,19 +347,18 @@ def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any
     return record
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def read_cell(path: Path) -> dict[str, Any] | None:
+    """The record of the cell file ``path`` (its ``fingerprint`` included), or None when
+    there is none to trust: missing, partial, corrupt (:func:`fcra_sim.storage.load_result`)."""
+    stored = storage.load_result(path)
+    if stored is None or not isinstance(stored.value, dict):
+        return None
+    return stored.value | {"fingerprint": stored.fingerprint}
+
+
+def write_cell(path: Path, record: dict[str, Any]) -> None:
+    """Store a cell's record (with its ``fingerprint``) at ``path``, atomically."""
+    storage.save_result(path, record, record["fingerprint"])
 
 
 def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = None) -> list:
@@ -382,7 +385,7 @@ def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = N
                 "failure": "error: build",
                 "message": build_error,
             }
-        write_atomic(Path(shared.cells_dir) / f"{cell.key}.json", json.dumps(record))
+        write_cell(Path(shared.cells_dir) / f"{cell.key}.json", record)
         records.append(record)
         if progress is not None:
             progress(1)
@@ -412,38 +415,20 @@ def _digest(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-CODE = (
-    "controllers/*.py",
-    "fcra_sim/arm.py",
-    "fcra_sim/twin/sim_arm.py",
-    "fcra_sim/twin/model.py",
-    "fcra_sim/twin/*.xml",
-    "fcra_sim/config.py",
-    "fcra_sim/twin/kinematics.py",
-    "fcra_sim/loop.py",
-    "fcra_sim/reference.py",
-    "fcra_sim/control/episode.py",
-    "fcra_sim/control/policies.py",
-    "fcra_sim/control/tasks.py",
-    "fcra_sim/experiments/pid_tuning.py",
-)
-"""The sources a cell's result depends on (the twin, the controllers, the loop, the tasks)."""
+CODE = (__name__,)
+"""The modules whose first-party import closure a cell's result depends on: this module
+imports all a cell runs (the twin, the controllers, the loop, the tasks, the PID tuning)."""
+
+MODEL_FILES = (ARM_XML, SCENE_XML)
+"""The twin's MJCF templates, read at run time (not imported, so named here)."""
 
 
-PID_CODE = (*(p for p in CODE if p != "controllers/*.py"), "controllers/pid.py")
-"""The sources a PID's tuning and cells depend on (the DDMPC's controllers are not among them;
-``control/policies.py`` is, as it holds the PID policies and reads the gains files too)."""
-
-
-def code_fingerprint(patterns: Sequence[str] = CODE) -> str:
-    """Digest of the sources matching ``patterns``, so a cell made before a change to the
-    twin or a controller is run again on resuming."""
-    root = Path(__file__).resolve().parents[2]
-    h = hashlib.sha1()
-    for pattern in patterns:
-        for path in sorted(root.glob(pattern)):
-            h.update(path.relative_to(root).as_posix().encode() + path.read_bytes())
-    return h.hexdigest()[:16]
+def code_fingerprint(modules: Sequence[str] = CODE) -> str:
+    """Digest of the code ``modules`` run (:func:`fcra_sim.provenance.fingerprint`: every
+    first-party module they import, transitively, the versions of mujoco, numpy, scipy, osqp,
+    numba and the other libraries imported, and :data:`MODEL_FILES`), so a cell made before
+    a change to any of them, or before a library upgrade, is run again on resuming."""
+    return provenance.fingerprint(modules, files=MODEL_FILES).digest
 
 
 def data_fingerprint(datasets: Sequence[Dataset]) -> str:
@@ -481,7 +466,9 @@ def tune_pids(
     the same settings; with ``tune`` False only reused).
 
     Returns:
-        name -> {"file": path or None, "error": message or None}.
+        name -> {"file": path or None, "error": message or None}; each tuning's outcome
+        is a result file ``<name>.tuning.json`` (:func:`fcra_sim.storage.save_result`, the
+        gains file's digest inside) fingerprinted with the settings, data and code.
     """
     nominal = datasets[nearest(list(datasets), spec.nominal_payload)]
     M = pid_tuning.identify_joint_to_motor_map(nominal.y, nominal.motor_angles)
@@ -503,34 +490,38 @@ def tune_pids(
     }
     settings = _digest(
         [asdict(spec)[k] for k in _PID_FIELDS]
-        + [data_fingerprint([nominal]), code_fingerprint(PID_CODE), cfg.to_dict()]
+        + [data_fingerprint([nominal]), code_fingerprint(), cfg.to_dict()]
     )
     result: dict[str, Any] = {}
     for name in names:
         if name not in recipes:
             continue
-        path, failed = out / f"{name}.json", out / f"{name}.failed"
-        stamp = out / f"{name}.settings"
-        if stamp.exists() and stamp.read_text() == settings:
-            if path.exists():
-                result[name] = {"file": str(path), "error": None}
-                continue
-            if failed.exists():  # a tuning that found no stable gains is a result too
-                result[name] = {"file": None, "error": failed.read_text()}
-                continue
+        path, record = out / f"{name}.json", out / f"{name}.tuning.json"
+        done = storage.fresh_result(record, settings)
+        if done is not None and (done["error"] is not None or _sha256(path) == done["gains"]):
+            # a tuning that found no stable gains is a result too
+            result[name] = {"file": None if done["error"] else str(path), "error": done["error"]}
+            continue
         if not tune:
             result[name] = {"file": None, "error": "not tuned"}
             continue
         path.unlink(missing_ok=True)
-        failed.unlink(missing_ok=True)
         try:
             recipes[name]().save(path)
             result[name] = {"file": str(path), "error": None}
         except pid_tuning.TuningError as err:
-            write_atomic(failed, str(err))
             result[name] = {"file": None, "error": str(err)}
-        write_atomic(stamp, settings)
+        gains = _sha256(path) if result[name]["file"] else None
+        storage.save_result(record, {"gains": gains, "error": result[name]["error"]}, settings)
     return result
+
+
+def _sha256(path: Path) -> str | None:
+    """SHA-256 of a file's bytes, None if it does not exist."""
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except FileNotFoundError:
+        return None
 
 
 _PID_FIELDS = (
@@ -568,9 +559,6 @@ def compare(
     """
     if not datasets:
         raise ValueError("compare: no datasets")
-    # The workers are the parallelism: one BLAS thread each (inherited by spawned workers).
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     cfg = cfg or ArmConfig()
     backend = backend or {}
     out = Path(out)
@@ -592,10 +580,7 @@ def compare(
         mine = [c for c in cells if c.controller in group]
         for cell in mine:
             path = cells_dir / f"{cell.key}.json"
-            try:
-                record = json.loads(path.read_text()) if path.exists() else None
-            except json.JSONDecodeError:
-                record = None
+            record = read_cell(path)
             if record is None:
                 continue
             fresh = record.get("fingerprint") == fingerprints[cell.controller]
@@ -622,7 +607,7 @@ def compare(
 
     mpc_names = [n for n in names if not n.startswith("pid-")]
     pid_names = [n for n in names if n.startswith("pid-")]
-    mpc_code = code_fingerprint(CODE)
+    mpc_code = code_fingerprint()
     try:
         # The DDMPCs first (the main result), then the PID tunings and the PIDs' cells.
         settings = [asdict(spec)[k] for k in _MPC_FIELDS]
@@ -635,7 +620,7 @@ def compare(
         )
         timing["pid_tuning_s"] = time.perf_counter() - start
         files = {k: v["file"] for k, v in pid.items() if v["file"]}
-        pid_code = code_fingerprint(PID_CODE)
+        pid_code = code_fingerprint()
         phase(pid_names, {
             n: _digest([n, data_id, pid_code, cfg.to_dict(),
                         Path(files[n]).read_text() if n in files else pid[n]["error"]])

@@ -20,8 +20,8 @@ from fcra_sim.experiments.compare import (
     HELD_OUT,
     RECOVERY_DEG,
     Campaign,
-    write_atomic,
 )
+from fcra_sim.storage import save_figure, write_text
 
 
 def _ok(r: dict) -> bool:
@@ -166,8 +166,8 @@ def write_outputs(camp: Campaign, command: str) -> dict[str, Path]:
     summary = summarize(camp)
     out = camp.out
     files = {"json": out / "compare.json", "markdown": out / "compare.md"}
-    write_atomic(files["json"], report_json(camp, summary, command))
-    write_atomic(files["markdown"], markdown(camp, summary, command))
+    write_text(files["json"], report_json(camp, summary, command))
+    write_text(files["markdown"], markdown(camp, summary, command))
     files["heatmap"] = plot_heatmap(camp, summary, out / "compare_heatmap.png")
     files["load_change"] = plot_load_changes(camp, out / "compare_load_change.png")
     return files
@@ -228,7 +228,7 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
     ax.set_title("mean absolute tracking error, deg (Nx: N of its runs failed)")
     fig.colorbar(im, ax=ax, label="MAE, deg")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -263,6 +263,6 @@ def plot_load_changes(camp: Campaign, path: Path) -> Path:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
