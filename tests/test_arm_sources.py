@@ -116,7 +116,8 @@ def test_collect_from_a_factory_arm_one_dataset_per_payload(tmp_path, capsys):
 
 def test_tune_pid_takes_the_arm_config_and_run_takes_a_factory_arm(tmp_path, capsys):
     """tune-pid on recordings of another arm: --arm-config is the twin it tunes on (without it,
-    an error); fcra run then drives the factory's arm with the gains."""
+    an error); fcra run then drives the factory's arm with the gains, and with a DDMPC built on
+    its recordings."""
     rec = tmp_path / "rec"
     assert main(["collect", "--arm", STANDIN, "--payloads", "1", "--samples", "2500",
                  "--quiet", "--out", str(rec)]) == 0  # fmt: skip
@@ -142,6 +143,12 @@ def test_tune_pid_takes_the_arm_config_and_run_takes_a_factory_arm(tmp_path, cap
     report = json.loads((out / "run.json").read_text())
     assert report["arm"] == STANDIN and report["payload_kg"] == 1.0
     assert 0.0 < report["metrics"]["mae_deg"] < 3.0
+    # DDMPC on the stand-in's own recordings (they record no twin: the default geometry)
+    assert main(["run", "--arm", STANDIN, "--controller", "ddmpc", "--data", str(rec),
+                 "--task", "five", "--payload", "1", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "run.json").read_text())
+    assert report["selected_load_kg"] == 1.0 and report["metrics"]["failed_solves"] == 0
+    assert report["metrics"]["mae_deg"] < 1.0
     assert main(["run", "--arm", STANDIN, "--controller", "pid", "--pid-gains", str(gains),
                  "--arm-config", str(tmp_path / "default.toml")]) == 2  # fmt: skip
     assert "--arm-config is the twin's" in capsys.readouterr().err

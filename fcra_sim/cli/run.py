@@ -240,9 +240,10 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
             return pooled_mpc(data, arm.u_max, arm.dt, args.samples, args.n_ini, args.horizon)
         return pid_policy(args.pid_gains, arm.dt, arm.u_max)
 
-    # task geometry: the twin's own config, else the arm the datasets were recorded on
+    # task geometry: the twin's own config, else the arm the datasets were recorded on (if
+    # they record one: recordings of another arm do not), else the default arm
     sim = arm.simulation()
-    cfg = sim.cfg if sim is not None else (data[0].arm_config if data else ArmConfig())
+    cfg = sim.cfg if sim is not None else (data[0].arm_config if data else None) or ArmConfig()
 
     def make_reference(start):
         if args.task == "letters":

@@ -14,6 +14,7 @@ import numpy as np
 
 from controllers.selection import DataSelector
 from fcra_sim.arm import Arm
+from fcra_sim.config import ArmConfig
 from fcra_sim.control.policies import io_pairs
 from fcra_sim.datasets.collection import collect_dataset
 from fcra_sim.datasets.dataset import Dataset
@@ -30,8 +31,10 @@ def selector_for(
 
 def guard_for(dataset: Dataset) -> RangeGuard:
     """A range guard whose joint map is fitted on a stored dataset of the same arm, so a probe
-    excites from its first sample instead of calibrating."""
-    guard = RangeGuard(dataset.arm_config.joint_range)
+    excites from its first sample instead of calibrating (the joint range of the dataset's
+    ``arm_config``; of the default arm of its size without one, as recordings of other arms)."""
+    cfg = dataset.arm_config or ArmConfig(n_segments=dataset.n_motors // 3)
+    guard = RangeGuard(cfg.joint_range)
     guard.fit(dataset.motor_angles, dataset.y)
     return guard
 

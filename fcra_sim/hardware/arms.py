@@ -84,8 +84,7 @@ def arm_factory(spec: str) -> ArmFactory:
     except ModuleNotFoundError as exc:
         if exc.name is not None and module_name.startswith(exc.name):
             raise ArmSourceError(
-                f"--arm {spec!r}: no module named {exc.name!r} (is it installed or on "
-                "PYTHONPATH?)"
+                f"--arm {spec!r}: no module named {exc.name!r} (not installed, nor on PYTHONPATH)"
             ) from None
         raise ArmSourceError(f"--arm {spec!r}: importing {module_name!r} failed: {exc}") from exc
     except Exception as exc:
