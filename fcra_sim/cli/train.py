@@ -57,9 +57,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch  # here, not at import: every `fcra` command imports this module
-
-    from fcra_sim.control.training import TrainConfig, train_all
+    try:  # here, not at import: every `fcra` command imports this module
+        from fcra_sim.control.training import TrainConfig, train_all
+    except ModuleNotFoundError as exc:
+        print(f"fcra train: {exc}")
+        return 2
+    import torch  # there: training imported it
 
     config = TrainConfig(epochs=args.epochs, seed=args.seed)
     jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1

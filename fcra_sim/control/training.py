@@ -39,8 +39,16 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-import torch
-from torch import nn
+
+try:
+    import torch
+    from torch import nn
+except ModuleNotFoundError as exc:  # the core install has no torch: it is the [train] extra
+    raise ModuleNotFoundError(
+        "MLP training (fcra_sim.control.training, fcra train) needs torch, which the core "
+        "install leaves out: pip install 'fcra-sim[train]'",
+        name=exc.name,
+    ) from exc
 
 from controllers.mlp import MLPModel
 from fcra_sim.parallel import run_jobs
