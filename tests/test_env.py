@@ -251,7 +251,10 @@ def test_human_mode_needs_a_display(monkeypatch):
         FCRAEnv(render_mode="human")
 
 
-def test_stable_baselines3_agent_learns_without_error():
+def test_stable_baselines3_ppo_updates_its_policy_on_the_env():
+    """PPO runs on FCRA-v0: 256 steps (4 rollouts) change every policy weight, finitely, and
+    its actions stay in the action space. Whether it learns the task takes minutes:
+    benchmarks/bench_rl.py measures that."""
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
@@ -260,8 +263,14 @@ def test_stable_baselines3_agent_learns_without_error():
         "MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=2, seed=0, device="cpu",
         policy_kwargs={"net_arch": [32, 32]},
     )  # fmt: skip
+    before = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
     model.learn(total_timesteps=256)
-    assert model.num_timesteps >= 256
+    assert model.num_timesteps == 256
+    after = model.policy.state_dict()
+    assert "action_net.weight" in before and "value_net.weight" in before
+    for name, value in before.items():
+        assert bool(after[name].isfinite().all()), name
+        assert not bool((after[name] == value).all()), f"{name} did not change"
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
