@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from fcra_sim import Arm, ArmConfig, Observation, SimArm
 from fcra_sim.datasets import Dataset, load, save
+from fcra_sim.twin.kernels import drive_command
 from fcra_sim.twin.model import model_fingerprint, motor_joint_map
 
 ROLLOUTS = Path(__file__).with_name("data") / "twin_rollouts_fc55fd9.npz"
@@ -303,3 +304,44 @@ def test_an_arm_file_replays_an_arm_with_these_effects_measured_angles_included(
                 arm.send_action(u)
     assert np.array_equal(np.array(replayed), np.array(recorded))
     assert np.ptp(np.array(recorded)[:, :6], axis=0).min() > np.deg2rad(1.0)  # it moved
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    travel=st.lists(st.floats(-0.05, 0.05, allow_subnormal=False), min_size=1, max_size=30),
+    backlash=st.floats(0.0, 0.02),
+    gain=st.floats(0.5, 2.0),
+)
+def test_the_play_operator_keeps_the_shaft_within_its_play(
+    travel: list[float], backlash: float, gain: float
+):
+    """drive_command: the shaft turns gain u dt; the slider follows with what the play does
+    not take, so shaft = slider + play with |play| <= backlash / 2, and the slider moves only
+    while the shaft presses a flank (then by the shaft's whole travel)."""
+    dt = 0.02
+    play, slider, shaft = np.zeros(1), 0.0, 0.0
+    out = np.zeros(1)
+    for step in travel:
+        before = play[0]
+        drive_command(np.array([step / dt]), np.array([gain]), np.array([backlash]), play, dt, out)
+        moved, turned = out[0] * dt, gain * step
+        slider, shaft = slider + moved, shaft + turned
+        assert abs(play[0]) <= backlash / 2 + 1e-15
+        assert shaft == pytest.approx(slider + play[0], abs=1e-12)
+        if abs(moved) > 1e-12:  # pressing a flank: on it after, and moving the way the shaft turned
+            assert abs(play[0]) == pytest.approx(backlash / 2, abs=1e-12)
+            assert np.sign(moved) == np.sign(turned)
+        else:
+            assert abs(before + turned) <= backlash / 2 + 1e-12
+
+
+def test_a_stop_drops_the_commands_on_their_way():
+    """Stopping the drives stops them now; a command sent before the stop never arrives."""
+    cfg = ArmConfig.ideal(latency_steps=25)  # two and a half periods
+    with SimArm(cfg, seed=0) as arm:
+        arm.send_action(np.full(9, 20.0))
+        arm.stop()
+        before = arm.true_motor_angles()
+        for _ in range(4):
+            arm.send_action(np.zeros(9))
+        np.testing.assert_allclose(arm.true_motor_angles(), before, atol=1e-3)
