@@ -8,7 +8,12 @@ under 2.5 kg), 2 mm-lead leadscrews and small BLDC motors. All values SI.
 An arm file is TOML with one ``[arm]`` table of these fields (any subset; the rest keep their
 defaults): :meth:`ArmConfig.from_toml` reads it, :meth:`ArmConfig.to_toml` writes it, and
 every command that builds a twin takes it as ``--arm-config FILE``
-(:func:`add_arm_config_argument`, :func:`arm_config_from_args`).
+(:func:`add_arm_config_argument`, :func:`arm_config_from_args`). Fields of one value per motor
+or joint (:data:`VECTOR_FIELDS`) take a list or one number for all. A config is checked whole
+when it is made: every number finite and in its field's physical range (:data:`RANGES`), then
+the rules between fields; errors name the field and the value (and the file, from a file).
+Whether its twin can be integrated needs the compiled model: ``SimArm`` checks that when it
+is built (:func:`fcra_sim.twin.sim_arm.check_integration`).
 """
 
 from __future__ import annotations
@@ -127,7 +132,7 @@ RANGES: dict[str, Range] = {
     "joint_encoder_bits": _count(0, 32),
     "motor_encoder_noise": Range(0.0, 1.0, "rad"),
     "motor_encoder_counts": _count(0, 2**24),
-    "latency_steps": _count(0, 10**6),
+    "latency_steps": _count(0, MAX_DELAY_PERIODS * 10**5),  # finest step, longest period
     "timestep": Range(1.0e-5, 0.1, "s"),
     "control_dt": Range(1.0e-3, 1.0, "s"),
     "gravity": Range(0.0, 50.0, "m/s^2"),
