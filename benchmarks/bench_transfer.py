@@ -3,12 +3,12 @@ structure (the stand-in, ``fcra_sim.identification.standin``)?
 
 What a user does, as command lines (``fcra_sim.cli.main``), in a work folder:
 
-1. ``fcra collect --arm fcra_sim.identification.standin:make --payloads 0 2 --samples N``:
+1. ``fcra collect --arm fcra_sim.identification.standin:make --payloads 0 1.5 --samples N``:
    the arm's recordings (the DDMPC's data, and the calibration's);
 2. the twin: ``fcra calibrate`` on them (``--twin calibrate``, the default), or the
    stand-in's true values (``--twin truth``: the best any fit could do), or an arm file;
-3. ``fcra tune-pid --arm-config TWIN --payloads 0 2``: the PID tuned on that twin;
-4. ``fcra transfer --arm ... --arm-config TWIN --tasks five es-ee --payloads 0 2 --seeds 0 1
+3. ``fcra tune-pid --arm-config TWIN --payloads 0 1.5``: the PID tuned on that twin;
+4. ``fcra transfer --arm ... --arm-config TWIN --tasks five es-ee --payloads 0 1.5 --seeds 0 1
    2``: DDMPC and the PID on the arm, the twin and the default twin.
 
 Goals (issue 23): the twin's predicted MAE within max(20 %, 0.02 deg) on every stable cell,
@@ -34,7 +34,7 @@ from fcra_sim.cli import main as fcra
 
 ROOT = Path(__file__).resolve().parent.parent
 ARM = "fcra_sim.identification.standin:make"
-PAYLOADS = ("0", "2")
+PAYLOADS = ("0", "1.5")
 
 
 def run(argv: list[str], log: list[dict]) -> float:

@@ -35,8 +35,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--tasks", nargs="+", default=["five", "es-ee"], help="tasks (default five es-ee)"
     )
     p.add_argument(
-        "--payloads", type=float, nargs="+", default=[0.0, 2.0], metavar="KG",
-        help="payloads, kg (default 0 2)",
+        "--payloads", type=float, nargs="+", default=[0.0, 1.5], metavar="KG",
+        help="payloads, kg (default 0 1.5)",
     )  # fmt: skip
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="noise seeds (>= 3)")
     p.add_argument("--no-baseline", action="store_true", help="do not run the default twin beside")

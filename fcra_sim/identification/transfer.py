@@ -182,7 +182,7 @@ def transfer(
     pid: PID | None,
     *,
     tasks: Sequence[str] = ("five", "es-ee"),
-    payloads: Sequence[float] = (0.0, 2.0),
+    payloads: Sequence[float] = (0.0, 1.5),
     seeds: Sequence[int] = (0, 1, 2),
     controllers: Sequence[str] = CONTROLLERS,
     baseline: ArmConfig | None = None,
