@@ -84,12 +84,16 @@ def test_outputs_and_markdown(campaign, tmp_path):
     assert len(report["cells"]) == len(campaign.records)
     md = files["markdown"].read_text()
     assert "fcra compare --test" in md and "| ddmpc-online |" in md and "(1F)" in md
-    goals = report["summary"]["goals"]
-    assert goals["per_load"]["1"]["oracle"] == "ddmpc-0kg"
-    assert np.isclose(
-        goals["per_load"]["1"]["ratio"],
-        goals["per_load"]["1"]["online_mae_deg"] / goals["per_load"]["1"]["oracle_mae_deg"],
-    )
+    # the goals from the cells themselves: online MAE over the oracle's (the only dataset)
+    cell_mae = {r["controller"]: r.get("mae_deg") for r in campaign.records if r["load"] == "1"}
+    online, oracle = cell_mae["ddmpc-online"], cell_mae["ddmpc-0kg"]
+    goal = report["summary"]["goals"]["per_load"]["1"]
+    assert goal["oracle"] == "ddmpc-0kg"
+    assert goal["online_mae_deg"] == online and goal["oracle_mae_deg"] == oracle
+    ratio = online / oracle
+    assert np.isclose(goal["ratio"], ratio) and ratio > 0
+    assert report["summary"]["goals"]["within_10pct_of_oracle"] == (ratio <= 1.10)
+    assert f"| 1 | {online:.3f} | {oracle:.3f} | ddmpc-0kg | {ratio:.2f} |" in md
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n{README_BEGIN}\nold\n{README_END}\ntail\n")
     replace_block(readme, README_BEGIN, README_END, md)
