@@ -152,3 +152,16 @@ def test_tune_pid_takes_the_arm_config_and_run_takes_a_factory_arm(tmp_path, cap
     assert main(["run", "--arm", STANDIN, "--controller", "pid", "--pid-gains", str(gains),
                  "--arm-config", str(tmp_path / "default.toml")]) == 2  # fmt: skip
     assert "--arm-config is the twin's" in capsys.readouterr().err
+
+
+TWIN_COMMANDS = ("collect", "run", "tune-pid", "twin-report", "transfer", "calibrate",
+                 "reproduce", "compare", "demo", "sim-can", "view")  # fmt: skip
+
+
+def test_every_command_that_runs_the_twin_takes_an_arm_file():
+    from fcra_sim.cli import build_parser
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    lacking = [name for name in TWIN_COMMANDS
+               if "--arm-config" not in commands[name]._option_string_actions]  # fmt: skip
+    assert lacking == []

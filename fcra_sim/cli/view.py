@@ -6,15 +6,18 @@ import argparse
 import os
 import time
 
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("view", help="open the twin in the MuJoCo viewer (needs a display)")
-    p.add_argument("--segments", type=int, default=3, help="number of segments (default 3)")
+    p.add_argument("--segments", type=int, default=None, help="number of segments (default 3)")
     p.add_argument("--payload", type=float, default=0.0, help="payload, kg (default 0)")
     p.add_argument(
         "--still", action="store_true", help="just the model (drag it, tweak it); no motion"
     )
     p.add_argument("--seconds", type=float, default=60.0, help="length of the motion, s")
+    add_arm_config_argument(p)
     p.set_defaults(func=run)
 
 
@@ -27,10 +30,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     import mujoco.viewer
 
-    from fcra_sim import ArmConfig, SimArm
+    from fcra_sim import SimArm
     from fcra_sim.experiments.twin_report import probe_excitation
 
-    cfg = ArmConfig(n_segments=args.segments)
+    cfg = arm_config_from_args(
+        args, **({} if args.segments is None else {"n_segments": args.segments})
+    )
     arm = SimArm(cfg, payload=args.payload)
     with arm:
         if args.still:
