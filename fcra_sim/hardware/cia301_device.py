@@ -10,9 +10,8 @@ around it:
   communication (0x1000-0x1FFF back to their defaults): each sends the boot-up message once
   and ends in PRE-OPERATIONAL. In STOPPED the device answers only NMT and keeps its
   heartbeat: no SDO, no PDO, no EMCY.
-- SDO: canopen's server, with the CiA 301 value checks of the communication objects
-  (abort 0x06090030 for a value out of range) and whatever :meth:`Cia301Device.check_write`
-  adds.
+- SDO: canopen's server; a value outside the EDS's LowLimit / HighLimit aborts 0x06090030
+  (e.g. 0x1029:01 beyond 2), and so does what :meth:`Cia301Device.check_write` refuses.
 - PDOs: a mapping may be written only while its PDO is invalid (COB-ID bit 31) and its
   count (sub-index 0) is 0; a mapped object must exist (0x06020000) and be mappable in that
   direction (0x06040041), a PDO holds at most 64 bits (0x06040042); a valid PDO's CAN-ID
@@ -80,8 +79,6 @@ PDO_MAX_BITS = 64
 MAPPING_ENTRIES = 8
 SYNCHRONOUS_TYPES = range(0, 241)
 EVENT_TYPES = (254, 255)
-COMMUNICATION_ERROR_VALUES = range(0, 3)
-"""0x1029:01: 0 pre-operational, 1 no change, 2 stopped."""
 
 
 class _DeviceNode(canopen.LocalNode):
@@ -207,12 +204,14 @@ class Cia301Device:
         """CiA 301 rules of a write, then the application's (a write callback: it runs
         before the value is stored)."""
         value = od.decode_raw(data)
+        if isinstance(value, int) and (
+            (od.min is not None and value < od.min) or (od.max is not None and value > od.max)
+        ):
+            raise SdoAbortedError(ABORT_RANGE)  # outside the EDS's LowLimit / HighLimit
         if 0x1400 <= index <= 0x1BFF:
             self._check_pdo_parameter(index, subindex, value)
         elif index == 0x1016:
             self._check_consumer(subindex, value)
-        elif (index, subindex) == (0x1029, 1) and value not in COMMUNICATION_ERROR_VALUES:
-            raise SdoAbortedError(ABORT_RANGE)
         self.check_write(index, subindex, value)
 
     def _written(self, index: int, subindex: int) -> None:
@@ -509,6 +508,7 @@ class Cia301Device:
         self.raise_error("heartbeat", EMCY_HEARTBEAT, ERROR_COMMUNICATION)
         self.on_communication_lost("heartbeat")
         behaviour = self._stored(0x1029, 1) if 0x1029 in self.dictionary else 0
-        if self.nmt_state == OPERATIONAL and behaviour != 1:
-            command = NMT_PRE_OPERATIONAL if behaviour == 0 else NMT_STOP
-            self.node.nmt.send_command(command)
+        if behaviour == 0 and self.nmt_state == OPERATIONAL:
+            self.node.nmt.send_command(NMT_PRE_OPERATIONAL)
+        elif behaviour == 2:
+            self.node.nmt.send_command(NMT_STOP)

@@ -10,8 +10,8 @@ bus: the device (:class:`~fcra_sim.hardware.cia301_device.Cia301Device`) plus th
 - Halt (controlword bit 8): the motor stops and holds while the bit is set.
 - Modes of operation 0x6060: 0 (none) or 3 (profile velocity), shown in 0x6061. Target
   velocity 0x60FF is kept whenever written; the motor follows it in OPERATION ENABLED,
-  profile velocity, no halt. Value ranges: 0x6060 (0, 3), 0x605A (0-8), 0x6007 (0-3),
-  0x6083-0x6085 (> 0); else abort 0x06090030.
+  profile velocity, no halt. Another mode aborts 0x06090030, and so does a value outside
+  the EDS's limits (fcra_drive.eds: 0x605A 0-8, 0x6007 0-3, 0x6083-0x6085 at least 1).
 - When the master is lost (heartbeat consumer time-out, NMT STOPPED, reset communication):
   0x6007 (0 nothing, 1 fault 0x8130, 2 disable voltage, 3 quick stop).
 - Drive-side events (what the drive decides itself): :meth:`VelocityDrive.set_quick_stop_input`
@@ -53,18 +53,15 @@ SW_REMOTE = 0x0200
 SW_TARGET_REACHED = 0x0400
 CW_HALT = 0x0100
 
-QUICK_STOP_OPTIONS = range(0, 9)
+QUICK_STOP_HOLDS = range(5, 9)
 """0x605A: 0 disable the drive function, 1-4 stop then SWITCH ON DISABLED, 5-8 stop and
 stay in QUICK STOP ACTIVE."""
-QUICK_STOP_HOLDS = range(5, 9)
-ABORT_CONNECTION_OPTIONS = range(0, 4)
 MODES = (0, od.PROFILE_VELOCITY_MODE)
+"""0x6060: no mode, profile velocity."""
 EMCY_UNDERVOLTAGE = 0x3220
 """EMCY code: DC link under-voltage."""
 ERROR_CURRENT, ERROR_VOLTAGE = 0x02, 0x04
 """Error register (0x1001) bits."""
-RAMPS = (od.PROFILE_ACCELERATION.index, od.PROFILE_DECELERATION.index,
-         od.QUICK_STOP_DECELERATION.index)  # fmt: skip
 TORQUE_ON = (od.OPERATION_ENABLED, od.QUICK_STOP_ACTIVE, od.FAULT_REACTION_ACTIVE)
 
 
@@ -157,14 +154,7 @@ class VelocityDrive(Cia301Device):
         return None
 
     def check_write(self, index: int, subindex: int, value: int | bytes) -> None:
-        allowed = {
-            od.MODES_OF_OPERATION.index: MODES,
-            od.QUICK_STOP_OPTION.index: QUICK_STOP_OPTIONS,
-            od.ABORT_CONNECTION_OPTION.index: ABORT_CONNECTION_OPTIONS,
-        }.get(index)
-        if allowed is not None and value not in allowed:
-            raise SdoAbortedError(ABORT_RANGE)
-        if index in RAMPS and value == 0:
+        if index == od.MODES_OF_OPERATION.index and value not in MODES:
             raise SdoAbortedError(ABORT_RANGE)
 
     def written(self, index: int, subindex: int, value: int | bytes) -> None:

@@ -138,6 +138,7 @@ class TwinOnBus:
             device.muted = False
         for drive in self.drives:
             drive.quick_stop_input = drive.undervoltage = False
+            drive.measure(int(self._drive_offset[drive.motor]), 0)  # motor angles 0 at home
         for device in self.devices:
             device.power_on()
         self._stop_monitor.clear()
