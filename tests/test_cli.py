@@ -3,18 +3,31 @@
 from __future__ import annotations
 
 import json
+import pkgutil
 
 import numpy as np
 import pytest
+from without_torch import run_without_torch
 
-from fcra_sim import datasets
-from fcra_sim.cli import build_parser, main
+from fcra_sim import cli, datasets
+from fcra_sim.cli import COMMAND_MODULES, build_parser, main
 
 
-def test_every_command_is_registered():
-    names = set(build_parser()._subparsers._group_actions[0].choices)
-    expected = {"demo", "collect", "train", "run", "tune-pid", "twin-report", "view", "sim-can"}
-    assert expected <= names
+def test_every_command_module_registers_its_command_with_help(capsys):
+    """Each module of fcra_sim/cli is wired in, adds one sub-command with a help line whose
+    ``func`` is its own, and that command's ``--help`` prints its usage."""
+    modules = {m.name for m in pkgutil.iter_modules(cli.__path__, "fcra_sim.cli.")}
+    assert set(COMMAND_MODULES) == modules - {"fcra_sim.cli.__main__"}
+    action = build_parser()._subparsers._group_actions[0]
+    helps = {choice.dest: choice.help for choice in action._choices_actions}
+    assert set(helps) == set(action.choices) and all(helps.values())
+    owners = {name: sub.get_default("func").__module__ for name, sub in action.choices.items()}
+    assert sorted(owners.values()) == sorted(COMMAND_MODULES)
+    for name in action.choices:
+        with pytest.raises(SystemExit) as done:
+            main([name, "--help"])
+        assert done.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: fcra {name} ")
 
 
 def test_collect_from_the_can_arm_writes_a_dataset(tmp_path):
@@ -110,25 +123,28 @@ def test_data_of_another_twin_are_refused_by_name(tmp_path, capsys, command: str
     assert path.read_bytes() == before
 
 
-def test_demo_runs_the_story_and_fills_the_readme(tmp_path, capsys):
+def test_demo_runs_the_story_and_fills_the_readme_without_torch(tmp_path):
+    """`fcra demo` as the core install runs it (torch cannot be imported): collection, PID
+    tuning, the DDMPC runs, the table, the JSON and the figure."""
     from fcra_sim.cli.demo import README_BEGIN, README_END
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# demo\n{README_BEGIN}\nold table\n{README_END}\n")
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--samples", "2500", "--payloads", "1.25",
-                 "--pid-evaluations", "1", "--jobs", "1", "--quiet",
-                 "--readme", str(readme)]) == 0  # fmt: skip
+    argv = ["demo", "--out", str(out), "--samples", "2500", "--payloads", "1.25",
+            "--pid-evaluations", "1", "--jobs", "1", "--quiet",
+            "--readme", str(readme)]  # fmt: skip
+    done = run_without_torch(f"from fcra_sim.cli import main; raise SystemExit(main({argv!r}))")
     report = json.loads((out / "demo.json").read_text())
     assert report["controllers"] == ["ddmpc-online", "pid-nominal", "pid-range", "pid-scheduled"]
     assert {c["load"] for c in report["cells"]} == {"1.25", "0->2"}
     online = [c for c in report["cells"] if c["controller"] == "ddmpc-online"]
     assert all(c["failure"] is None and c["mae_deg"] < 2.0 for c in online)
-    assert (out / "demo.png").stat().st_size > 0
+    assert (out / "demo.png").read_bytes().startswith(b"\x89PNG")
     table = (out / "demo.md").read_text()
     assert "| ddmpc-online |" in table and table in readme.read_text()
     assert "old table" not in readme.read_text()
-    assert "| pid-range |" in capsys.readouterr().out
+    assert "| pid-range |" in done.stdout
 
 
 def test_run_repeatability_reports_table_iii_from_the_encoders(tmp_path, capsys):
