@@ -1,4 +1,5 @@
-"""`fcra sim-can` serves the twin to another process; CanArm drives it over udp_multicast."""
+"""`fcra sim-can` serves the twin to another process; CanArm, and a plain canopen master,
+drive it over udp_multicast."""
 
 from __future__ import annotations
 
@@ -8,12 +9,17 @@ import signal
 import subprocess
 import sys
 
+import canopen
 import numpy as np
 import pytest
+from canopen.profiles.p402 import BaseNode402
+from canopen.sdo import SdoAbortedError
 
 from fcra_sim.cli import main
 from fcra_sim.hardware import DEFAULT_CONFIG, load_hw_config
+from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.can_arm import CanArm
+from fcra_sim.hardware.od import state_of
 
 pytest.importorskip("msgpack")  # python-can's udp_multicast needs it
 
@@ -45,14 +51,19 @@ def _config_on_udp(tmp_path) -> str:
     return str(path)
 
 
-def test_twin_served_to_another_process(tmp_path):
-    config = _config_on_udp(tmp_path)
-    server = subprocess.Popen(
+def _serve(config: str) -> subprocess.Popen:
+    """``fcra sim-can`` on ``config`` (payload 1 kg, at most 60 s) in another process."""
+    return subprocess.Popen(
         [sys.executable, "-m", "fcra_sim.cli", "sim-can", "--config", config, "--quiet",
          "--payload", "1.0", "--duration", "60"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
+
+
+def test_twin_served_to_another_process(tmp_path):
+    config = _config_on_udp(tmp_path)
+    server = _serve(config)
     try:
         first = server.stdout.readline()
         assert "serving the twin (payload 1.0 kg) as nodes 1, 2, 3, 4, 5, 6, 7, 8, 9, 10" in first
@@ -71,6 +82,37 @@ def test_twin_served_to_another_process(tmp_path):
         out, _ = server.communicate(timeout=30)
     assert server.returncode == 0
     assert "answered 26 SYNCs" in out  # the first sample and 25 periods
+
+
+def test_served_twin_is_a_drive_to_a_plain_canopen_master(tmp_path):
+    """canopen's own master, not CanArm, across processes: the power-on statusword, a range
+    abort, NMT reset node (one boot-up, the object dictionary back to its defaults)."""
+    config = _config_on_udp(tmp_path)
+    server = _serve(config)
+    network = canopen.Network()
+    try:
+        assert "serving the twin" in server.stdout.readline()
+        hw = load_hw_config(config)
+        network.bus = open_bus(hw.bus)
+        network.connect()
+        drive = BaseNode402(1, str(hw.drives.eds))
+        network.add_node(drive)
+        drive.sdo.RESPONSE_TIMEOUT = 2.0
+        assert state_of(drive.sdo[0x6041].raw) == "SWITCH ON DISABLED"
+        with pytest.raises(SdoAbortedError) as info:
+            drive.sdo[0x605A].raw = 9
+        assert info.value.code == 0x06090030
+        drive.sdo[0x6083].raw = 5000
+        states: list[int] = []
+        drive.nmt.add_heartbeat_callback(states.append)
+        drive.nmt.state = "RESET"
+        assert drive.sdo[0x6083].raw == 100000  # answered after the reset
+        assert states == [0]  # one boot-up, then no heartbeat (0x1017 = 0)
+    finally:
+        network.disconnect()
+        server.send_signal(signal.SIGINT)
+        server.communicate(timeout=30)
+    assert server.returncode == 0
 
 
 def test_virtual_is_refused_with_a_reason(capsys):

@@ -40,6 +40,7 @@ def assert_moved(counts: int, periods: int) -> None:
     behind a step of the target)."""
     assert 0.6 * periods * SPEED * PERIOD < counts < 1.1 * periods * SPEED * PERIOD, counts
 
+
 ABORT_NOT_IN_OD = 0x06020000
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_TOO_LONG = 0x06040042
@@ -66,7 +67,7 @@ class Rig:
 
     def settle(self) -> None:
         """Every frame the twin sent in answer to what came before is in the log."""
-        self.board.sdo[0x1000].raw
+        self.board.sdo.upload(0x1000, 0)
         self._drain()
 
     def _drain(self) -> None:
@@ -217,7 +218,7 @@ def test_stopped_answers_only_nmt_and_keeps_its_heartbeat(rig):
     rig.twin.fault(DRIVE)
     rig.drive.sdo.RESPONSE_TIMEOUT = 0.1
     with pytest.raises(SdoCommunicationError):
-        rig.drive.sdo[0x1000].raw  # no SDO
+        rig.drive.sdo.upload(0x1000, 0)  # no SDO
     time.sleep(0.1)
     assert rig.frames(EMCY, mark) == []  # no EMCY
     assert rig.frames(HEARTBEAT, mark)[-3:] == [b"\x04"] * 3  # the heartbeat says STOPPED

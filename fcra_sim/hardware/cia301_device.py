@@ -28,8 +28,9 @@ around it:
 - EMCY: :meth:`Cia301Device.raise_error` / :meth:`Cia301Device.clear_error` keep the
   active errors; 0x1001 is derived from them.
 
-Out of scope: LSS, block SDO (aborted 0x05040001), store / restore (0x1010 / 0x1011), node
-guarding, RTR-only PDOs (types 252, 253), inhibit times and event timers.
+Out of scope: LSS, block SDO (a block download aborts 0x05040001), store / restore
+(0x1010 / 0x1011), node guarding, RTR-only PDOs (types 252, 253), inhibit times and event
+timers.
 
 Threads: every handler runs under ``lock`` (the bus's receive thread, the consumer timer,
 the caller of an injected event); pass one lock to the devices of one process.
@@ -43,7 +44,7 @@ import time
 from collections.abc import Iterator
 
 import canopen
-from canopen.objectdictionary import ODVariable, ObjectDictionary
+from canopen.objectdictionary import ObjectDictionary, ODVariable
 from canopen.pdo import PdoMap
 from canopen.sdo import SdoAbortedError
 
@@ -176,6 +177,7 @@ class Cia301Device:
 
     # -- object dictionary --------------------------------------------------------------
     def entry(self, index: int, subindex: int = 0) -> ODVariable:
+        """The EDS entry ``index:subindex`` (KeyError when absent)."""
         obj = self.dictionary[index]
         return obj if isinstance(obj, ODVariable) else obj[subindex]
 
@@ -188,7 +190,8 @@ class Cia301Device:
         data = self.entry(index, subindex).encode_raw(value)
         self.node.data_store.setdefault(index, {})[subindex] = data
 
-    def _stored(self, index: int, subindex: int = 0) -> int:
+    def stored(self, index: int, subindex: int = 0) -> int:
+        """The value of ``index:subindex`` as written, else the EDS's (never a live one)."""
         var = self.entry(index, subindex)
         raw = self.node.data_store.get(index, {}).get(subindex)
         if raw is not None:
@@ -218,8 +221,8 @@ class Cia301Device:
         if 0x1400 <= index <= 0x1BFF:
             self._configure_pdo(index & ~0x0200)  # its communication parameter
         elif index == 0x1016:
-            self._arm_consumer(self._stored(index, subindex))
-        self.written(index, subindex, self._stored(index, subindex))
+            self._arm_consumer(self.stored(index, subindex))
+        self.written(index, subindex, self.stored(index, subindex))
 
     # -- NMT ----------------------------------------------------------------------------
     def power_on(self) -> None:
@@ -313,13 +316,13 @@ class Cia301Device:
         receive = index < 0x1800
         mapping = bool(index & 0x0200)
         com = index & ~0x0200
-        valid = not self._stored(com, 1) & PDO_NOT_VALID
+        valid = not self.stored(com, 1) & PDO_NOT_VALID
         if not mapping:
             if subindex == 1:
                 if value & PDO_EXTENDED_FRAME:
                     raise SdoAbortedError(ABORT_RANGE)
                 keeps_valid = valid and not value & PDO_NOT_VALID
-                if keeps_valid and value & 0x7FF != self._stored(com, 1) & 0x7FF:
+                if keeps_valid and value & 0x7FF != self.stored(com, 1) & 0x7FF:
                     raise SdoAbortedError(ABORT_RANGE)  # a valid PDO's CAN-ID stays
             elif subindex == 2 and not (value in SYNCHRONOUS_TYPES or value in EVENT_TYPES):
                 raise SdoAbortedError(ABORT_RANGE)
@@ -329,13 +332,13 @@ class Cia301Device:
         if subindex == 0:
             if value > MAPPING_ENTRIES:
                 raise SdoAbortedError(ABORT_RANGE)
-            entries = [self._stored(index, k) for k in range(1, value + 1)]
+            entries = [self.stored(index, k) for k in range(1, value + 1)]
             for entry in entries:
                 self._check_mapped(entry, receive)
             if sum(entry & 0xFF for entry in entries) > PDO_MAX_BITS:
                 raise SdoAbortedError(ABORT_PDO_TOO_LONG)
             return
-        if self._stored(index, 0) != 0:
+        if self.stored(index, 0) != 0:
             raise SdoAbortedError(ABORT_STATE)
         self._check_mapped(value, receive)
 
@@ -463,8 +466,8 @@ class Cia301Device:
         if producer == self.id:
             raise SdoAbortedError(ABORT_INCOMPATIBLE)
         for k in self.dictionary[0x1016].subindices:
-            if k not in (0, subindex) and (self._stored(0x1016, k) >> 16) & 0x7F == producer:
-                if self._stored(0x1016, k) & 0xFFFF:
+            if k not in (0, subindex) and (self.stored(0x1016, k) >> 16) & 0x7F == producer:
+                if self.stored(0x1016, k) & 0xFFFF:
                     raise SdoAbortedError(ABORT_INCOMPATIBLE)  # one entry per producer
 
     def _arm_consumer(self, value: int) -> None:
@@ -481,7 +484,7 @@ class Cia301Device:
         if 0x1016 not in self.dictionary:
             return
         for k in self.dictionary[0x1016].subindices:
-            value = self._stored(0x1016, k) if k else 0
+            value = self.stored(0x1016, k) if k else 0
             if value & 0xFFFF and (value >> 16) & 0x7F:
                 yield (value >> 16) & 0x7F, (value & 0xFFFF) / 1000
 
@@ -507,7 +510,7 @@ class Cia301Device:
     def _heartbeat_lost(self) -> None:
         self.raise_error("heartbeat", EMCY_HEARTBEAT, ERROR_COMMUNICATION)
         self.on_communication_lost("heartbeat")
-        behaviour = self._stored(0x1029, 1) if 0x1029 in self.dictionary else 0
+        behaviour = self.stored(0x1029, 1) if 0x1029 in self.dictionary else 0
         if behaviour == 0 and self.nmt_state == OPERATIONAL:
             self.node.nmt.send_command(NMT_PRE_OPERATIONAL)
         elif behaviour == 2:

@@ -104,11 +104,11 @@ class VelocityDrive(Cia301Device):
     @property
     def target(self) -> int:
         """0x60FF as last written, velocity units."""
-        return self._stored(od.TARGET_VELOCITY.index)
+        return self.stored(od.TARGET_VELOCITY.index)
 
     @property
     def mode(self) -> int:
-        return self._stored(od.MODES_OF_OPERATION.index)
+        return self.stored(od.MODES_OF_OPERATION.index)
 
     @property
     def halted(self) -> bool:
@@ -170,7 +170,7 @@ class VelocityDrive(Cia301Device):
         self._initial()
 
     def on_communication_lost(self, why: str) -> None:
-        option = self._stored(od.ABORT_CONNECTION_OPTION.index)
+        option = self.stored(od.ABORT_CONNECTION_OPTION.index)
         if option == od.ABORT_FAULT:
             self._fault(EMCY_HEARTBEAT, 0x10)
         elif option == od.ABORT_DISABLE_VOLTAGE:
@@ -217,7 +217,7 @@ class VelocityDrive(Cia301Device):
 
     def _quick_stop(self) -> None:
         """Transition 11 and the reaction 0x605A asks for (the twin's motor stops at once)."""
-        option = self._stored(od.QUICK_STOP_OPTION.index)
+        option = self.stored(od.QUICK_STOP_OPTION.index)
         if option != 0:
             self._enter(od.QUICK_STOP_ACTIVE)
         if option not in QUICK_STOP_HOLDS:
@@ -266,5 +266,5 @@ class VelocityDrive(Cia301Device):
             elif s == od.SWITCHED_ON:
                 self._enter(od.OPERATION_ENABLED)
             elif s == od.QUICK_STOP_ACTIVE:
-                if self._stored(od.QUICK_STOP_OPTION.index) in QUICK_STOP_HOLDS:
+                if self.stored(od.QUICK_STOP_OPTION.index) in QUICK_STOP_HOLDS:
                     self._enter(od.OPERATION_ENABLED)
