@@ -245,3 +245,51 @@ def test_a_twin_that_cannot_integrate_is_refused_naming_the_field():
         with pytest.raises(ValueError, match="the twin cannot run") as refused:
             SimArm(cfg)
         assert field in str(refused.value)
+
+
+PHYSICS_FIELDS = sorted(set(RANGES) - {"n_segments", "timestep", "control_dt"})
+"""Fields the run test below changes (not the step or period, which set its cost)."""
+
+
+@st.composite
+def _changed_fields(draw: st.DrawFn) -> dict[str, float | int]:
+    """One to four physics fields away from their defaults, each inside its range: factors
+    of up to 100 either way (whole numbers up to four times the default for counts)."""
+    default = ArmConfig()
+    names = draw(st.lists(st.sampled_from(PHYSICS_FIELDS), min_size=1, max_size=4, unique=True))
+    changed: dict[str, float | int] = {}
+    for name in names:
+        bound, value = RANGES[name], getattr(default, name)
+        if bound.integer:
+            changed[name] = draw(st.integers(int(bound.low), 4 * max(int(value), 1)))
+        elif value > 0:
+            scaled = value * math.exp(draw(st.floats(-math.log(100), math.log(100))))
+            changed[name] = min(max(scaled, bound.low if not bound.open_low else 1e-9), bound.high)
+        else:
+            changed[name] = draw(st.floats(bound.low, bound.low + 0.05 * (bound.high - bound.low)))
+    return changed
+
+
+@settings(max_examples=25, deadline=None)
+@given(changed=_changed_fields(), seed=st.integers(0, 2**16))
+def test_a_config_either_is_refused_naming_a_field_or_runs(
+    changed: dict[str, float | int], seed: int
+):
+    """Whatever a config changes within the ranges, it is refused (the error naming a field
+    it changed, or the twin's integration) or its twin runs bounded commands without
+    diverging and stays inside its joint range."""
+    try:
+        cfg = ArmConfig(**changed)
+    except ValueError as err:
+        assert any(name in str(err) for name in changed), err
+        return
+    try:
+        arm = SimArm(cfg, payload=0.0, seed=seed)
+    except ValueError as err:
+        assert "the twin cannot run" in str(err)
+        return
+    rng = np.random.default_rng(seed)
+    with arm:
+        for _ in range(15):
+            arm.send_action(rng.uniform(-50.0, 50.0, cfg.n_motors))
+        assert np.all(np.abs(arm.true_joint_angles()) < cfg.joint_range + 0.1)
