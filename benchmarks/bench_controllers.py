@@ -264,7 +264,7 @@ def twin_step(folder: str, payloads: Sequence[float] = TWIN_PAYLOADS, task: str 
     from fcra_sim.control.episode import episode
     from fcra_sim.control.policies import selecting_mpc
     from fcra_sim.control.tasks import task_reference
-    from fcra_sim.experiments.compare import TimedPolicy
+    from fcra_sim.control.metrics import MeasuredPolicy
     from fcra_sim.twin.sim_arm import SimArm
 
     cfg = ArmConfig()
@@ -272,7 +272,7 @@ def twin_step(folder: str, payloads: Sequence[float] = TWIN_PAYLOADS, task: str 
     u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
     per_payload, all_ms = {}, []
     for payload in payloads:
-        policy = TimedPolicy(selecting_mpc(data, u_max, cfg.control_dt))
+        policy = MeasuredPolicy(selecting_mpc(data, u_max, cfg.control_dt))
         result = episode(
             SimArm(cfg, payload=payload, seed=0),
             lambda arm, policy=policy: policy,

@@ -50,8 +50,8 @@ def test_cells_cover_the_grid_with_metrics_and_choices(campaign):
     for r in campaign.records:
         if r["controller"].startswith("ddmpc"):
             assert r["failure"] is None, r
-            assert 0 <= r["mae_deg"] <= r["max_error_deg"] and r["step_ms_median"] > 0
-            assert r["step_ms_p99"] >= r["step_ms_median"]
+            assert 0 <= r["mae_deg"] <= r["max_error_deg"] and r["step_ms_p50"] > 0
+            assert r["step_ms_max"] >= r["step_ms_p99"] >= r["step_ms_p90"] >= r["step_ms_p50"]
     online = [r for r in campaign.records if r["controller"] == "ddmpc-online"]
     for r in online:  # the selection ran during the task and its choices are recorded
         assert len(r["choices"]) <= 2 and sum(r["choices"]) == 1000

@@ -36,13 +36,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--payloads", type=float, nargs="+", default=None, metavar="KG")
     p.add_argument("--seeds", type=int, nargs="+", default=None)
-    p.add_argument("--tasks", nargs="+", default=None, choices=("es-ee", "five", "letters"))
+    p.add_argument(
+        "--tasks", nargs="+", default=None, metavar="TASK",
+        help="es-ee, five, letters (default: all three); a shape such as "
+        "circle:radius=40,period=8, line, figure8; or a trajectory file .csv/.json "
+        "(docs/tutorial_trajectory.md)",
+    )  # fmt: skip
     p.add_argument(
         "--controllers",
         nargs="+",
         default=None,
         help="ddmpc-online, ddmpc-single (one per dataset), ddmpc-<kg>, ddmpc-pooled, "
-        "pid-nominal, pid-range, pid-scheduled (default: all)",
+        "pid-nominal, pid-range, pid-scheduled (default: all), and plug-ins: module:factory, "
+        "path/to/file.py:factory or an installed entry point (docs/tutorial_controller.md)",
     )
     p.add_argument("--no-load-changes", action="store_true", help="skip the mid-task load changes")
     p.add_argument(
@@ -122,9 +128,14 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim.experiments import compare_report
 
     cfg = arm_config_from_args(args)
-    data = datasets.load_all(args.data)
-    if not data:
-        print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
+    try:
+        data = datasets.load_all(args.data)
+    except datasets.DatasetError as err:
+        print(
+            f"fcra compare: error: {err}: make the datasets with `fcra collect --out "
+            f"{args.data}` (or point --data at them)",
+            file=sys.stderr,
+        )
         return 2
     stale = [d for d in data if _recorded_config(d, cfg.payload) != cfg]
     if stale:
@@ -154,18 +165,18 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         cp.controller_names(spec, data)
-    except ValueError as err:
-        print(err, file=sys.stderr)
+        camp = cp.compare(
+            spec,
+            data,
+            args.out,
+            cfg=cfg,
+            backend=backend_options(args),
+            progress=not args.quiet,
+            run_cells=not args.report_only,
+        )
+    except ValueError as err:  # a controller, plug-in or task, named before any cell runs
+        print(f"fcra compare: error: {err}", file=sys.stderr)
         return 2
-    camp = cp.compare(
-        spec,
-        data,
-        args.out,
-        cfg=cfg,
-        backend=backend_options(args),
-        progress=not args.quiet,
-        run_cells=not args.report_only,
-    )
     files = compare_report.write_outputs(camp, _command(args))
     print(files["markdown"].read_text())
     t = camp.timing

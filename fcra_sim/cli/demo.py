@@ -32,7 +32,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="payloads of the runs, kg (default 0, 1.25 (held out), 2.5)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of data and sensor noise")
-    p.add_argument("--tasks", nargs="+", default=["five"], choices=("es-ee", "five", "letters"))
+    p.add_argument(
+        "--tasks", nargs="+", default=["five"], metavar="TASK",
+        help="tasks (default five): es-ee, five, letters, a shape (circle:radius=40,period=8, "
+        "line, figure8) or a trajectory file .csv/.json (docs/tutorial_trajectory.md)",
+    )  # fmt: skip
+    p.add_argument(
+        "--controllers", nargs="+", default=None, metavar="NAME",
+        help="more controllers beside ddmpc-online and the three PIDs: campaign names "
+        "(fcra compare --controllers) or plug-ins module:factory / path/to/file.py:factory "
+        "(docs/tutorial_controller.md)",
+    )  # fmt: skip
     p.add_argument(
         "--pid-evaluations", type=int, default=12,
         help="candidates per PID tuning (default 12: the coarse grid; fcra compare uses 40)",
@@ -56,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim import storage
     from fcra_sim.cli.compare import replace_block
     from fcra_sim.config import arm_config_from_args
+    from fcra_sim.control import plugins
+    from fcra_sim.control.tasks import check_task
     from fcra_sim.datasets import dataset as datasets
     from fcra_sim.datasets.collection import PAPER_PAYLOADS, CollectError, collect_payloads
     from fcra_sim.experiments import compare as cp
@@ -65,6 +77,16 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     cfg = arm_config_from_args(args)
     backend = backend_options(args)
+    extra = tuple(args.controllers or ())
+    try:  # before the collection: a misspelt controller or task fails in seconds
+        for task in args.tasks:
+            check_task(task, 2 * cfg.n_segments)
+        for name in extra:
+            if plugins.is_reference(name):
+                plugins.resolve(name)
+    except ValueError as exc:
+        print(f"fcra demo: error: {exc}", file=sys.stderr)
+        return 2
     print(
         f"1/3 collecting {len(PAPER_PAYLOADS)} datasets of {args.samples} samples "
         f"({', '.join(f'{p:g}' for p in PAPER_PAYLOADS)} kg) into {out / 'data'}"
@@ -91,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=(args.seed,),
         tasks=tuple(args.tasks),
         load_changes=((0.0, 2.0),),
-        controllers=("ddmpc-online",),
+        controllers=("ddmpc-online", *(c for c in extra if c not in cp.PID_CONTROLLERS)),
         pid_evaluations=args.pid_evaluations,
     )
     print(
@@ -99,11 +121,16 @@ def run(args: argparse.Namespace) -> int:
         f"{', '.join(f'{p:g}' for p in spec.range_payloads)} kg; schedule at "
         f"{', '.join(f'{p:g}' for p in spec.schedule_loads)} kg), then 3/3 the runs"
     )
-    camp = cp.compare(spec, data, out, cfg=cfg, backend=backend, progress=not args.quiet)
+    try:
+        camp = cp.compare(spec, data, out, cfg=cfg, backend=backend, progress=not args.quiet)
+    except ValueError as exc:  # e.g. a controller name the campaign does not know
+        print(f"fcra demo: error: {exc}", file=sys.stderr)
+        return 2
     summary = compare_report.summarize(camp)
     command = (
         f"fcra demo --out {args.out} --samples {args.samples} --seed {args.seed} "
         f"--payloads {' '.join(f'{p:g}' for p in args.payloads)} --tasks {' '.join(args.tasks)}"
+        + (f" --controllers {' '.join(extra)}" if extra else "")
     )
     md = compare_report.markdown(camp, summary, command, goals=False)
     print()

@@ -1,4 +1,5 @@
-"""`fcra run`: one controller, one task, on the twin or the CAN arm; metrics as text and JSON."""
+"""`fcra run`: one controller (built in, or a plug-in ``module:factory``), one task (standard,
+a shape, or a trajectory file), on the twin or the CAN arm; metrics as text and JSON."""
 
 from __future__ import annotations
 
@@ -8,19 +9,28 @@ import sys
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.control.tasks import REPEATABILITY_CYCLES, TASKS
+from fcra_sim.control.tasks import REPEATABILITY_CYCLES, TASK_HELP
 from fcra_sim.telemetry.recording import Recorder, add_rerun_arguments, recorder_factory
+
+BUILT_IN = ("ddmpc", "ddmpc-all", "pid")
+"""The controllers ``fcra run`` builds itself; any other name is a plug-in reference."""
+USER_GAINS = Path("models/pid_gains.json")
+"""Where ``fcra tune-pid`` writes the gains ``fcra run --controller pid`` uses by default; the
+gains shipped with the package stand in until it exists."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("run", help="run DDMPC (with the DSA) or the tuned PID on a task")
+    p = subparsers.add_parser(
+        "run", help="run DDMPC (with the DSA), the tuned PID or your own controller on a task"
+    )
     p.add_argument(
         "--controller",
-        choices=("ddmpc", "ddmpc-all", "pid"),
         default="ddmpc",
-        help="ddmpc: DSA-selected dataset; ddmpc-all: one G from all data; pid",
+        help="ddmpc: DSA-selected dataset; ddmpc-all: one G from all data; pid; or a plug-in: "
+        "module:factory, path/to/file.py:factory, or an installed entry point "
+        "(docs/tutorial_controller.md)",
     )
-    p.add_argument("--task", choices=TASKS, default="es-ee", help="reference (default es-ee)")
+    p.add_argument("--task", default="es-ee", help=f"reference (default es-ee): {TASK_HELP}")
     p.add_argument(
         "--text", default="SMC",
         help="--task letters: what to write, capitals A-Z, digits and spaces (default SMC)",
@@ -40,8 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--pid-gains",
         type=Path,
-        default=Path("models/pid_gains.json"),
-        help="tuned PID gains from `fcra tune-pid`",
+        default=None,
+        help=f"tuned PID gains from `fcra tune-pid` (default {USER_GAINS}, else the gains "
+        "shipped with the package)",
     )
     p.add_argument("--samples", type=int, default=None, help="use the first N samples per set")
     p.add_argument("--n-ini", type=int, default=2, help="DDMPC past window (paper: 2)")
@@ -67,10 +78,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _error(message: str) -> int:
+    print(f"fcra run: error: {message}", file=sys.stderr)
+    return 2
+
+
 def run(args: argparse.Namespace) -> int:
+    from fcra_sim.control import plugins
+    from fcra_sim.control.default_gains import DEFAULT_PID_GAINS, gains_arm_mismatch
+    from fcra_sim.control.tasks import check_task
+    from fcra_sim.control.trajectory_files import TrajectoryError
     from fcra_sim.datasets import dataset as datasets
     from fcra_sim.hardware import make_arm, payload_known
 
+    plugin = args.controller not in BUILT_IN
+    if plugin:
+        try:
+            args.factory = plugins.resolve(args.controller)
+        except plugins.PluginError as exc:
+            return _error(f"--controller: {exc}")
     if args.task == "letters":
         from fcra_sim.control.tasks import letters
 
@@ -86,13 +112,34 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    data = datasets.load_all(args.data) if args.controller != "pid" else []
-    if args.controller != "pid" and not data:
-        print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
-        return 2
-    if args.controller == "pid" and not args.pid_gains.exists():
-        print(f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
-        return 2
+    try:
+        check_task(args.task, 2 * arm_config_from_args(args).n_segments)
+    except TrajectoryError as exc:
+        return _error(f"--task: {exc}")
+    data: list = []
+    if args.controller != "pid":
+        try:
+            data = datasets.load_all(args.data)
+        except datasets.DatasetError as exc:
+            if not plugin:
+                return _error(
+                    f"{exc}: make the datasets with `fcra collect --out {args.data}` "
+                    "(or point --data at them)"
+                )
+            print(f"note: {exc}; the plug-in gets no datasets")
+    if args.controller == "pid":
+        if args.pid_gains is None:
+            args.pid_gains = USER_GAINS if USER_GAINS.exists() else DEFAULT_PID_GAINS
+            if args.pid_gains == DEFAULT_PID_GAINS:
+                print(
+                    "PID gains: the package's defaults; tune your own with `fcra tune-pid` "
+                    f"(writes {USER_GAINS})"
+                )
+        if not args.pid_gains.exists():
+            return _error(f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
+        mismatch = gains_arm_mismatch(args.pid_gains, arm_config_from_args(args))
+        if mismatch:
+            print(f"warning: {mismatch}")
     from fcra_sim.arm import ArmError
 
     try:
@@ -107,14 +154,16 @@ def run(args: argparse.Namespace) -> int:
     # the payload is known on the twin and a factory's arm; on the real arm it is what hangs on it
     payload = args.payload if payload_known(args.arm, args.config) else None
     try:
-        result, info = _run_on(arm, args, data)
+        result, info = _run_on(arm, args, data, payload)
     except ArmError as exc:  # the arm has stopped and disconnected: drives at zero, holding
         print(
             f"fcra run: error: {exc}; the drives were stopped (zero velocity, holding)",
             file=sys.stderr,
         )
         return 1
-    metrics = result.metrics()
+    except (TrajectoryError, plugins.PluginError) as exc:
+        return _error(str(exc))
+    metrics = info.pop("metrics")
     drawn = info.pop("letters", None)
     if drawn is not None:
         info["letters"] = _letter_report(result, **drawn)
@@ -136,7 +185,11 @@ def run(args: argparse.Namespace) -> int:
     where = f"at {payload:g} kg" if payload is not None else "on the CAN arm"
     print(f"{args.controller} on {args.task} {where}, {len(result.u)} steps:")
     for key, value in metrics.items():
-        print(f"  {key:16s} {value:.4g}")
+        if key == "threads":
+            value = ", ".join(f"{n} {api}" for api, n in value.items())
+        elif key == "settling_per_move":
+            continue
+        print(f"  {key:22s} {_text(value)}")
     if drawn is not None:
         let = info["letters"]
         print(f"  path error on the strokes of {let['text']!r} ({let['ee_from']}), mm:")
@@ -147,6 +200,15 @@ def run(args: argparse.Namespace) -> int:
         _print_repeatability(info["repeatability_mm"])
     print(f"wrote {args.out / 'run.json'}" + (f" and {args.rerun}" if args.rerun else ""))
     return 0
+
+
+def _text(value: object) -> str:
+    """A metric as text: numbers to 4 significant digits, None as n/a."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
 
 
 def _repeatability_report(result, ends, cfg, out: Path) -> dict:
@@ -203,19 +265,33 @@ def _letter_report(result, path, first: int, cfg) -> dict:
     return {**letter_errors(result, path, first), "ee_from": ee_from}
 
 
-def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
-    """The closed loop of ``args`` on ``arm`` (connected here); the result and the DSA info."""
+def _run_on(arm, args: argparse.Namespace, data: list, payload: float | None) -> tuple:
+    """The closed loop of ``args`` on ``arm`` (connected here); the result and its info: the
+    metrics (:func:`fcra_sim.control.metrics.run_metrics`), the DSA's choice, the task's."""
+    import numpy as np
+
     from fcra_sim.config import ArmConfig
-    from fcra_sim.control import probe
+    from fcra_sim.control import metrics, probe
     from fcra_sim.control.episode import episode
+    from fcra_sim.control.plugins import ControllerContext
     from fcra_sim.control.policies import pid_policy, pooled_mpc, selecting_mpc
     from fcra_sim.control.task_space import letters_reference
     from fcra_sim.control.tasks import repeatability_reference, task_reference
     from fcra_sim.twin.kinematics import Kinematics
 
     info: dict = {}
+    # task geometry: the twin's own config, else the arm the datasets were recorded on (if
+    # they record one: recordings of another arm do not), else the default arm
+    sim = arm.simulation()
+    cfg = sim.cfg if sim is not None else (data[0].arm_config if data else None) or ArmConfig()
 
     def make_policy(arm):
+        info["policy"] = metrics.MeasuredPolicy(build_policy(arm), metrics.tension_source(arm))
+        return info["policy"]
+
+    def build_policy(arm):
+        if args.controller not in BUILT_IN:
+            return args.factory(ControllerContext.of(arm, cfg, data, payload, args.seed))
         if args.controller == "ddmpc":
             selector = probe.selector_for(data)
             index, scores = probe.identify(arm, selector, probe.guard_for(data[0]), seed=args.seed)
@@ -224,7 +300,7 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
             )
             print(
                 f"DSA probe: selected dataset {index} ({data[index].payload:g} kg); "
-                f"||K_j|| = {[round(s, 3) for s in scores]}"
+                f"||K_j|| = [{', '.join(f'{s:.3f}' for s in scores)}]"
             )
             return selecting_mpc(
                 data,
@@ -240,12 +316,11 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
             return pooled_mpc(data, arm.u_max, arm.dt, args.samples, args.n_ini, args.horizon)
         return pid_policy(args.pid_gains, arm.dt, arm.u_max)
 
-    # task geometry: the twin's own config, else the arm the datasets were recorded on (if
-    # they record one: recordings of another arm do not), else the default arm
-    sim = arm.simulation()
-    cfg = sim.cfg if sim is not None else (data[0].arm_config if data else None) or ArmConfig()
-
     def make_reference(start):
+        info["reference"] = task_reference_of(start)
+        return info["reference"]
+
+    def task_reference_of(start):
         if args.task == "letters":
             ref, path, first = letters_reference(cfg, start, args.text)
             info["letters"] = {"path": path, "first": first, "cfg": cfg}
@@ -254,7 +329,7 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
             ref, ends = repeatability_reference(Kinematics(cfg), start, args.cycles, cfg.control_dt)
             info["repeatability"] = {"ends": ends, "cfg": cfg}
             return ref
-        return task_reference(args.task, cfg, start)
+        return task_reference(args.task, cfg, start, text=args.text)
 
     make_recorder = recorder_factory(args)
     record = args.rerun is not None or make_recorder is not Recorder
@@ -267,4 +342,7 @@ def _run_on(arm, args: argparse.Namespace, data: list) -> tuple:
         name=f"{args.controller} {args.task}",
         progress=True,
     )
+    policy, reference = info.pop("policy"), info.pop("reference")
+    tensions = np.array(policy.tensions) if policy.tensions else None
+    info["metrics"] = metrics.run_metrics(result, reference, cfg, arm.u_max, tensions)
     return result, info

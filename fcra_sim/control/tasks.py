@@ -10,16 +10,37 @@ and digits of :mod:`fcra_sim.control.stroke_font`) are drawn in the vertical pla
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.stroke_font import ADVANCE, CHARACTERS, GLYPHS, WIDTH
+from fcra_sim.control.trajectory_files import (
+    SHAPES,
+    TrajectoryError,
+    parse_shape,
+    read_waypoints,
+    shape_waypoints,
+    waypoints_reference,
+)
 from fcra_sim.reference import Reference
 from fcra_sim.twin.kinematics import E_E, E_S, Kinematics
 
 TASKS = ("es-ee", "five", "letters", "repeatability")
-"""The standard tasks of :func:`task_reference` (``fcra run --task``)."""
+"""The standard tasks of :func:`task_reference` (``fcra run --task``); beside them a task is
+a shape (``circle:radius=40,period=8``) or a trajectory file (``.csv``, ``.json``), see
+:mod:`fcra_sim.control.trajectory_files`."""
+TRAJECTORY_SUFFIXES = (".csv", ".json")
+_SHAPE_EXAMPLES = ", ".join(
+    f"{k}:" + ",".join(f"{p}={v:g}" for p, v in d.items()) for k, d in SHAPES.items()
+)
+TASK_HELP = (
+    f"{', '.join(TASKS)}; a shape {_SHAPE_EXAMPLES} "
+    "(mm, s; also cycles, cx, cy, cz); or a trajectory file .csv/.json with columns t,x,y,z "
+    "(s, mm) or t,beta_1..beta_c (s, rad)"
+)
+"""What a task can be, for command-line help."""
 
 MOVE_S, DWELL_S = 2.0, 2.0
 """Five points and repeatability: each move to the next point takes MOVE_S, then the arm
@@ -148,15 +169,43 @@ def repeatability_reference(
     return ref, ends.reshape(cycles, len(FIVE_POINTS))
 
 
+def task_file(task: str) -> Path | None:
+    """The trajectory file a task names, or None for a standard task or a shape."""
+    return Path(task) if task.lower().endswith(TRAJECTORY_SUFFIXES) else None
+
+
+def check_task(task: str, n_joints: int) -> None:
+    """Raise :class:`TrajectoryError` (naming the problem) unless ``task`` is a standard task,
+    a shape with valid parameters, or a readable trajectory file for ``n_joints`` joints. It
+    does not solve the kinematics: reachability is checked when the reference is made."""
+    if task in TASKS:
+        return
+    if task_file(task) is not None:
+        read_waypoints(task, n_joints)
+    elif task.partition(":")[0] in SHAPES:
+        parse_shape(task)
+    else:
+        raise TrajectoryError(f"unknown task {task!r}; a task is one of: {TASK_HELP}")
+
+
 def task_reference(
-    task: str, cfg: ArmConfig, start: np.ndarray, cycles: int = REPEATABILITY_CYCLES
+    task: str,
+    cfg: ArmConfig,
+    start: np.ndarray,
+    cycles: int = REPEATABILITY_CYCLES,
+    text: str = "SMC",
 ) -> Reference:
-    """The joint reference of a standard task, from the arm's current joint angles ``start``.
+    """The joint reference of a task, from the arm's current joint angles ``start`` [c].
 
     ``es-ee``: to E_s in 4 s, held 8 s, then to E_e in 4 s, held 8 s (1200 steps, the
     paper's T_a). ``five``: P1..P5 in turn, 2 s moves and 2 s dwells (TT1..TT5). ``letters``:
-    to the start of "SMC" in 3 s, then the letters at 10 mm/s. ``repeatability``: ``five``
-    ``cycles`` times (:func:`repeatability_reference`, which also says where to measure).
+    to the start of ``text`` (default "SMC") in 3 s, then the letters at 10 mm/s.
+    ``repeatability``: ``five`` ``cycles`` times (:func:`repeatability_reference`, which also
+    says where to measure). A shape or a trajectory file: an approach from ``start``, then
+    the trajectory on its clock (:func:`fcra_sim.control.trajectory_files.waypoints_reference`).
+
+    Raises:
+        TrajectoryError: an unknown task, a bad file, or an unreachable point (named).
     """
     kin = Kinematics(cfg)
     dt = cfg.control_dt
@@ -169,7 +218,10 @@ def task_reference(
     if task == "repeatability":
         return repeatability_reference(kin, start, cycles, dt)[0]
     if task == "letters":
-        path = kin.inverse_path(letters(dt=dt).points)
+        path = kin.inverse_path(letters(text, dt=dt).points)
         lead = Reference.via_points(np.vstack([start, path[0]]), 3.0, dt, dwell_time=1.0)
         return Reference.path(np.vstack([lead.y, path[1:]]), dt)
-    raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
+    check_task(task, kin.n_joints)
+    file = task_file(task)
+    waypoints = read_waypoints(file, kin.n_joints) if file else shape_waypoints(task, dt)
+    return waypoints_reference(waypoints, cfg, start, kin)

@@ -11,11 +11,17 @@ dwell, t = 10 s). The controllers (:data:`CONTROLLERS` and one per dataset):
 * ``ddmpc-pooled``: DDMPC on all datasets pooled into one predictor;
 * ``pid-nominal``: PID tuned at the nominal load; ``pid-range``: tuned for the worst case over
   the range; ``pid-scheduled``: gains tuned at several loads, interpolated on the known
-  payload (all from :mod:`fcra_sim.experiments.pid_tuning`, each validated for stability).
+  payload (all from :mod:`fcra_sim.experiments.pid_tuning`, each validated for stability);
+* plug-ins: any controller factory (:mod:`fcra_sim.control.plugins`), named in
+  ``Spec.controllers`` by its reference (``module:factory``, ``file.py:factory``, an entry
+  point) or given to :func:`compare` as ``controllers={"name": factory}``; built anew for
+  every cell with the cell's :class:`~fcra_sim.control.plugins.ControllerContext`.
 
-Per cell: MAE, max and final error (deg), eq. (16) (deg^2), median and p99 *step* time (the
-whole controller step, selection + QP, measured around ``Policy.act``, ms), the solver steps
-that failed, and a failure: ``diverged`` (the twin's integration blew up, or NaN), ``joint
+A task is a standard task, a shape or a trajectory file (:func:`fcra_sim.control.tasks.
+task_reference`). Per cell, every metric of :func:`fcra_sim.control.metrics.run_metrics`
+(RMSE, MAE, max and tool-point errors, settling per move, constraint figures, cable events,
+the step time percentiles measured around ``Policy.act`` with the thread count), the solver
+steps that failed, and a failure: ``diverged`` (the twin's integration blew up, or NaN), ``joint
 limit`` (a joint within 3 % of its stop), ``no stable gains`` (a PID whose tuning found
 none that passes the stability check), ``error: ...`` (anything else the controller raised).
 A failure is recorded in the cell, never raised. Load-change cells add the recovery time:
@@ -38,10 +44,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
+import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from functools import partial
+from importlib.machinery import ModuleSpec
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +61,9 @@ from tqdm import tqdm
 from fcra_sim import provenance, storage
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
+from fcra_sim.control import plugins
 from fcra_sim.control.episode import episode
+from fcra_sim.control.metrics import MeasuredPolicy, run_metrics, tension_source
 from fcra_sim.control.policies import (
     PIDPolicy,
     load_pid,
@@ -61,11 +73,12 @@ from fcra_sim.control.policies import (
     selecting_mpc,
     single_mpc,
 )
-from fcra_sim.control.tasks import task_reference
+from fcra_sim.control.tasks import check_task, task_file, task_reference
 from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.experiments import pid_tuning
-from fcra_sim.loop import Policy, RunResult, StepInfo
+from fcra_sim.loop import Policy, RunResult
 from fcra_sim.parallel import map_jobs, run_jobs
+from fcra_sim.reference import Reference
 from fcra_sim.twin.model import ARM_XML, SCENE_XML
 from fcra_sim.twin.sim_arm import SimArm
 
@@ -94,10 +107,12 @@ class Spec:
     Attributes:
         payloads: payloads of the grid, kg.
         seeds: sensor-noise seeds (one run per seed and cell).
-        tasks: tasks of :func:`fcra_sim.control.policies.task_reference`.
+        tasks: tasks of :func:`fcra_sim.control.tasks.task_reference`: standard ones, shapes
+            (``circle:radius=40``) or trajectory files (whose content enters the fingerprint).
         load_changes: (before, after) payloads, kg, of load changes on :data:`CHANGE_TASK`.
         controllers: controller names (:data:`CONTROLLERS`, ``ddmpc-<kg>``, or
-            ``ddmpc-single`` for one per dataset).
+            ``ddmpc-single`` for one per dataset) and plug-in references
+            (:func:`fcra_sim.control.plugins.resolve`).
         samples: samples per dataset the controllers use (None: all).
         n_ini, horizon: DDMPC past window and horizon.
         paper: the paper's DDMPC formulation (eq. 12) instead of the builders' default.
@@ -152,8 +167,15 @@ class Cell:
 
     @property
     def key(self) -> str:
+        """The cell's file name stem (characters other than letters, digits, ``._=-`` of a
+        plug-in reference or a task file's path become ``-``)."""
         load = self.load.replace("->", "-to-")
-        return f"{self.controller}__{self.task}__{load}kg__s{self.seed}"
+        controller, task = (_safe(x) for x in (self.controller, self.task))
+        return f"{controller}__{task}__{load}kg__s{self.seed}"
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^\w.=-]+", "-", name).strip("-")
 
 
 @dataclass(frozen=True)
@@ -174,6 +196,9 @@ class Shared:
     pid_files: dict[str, str]
     cells_dir: str
     fingerprints: dict[str, str]
+    plugins: dict[str, plugins.ControllerFactory | str] = field(default_factory=dict)
+    """Plug-in name -> its reference (loaded in the worker) or, run in this process only, the
+    factory itself."""
 
 
 # -- controllers ------------------------------------------------------------------------------
@@ -182,42 +207,28 @@ def single_name(d: Dataset) -> str:
     return f"ddmpc-{d.payload:g}kg"
 
 
-def controller_names(spec: Spec, datasets: Sequence[Dataset]) -> tuple[str, ...]:
-    """The spec's controllers with ``ddmpc-single`` expanded to one per dataset."""
+def controller_names(
+    spec: Spec, datasets: Sequence[Dataset], extra: Sequence[str] = ()
+) -> tuple[str, ...]:
+    """The spec's controllers with ``ddmpc-single`` expanded to one per dataset, then the
+    ``extra`` names (plug-ins given as factories); plug-in references are kept as given.
+
+    Raises:
+        ValueError: a name that is neither built in nor a plug-in reference.
+    """
     names: list[str] = []
     singles = [single_name(d) for d in datasets]
     for name in (*spec.controllers, *spec.controllers_pid):
         if name == "ddmpc-single":
             names += singles
-        elif name in CONTROLLERS or name in singles:
+        elif name in CONTROLLERS or name in singles or plugins.is_reference(name):
             names.append(name)
         else:
             raise ValueError(
-                f"unknown controller {name!r}; choose from {CONTROLLERS}, ddmpc-single or {singles}"
+                f"unknown controller {name!r}; choose from {CONTROLLERS}, ddmpc-single, "
+                f"{singles}, or a plug-in module:factory / file.py:factory / entry point"
             )
-    return tuple(dict.fromkeys(names))
-
-
-@dataclass
-class TimedPolicy:
-    """A policy whose ``StepInfo.solve_time`` is the wall time of its whole ``act`` (s)."""
-
-    policy: Policy
-
-    @property
-    def horizon(self) -> int:
-        return self.policy.horizon
-
-    def reset(self, obs: Observation) -> None:
-        self.policy.reset(obs)
-
-    def act(
-        self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
-    ) -> StepInfo:
-        start = time.perf_counter()
-        info = self.policy.act(obs, u_last, y_ref, y_ter)
-        info.solve_time = time.perf_counter() - start
-        return info
+    return tuple(dict.fromkeys([*names, *extra]))
 
 
 def _build_mpc(name: str, shared: Shared) -> Policy:
@@ -290,17 +301,11 @@ def joint_error(result: RunResult) -> np.ndarray:
     return np.rad2deg(np.abs(result.y - result.y_ref)).mean(axis=1)
 
 
-def _metrics(result: RunResult, cfg: ArmConfig) -> dict[str, Any]:
-    m = result.metrics()
-    out = {
-        "mae_deg": m["mae_deg"],
-        "max_error_deg": m["max_error_deg"],
-        "final_error_deg": m["final_error_deg"],
-        "error_eq16": m["error_eq16"],
-        "step_ms_median": m["solve_ms_median"],
-        "step_ms_p99": m["solve_ms_p99"],
-        "failed_solves": m["failed_solves"],
-    }
+def _metrics(
+    result: RunResult, reference: Reference, cfg: ArmConfig, tensions: list[np.ndarray]
+) -> dict[str, Any]:
+    u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
+    out = run_metrics(result, reference, cfg, u_max, np.array(tensions) if tensions else None)
     if result.choice.max() >= 0:
         picks = result.choice[result.choice >= 0]
         out["choices"] = np.bincount(picks, minlength=0).tolist()
@@ -312,8 +317,21 @@ def _metrics(result: RunResult, cfg: ArmConfig) -> dict[str, Any]:
     return out
 
 
+def _plugin_policy(cell: Cell, arm: SimArm, shared: Shared) -> Policy:
+    """The plug-in ``cell.controller`` built on ``arm`` for this cell."""
+    ref = shared.plugins[cell.controller]
+    factory = plugins.resolve(ref) if isinstance(ref, str) else ref
+    ctx = plugins.ControllerContext.of(
+        arm, shared.cfg, shared.datasets, payload=cell.payload, seed=cell.seed
+    )
+    return factory(ctx)
+
+
 def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any]:
-    """Metrics of one cell (never raises for what the run does: see the module docstring)."""
+    """Metrics of one cell (never raises for what the run does: see the module docstring).
+
+    ``policy``: the built DDMPC, or None for a PID (built here from its gains file) or a
+    plug-in (built here from its factory)."""
     cfg = shared.cfg
     record: dict[str, Any] = asdict(cell) | {"key": cell.key, "load": cell.load}
     record["fingerprint"] = shared.fingerprints[cell.controller]
@@ -323,20 +341,32 @@ def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any
         else PayloadStepArm(cfg, cell.payload, cell.seed, CHANGE_TIME, cell.change_to)
     )
     started, cpu = time.perf_counter(), time.process_time()
-    if policy is None and cell.controller not in shared.pid_files:
+    plugin = cell.controller in shared.plugins
+    if policy is None and not plugin and cell.controller not in shared.pid_files:
         return record | {"failure": "no stable gains", "wall_s": 0.0}
+    measured: dict[str, Any] = {}
 
     def make_policy(arm: SimArm) -> Policy:
-        return TimedPolicy(_pid_policy(cell.controller, arm, shared) if policy is None else policy)
+        if plugin:
+            inner = _plugin_policy(cell, arm, shared)
+        else:
+            inner = _pid_policy(cell.controller, arm, shared) if policy is None else policy
+        measured["policy"] = MeasuredPolicy(inner, tension_source(arm))
+        return measured["policy"]
+
+    def make_reference(start: np.ndarray) -> Reference:
+        measured["reference"] = task_reference(cell.task, cfg, start)
+        return measured["reference"]
 
     try:
-        result = episode(arm, make_policy, lambda start: task_reference(cell.task, cfg, start))
+        result = episode(arm, make_policy, make_reference)
     except ArmError as err:
         record |= {"failure": "diverged", "message": str(err)}
     except Exception as err:  # a controller's own error is a result of the cell
-        record |= {"failure": f"error: {type(err).__name__}", "message": str(err)}
+        stage = "build" if "policy" not in measured else type(err).__name__
+        record |= {"failure": f"error: {stage}", "message": f"{type(err).__name__}: {err}"}
     else:
-        record |= _metrics(result, cfg)
+        record |= _metrics(result, measured["reference"], cfg, measured["policy"].tensions)
         if cell.change_to is not None:
             record["recovery_s"] = recovery_time(result, CHANGE_TIME)
             record["error_series_deg"] = np.round(joint_error(result), 4).tolist()
@@ -367,10 +397,9 @@ def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = N
     policy: Policy | None = None
     build_error: str | None = None
     records = []
+    builtin_mpc = not job.controller.startswith("pid-") and job.controller not in shared.plugins
     for cell in job.cells:
-        if not job.controller.startswith("pid-") and (
-            policy is None or job.controller in FRESH_PER_CELL
-        ):
+        if builtin_mpc and (policy is None or job.controller in FRESH_PER_CELL):
             try:
                 policy = _build_mpc(job.controller, shared)
             except Exception as err:
@@ -542,6 +571,7 @@ def compare(
     backend: dict[str, Any] | None = None,
     progress: bool = True,
     run_cells: bool = True,
+    controllers: Mapping[str, plugins.ControllerFactory | str] | None = None,
 ) -> Campaign:
     """Run (or resume) the campaign of ``spec`` into ``out``; see the module docstring.
 
@@ -555,15 +585,32 @@ def compare(
         progress: a tqdm bar over the cells.
         run_cells: False tunes and runs nothing: the campaign of the cells already on disk,
             e.g. to report a campaign cut short, *whatever their fingerprint* (the report
-            counts those made with other code or settings: ``timing["cells_stale"]``).
+            counts those made with other code or settings: ``timing["cells_stale"]``); cells
+            on disk of controllers the spec does not name (e.g. plug-ins) join it, those of
+            a plug-in that cannot be loaded here counted in ``timing["cells_unverified"]``.
+        controllers: more controllers, name -> factory ``factory(ctx) -> Policy``
+            (:mod:`fcra_sim.control.plugins`) or a reference to one. A factory importable by
+            its module and name runs on ``backend``; others (a lambda, a closure, one defined
+            in the ``__main__`` script) run in this process.
+
+    Raises:
+        ValueError: no datasets, an unknown controller or task, or a plug-in that cannot be
+            loaded (:class:`~fcra_sim.control.plugins.PluginError`).
     """
     if not datasets:
         raise ValueError("compare: no datasets")
+    if run_cells:
+        for task in spec.tasks:
+            check_task(task, 2 * (cfg or ArmConfig()).n_segments)
     cfg = cfg or ArmConfig()
     backend = backend or {}
     out = Path(out)
-    names = controller_names(spec, datasets)
+    given = dict(controllers or {})
+    names = controller_names(spec, datasets, tuple(given))
     cells_dir = out / "cells"
+    on_disk = () if run_cells else tuple(_controllers_on_disk(spec, names, cells_dir))
+    names = (*names, *on_disk)
+    factories = _plugin_factories(names, {**dict.fromkeys(on_disk, ""), **given}, run_cells)
     cells = cells_of(spec, names)
     data_id = data_fingerprint(datasets)
     done: dict[str, dict] = {}
@@ -572,21 +619,31 @@ def compare(
         "cells_run": 0,
         "cells_expected": len(cells),
         "cells_stale": 0,
+        "cells_unverified": 0,
     }
     bar = tqdm(total=len(cells), disable=not progress, desc="compare", unit="cell")
 
-    def phase(group: list[str], fingerprints: dict[str, str], pid_files: dict[str, str]):
-        """Run (or reuse) the cells of the controllers ``group``."""
+    def phase(
+        group: list[str],
+        fingerprints: dict[str, str | None],
+        pid_files: dict[str, str],
+        plugin_refs: Mapping[str, plugins.ControllerFactory | str] | None = None,
+        in_process: bool = False,
+    ):
+        """Run (or reuse) the cells of the controllers ``group`` (plug-ins: ``plugin_refs``;
+        ``in_process``: here, not on the backend)."""
         mine = [c for c in cells if c.controller in group]
         for cell in mine:
             path = cells_dir / f"{cell.key}.json"
             record = read_cell(path)
             if record is None:
                 continue
-            fresh = record.get("fingerprint") == fingerprints[cell.controller]
+            expected = fingerprints[cell.controller]
+            fresh = record.get("fingerprint") == expected
             if fresh or not run_cells:
                 done[cell.key] = record
-                timing["cells_stale"] += not fresh
+                timing["cells_stale"] += not fresh and expected is not None
+                timing["cells_unverified"] += expected is None
                 bar.update(1)
         todo = [c for c in mine if c.key not in done] if run_cells else []
         groups: dict[tuple, list[Cell]] = {}
@@ -597,40 +654,129 @@ def compare(
         # within a seed the long task first, so the pool's last jobs are short.
         jobs.sort(key=lambda j: (j.cells[0].seed, j.cells[0].change_to is not None,
                                  j.cells[0].task != "letters"))  # fmt: skip
-        shared = Shared(tuple(datasets), cfg, spec, pid_files, str(cells_dir), fingerprints)
+        shared = Shared(
+            tuple(datasets), cfg, spec, pid_files, str(cells_dir), fingerprints,
+            dict(plugin_refs or {}),
+        )  # fmt: skip
+        where = {"workers": 1} if in_process else backend
         start = time.perf_counter()
-        for _, records in run_jobs(run_job, jobs, shared=shared, progress=bar.update, **backend):
+        for _, records in run_jobs(run_job, jobs, shared=shared, progress=bar.update, **where):
             for r in records:
                 done[r["key"]] = r
         timing["cells_s"] += time.perf_counter() - start
         timing["cells_run"] += len(todo)
 
-    mpc_names = [n for n in names if not n.startswith("pid-")]
-    pid_names = [n for n in names if n.startswith("pid-")]
-    mpc_code = code_fingerprint()
-    try:
-        # The DDMPCs first (the main result), then the PID tunings and the PIDs' cells.
-        settings = [asdict(spec)[k] for k in _MPC_FIELDS]
-        phase(mpc_names, {
-            n: _digest([n, data_id, mpc_code, cfg.to_dict(), settings]) for n in mpc_names
-        }, {})  # fmt: skip
-        start = time.perf_counter()
-        pid = tune_pids(
-            spec, datasets, cfg, out / "pid", pid_names, partial(map_jobs, **backend), run_cells
-        )
-        timing["pid_tuning_s"] = time.perf_counter() - start
-        files = {k: v["file"] for k, v in pid.items() if v["file"]}
-        pid_code = code_fingerprint()
-        phase(pid_names, {
-            n: _digest([n, data_id, pid_code, cfg.to_dict(),
-                        Path(files[n]).read_text() if n in files else pid[n]["error"]])
-            for n in pid_names
-        }, files)  # fmt: skip
-    finally:
-        bar.close()
+    with _workers_skip_main_script():
+        mpc_names = [n for n in names if not n.startswith("pid-") and n not in factories]
+        pid_names = [n for n in names if n.startswith("pid-")]
+        mpc_code = code_fingerprint()
+        tasks_id = _digest([_task_digest(t) for t in spec.tasks])
+        try:
+            # The DDMPCs first (the main result), the plug-ins, then the PID tunings and the
+            # PIDs' cells.
+            settings = [asdict(spec)[k] for k in _MPC_FIELDS]
+            phase(mpc_names, {
+                n: _digest([n, data_id, mpc_code, cfg.to_dict(), settings, tasks_id])
+                for n in mpc_names
+            }, {})  # fmt: skip
+            common = [data_id, cfg.to_dict(), tasks_id]
+            codes = {n: _plugin_digest(f) for n, f in factories.items()}
+            plugin_prints = {
+                n: None if d is None else _digest([n, *common, d]) for n, d in codes.items()
+            }
+            nameable = {n: r for n, r in factories.items() if plugins.reference_of(r) is not None}
+            here = {n: f for n, f in factories.items() if n not in nameable}
+            phase(
+                list(nameable),
+                plugin_prints,
+                {},
+                {n: plugins.reference_of(r) for n, r in nameable.items()},
+            )
+            phase(list(here), plugin_prints, {}, here, in_process=True)
+            start = time.perf_counter()
+            pid = tune_pids(
+                spec, datasets, cfg, out / "pid", pid_names, partial(map_jobs, **backend), run_cells
+            )
+            timing["pid_tuning_s"] = time.perf_counter() - start
+            files = {k: v["file"] for k, v in pid.items() if v["file"]}
+            pid_code = code_fingerprint()
+            phase(pid_names, {
+                n: _digest([n, data_id, pid_code, cfg.to_dict(), tasks_id,
+                            Path(files[n]).read_text() if n in files else pid[n]["error"]])
+                for n in pid_names
+            }, files)  # fmt: skip
+        finally:
+            bar.close()
     records = [done[c.key] for c in cells if c.key in done]
     timing["cells_cpu_s"] = float(sum(r.get("cpu_s", 0.0) for r in records))
     return Campaign(spec, names, records, pid, out, timing)
+
+
+@contextmanager
+def _workers_skip_main_script() -> Iterator[None]:
+    """While the campaign runs, spawned workers do not re-run the ``__main__`` script.
+
+    multiprocessing's spawn start re-runs the parent's main script in every worker ("safe
+    importing of the main module"), so a script that calls :func:`compare` without an
+    ``if __name__ == "__main__":`` guard would start the campaign again in each worker and
+    crash. The workers need nothing of it (factories defined there run in this process), so
+    the main module is named ``__main__`` meanwhile, which multiprocessing leaves alone."""
+    main = sys.modules.get("__main__")
+    if main is None or not getattr(main, "__file__", None):
+        yield
+        return
+    spec = main.__spec__
+    main.__spec__ = ModuleSpec("__main__", None)
+    try:
+        yield
+    finally:
+        main.__spec__ = spec
+
+
+def _plugin_factories(
+    names: Sequence[str], given: Mapping[str, plugins.ControllerFactory | str], resolve: bool
+) -> dict[str, plugins.ControllerFactory | str]:
+    """Plug-in name -> factory (or its reference), loaded here so a bad one fails before any
+    cell runs; with ``resolve`` False (nothing runs) references are kept unloaded."""
+    found: dict[str, plugins.ControllerFactory | str] = {}
+    for name in names:
+        ref = given.get(name) or name
+        if name in given or plugins.is_reference(name):
+            found[name] = plugins.resolve(ref) if resolve and isinstance(ref, str) else ref
+    return found
+
+
+def _plugin_digest(factory: plugins.ControllerFactory | str) -> str | None:
+    """:func:`code_fingerprint` with the plug-in's module (or file) added
+    (:func:`fcra_sim.control.plugins.sources`), or None where it cannot be loaded (a report
+    of cells whose plug-in is not at hand: ``timing["cells_unverified"]``)."""
+    try:
+        modules, files = plugins.sources(factory)
+    except plugins.PluginError:
+        return None
+    return provenance.fingerprint([*CODE, *modules], files=[*MODEL_FILES, *files]).digest
+
+
+def _task_digest(task: str) -> str:
+    """The task's name, and a trajectory file's content."""
+    file = task_file(task)
+    if file is None or not file.is_file():
+        return task
+    return task + ":" + hashlib.sha1(file.read_bytes()).hexdigest()[:16]
+
+
+def _controllers_on_disk(spec: Spec, names: Sequence[str], cells_dir: Path) -> list[str]:
+    """Controllers not in ``names`` with cells of this spec's grid in ``cells_dir``."""
+    grid = {(c.task, c.load, c.seed) for c in cells_of(spec, ["_"])}
+    found: list[str] = []
+    for path in sorted(cells_dir.glob("*.json")):
+        record = read_cell(path)
+        name = record.get("controller") if record is not None else None
+        if not isinstance(name, str) or name in names or name in found:
+            continue
+        if (record.get("task"), record.get("load"), record.get("seed")) in grid:
+            found.append(name)
+    return found
 
 
 def with_options(spec: Spec, **changes: Any) -> Spec:

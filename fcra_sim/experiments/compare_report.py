@@ -1,12 +1,15 @@
-"""The comparison campaign's report: its summary table, the goals it is measured against, the
-markdown and JSON it writes beside the cells, and its figures (the MAE heat map over payload
-and controller, the error after a mid-task load change).
+"""The comparison campaign's report: its summary tables (per controller and load, and per
+controller over the grid), the goals it is measured against, the markdown, JSON and CSV (one
+row per cell) it writes beside the cells, and its figures (the MAE heat map over payload and
+controller, the error after a mid-task load change).
 
 Reads a finished (or partial) :class:`~fcra_sim.experiments.compare.Campaign`; runs nothing.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 from dataclasses import asdict
 from pathlib import Path
@@ -14,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from fcra_sim.control.metrics import cvar
 from fcra_sim.experiments.compare import (
     CHANGE_TASK,
     CHANGE_TIME,
@@ -28,30 +32,66 @@ def _ok(r: dict) -> bool:
     return r.get("failure") is None and "mae_deg" in r
 
 
+def _mean(rs: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rs if r.get(key) is not None]
+    return float(np.mean(values)) if values else None
+
+
+def _aggregate(rs: list[dict], seeds: int) -> dict[str, Any]:
+    """The metrics of the runs ``rs`` (over tasks and seeds) as one row; ``seeds``: the
+    grid's seed count (the CVaR needs at least 3)."""
+    ok = [r for r in rs if _ok(r)]
+    failures = sum(r.get("failure") is not None for r in rs)
+    row: dict[str, Any] = {
+        "runs": len(rs),
+        "failures": failures,
+        "failure_rate": failures / len(rs) if rs else None,
+        "failed_solves": sum(r.get("failed_solves", 0) for r in rs),
+    }
+    for k in ("mae_deg", "rmse_deg", "tool_rmse_mm", "tool_mae_mm", "final_error_deg",
+              "error_eq16", "steady_state_deg", "velocity_limit_share"):  # fmt: skip
+        row[k] = _mean(ok, k)
+    for k in ("max_error_deg", "tool_max_mm", "step_ms_p99", "step_ms_max"):
+        row[k] = max((r[k] for r in ok if r.get(k) is not None), default=None)
+    row["mae_worst_deg"] = max((r["mae_deg"] for r in ok), default=None)
+    row["mae_cvar10_deg"] = cvar([r["mae_deg"] for r in ok]) if seeds >= 3 else None
+    settled = [r.get("settling_s_max") for r in ok if r.get("unsettled_moves") is not None]
+    row["settling_s_max"] = None if not settled or None in settled else max(settled)
+    row["unsettled_moves"] = sum(r.get("unsettled_moves") or 0 for r in ok) if settled else None
+    margins = [
+        r["joint_limit_margin_deg"] for r in ok if r.get("joint_limit_margin_deg") is not None
+    ]
+    row["joint_limit_margin_deg"] = min(margins, default=None)
+    for k in ("slack_events", "over_tension_events"):
+        counts = [r[k] for r in ok if r.get(k) is not None]
+        row[k] = int(sum(counts)) if counts else None
+    p50 = [r["step_ms_p50"] for r in ok if r.get("step_ms_p50") is not None]
+    row["step_ms_p50"] = float(np.median(p50)) if p50 else None
+    row["threads"] = next((r["threads"] for r in ok if r.get("threads")), None)
+    if any("recovery_s" in r for r in rs):
+        rec = [r.get("recovery_s") for r in rs]
+        row["recovery_s_max"] = None if None in rec or not ok else max(rec)
+        row["recovered"] = sum(x is not None for x in rec)
+    return row
+
+
 def summarize(camp: Campaign) -> dict[str, Any]:
-    """Per controller and load: mean metrics over tasks and seeds, failures, and the goals."""
+    """Per controller and load, and per controller over the whole grid (``per_controller``):
+    the metrics over tasks and seeds (means; worst cases as max, or min for the joint-limit
+    margin; the MAE's CVaR of the worst 10 % where the grid has >= 3 seeds; failures and
+    their rate; cable events summed), and the goals."""
     by: dict[tuple[str, str], list[dict]] = {}
     for r in camp.records:
         by.setdefault((r["controller"], r["load"]), []).append(r)
+    seeds = len(camp.spec.seeds)
     table: dict[str, dict[str, dict]] = {}
     for (name, load), rs in by.items():
-        ok = [r for r in rs if _ok(r)]
-        row: dict[str, Any] = {
-            "runs": len(rs),
-            "failures": sum(r.get("failure") is not None for r in rs),
-            "failed_solves": sum(r.get("failed_solves", 0) for r in rs),
-        }
-        for k in ("mae_deg", "max_error_deg", "final_error_deg", "error_eq16"):
-            row[k] = float(np.mean([r[k] for r in ok])) if ok else None
-        row["max_error_deg"] = max((r["max_error_deg"] for r in ok), default=None)
-        for k in ("step_ms_median", "step_ms_p99"):
-            row[k] = float(np.median([r[k] for r in ok])) if ok else None
-        if any("recovery_s" in r for r in rs):
-            rec = [r.get("recovery_s") for r in rs]
-            row["recovery_s_max"] = None if None in rec or not ok else max(rec)
-            row["recovered"] = sum(x is not None for x in rec)
-        table.setdefault(name, {})[load] = row
-    return {"table": table, "goals": goals(camp, table)}
+        table.setdefault(name, {})[load] = _aggregate(rs, seeds)
+    per_controller = {
+        name: _aggregate([r for r in camp.records if r["controller"] == name], seeds)
+        for name in camp.controllers
+    }
+    return {"table": table, "per_controller": per_controller, "goals": goals(camp, table)}
 
 
 def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
@@ -74,23 +114,96 @@ def goals(camp: Campaign, table: dict[str, dict[str, dict]]) -> dict[str, Any]:
             "ratio": None if mae is None or best is None else mae / cands[best],
         }
     changes = {k: v for k, v in online.items() if "->" in k}
-    steps = [v["step_ms_median"] for v in online.values() if v["step_ms_median"] is not None]
+    steps = [v["step_ms_p50"] for v in online.values() if v["step_ms_p50"] is not None]
     ratios = [v["ratio"] for v in per_load.values()]
     maes = [(online.get(load) or {}).get("mae_deg") for load in loads]
     return {
         "stable_everywhere": all(v["failures"] == 0 for v in online.values()),
         "failures": sum(v["failures"] for v in online.values()),
         "per_load": per_load,
-        "within_10pct_of_oracle": all(r is not None and r <= 1.10 for r in ratios),
+        "oracle_in_grid": bool(singles),
+        "within_10pct_of_oracle": (
+            all(r is not None and r <= 1.10 for r in ratios) if singles else None
+        ),
         "worst_ratio": None if None in ratios or not ratios else max(ratios),
         "grid_mean_mae_deg": None if None in maes else float(np.mean(maes)),
         "recovery_s_max": {k: v.get("recovery_s_max") for k, v in changes.items()},
-        "step_ms_median": float(np.median(steps)) if steps else None,
+        "step_ms_p50": float(np.median(steps)) if steps else None,
     }
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
+
+
+def held_out_in_grid(camp: Campaign) -> list[str]:
+    """The grid's payloads that no dataset was collected at (kg labels), as run."""
+    return [f"{p:g}" for p in camp.spec.payloads if float(p) in HELD_OUT]
+
+
+METRIC_COLUMNS = (
+    ("runs", "runs", None),
+    ("failure_rate", "fail rate", 2),
+    ("mae_deg", "MAE deg", 3),
+    ("rmse_deg", "RMSE deg", 3),
+    ("max_error_deg", "max deg", 2),
+    ("mae_cvar10_deg", "MAE CVaR10 deg", 3),
+    ("tool_rmse_mm", "tool RMSE mm", 2),
+    ("tool_max_mm", "tool max mm", 1),
+    ("settling_s_max", "settle s (max)", 2),
+    ("steady_state_deg", "steady deg", 3),
+    ("velocity_limit_share", "at u_max", 3),
+    ("joint_limit_margin_deg", "stop margin deg", 1),
+    ("slack_events", "slack ev", None),
+    ("over_tension_events", "over-T ev", None),
+    ("step_ms_p50", "step p50 ms", 3),
+    ("step_ms_p99", "p99 ms", 3),
+    ("step_ms_max", "max ms", 2),
+)
+"""The per-controller table: summary key, column title, digits (None: an integer)."""
+
+
+def _cell(row: dict[str, Any], key: str, digits: int | None) -> str:
+    value = row.get(key)
+    if key == "settling_s_max" and value is None and row.get("unsettled_moves"):
+        return f"{row['unsettled_moves']} unsettled"
+    if value is None:
+        return "n/a"
+    return str(int(value)) if digits is None else f"{value:.{digits}f}"
+
+
+def metrics_table(camp: Campaign, summary: dict[str, Any]) -> list[str]:
+    """Markdown lines of the per-controller metrics over the whole grid."""
+    threads = next(
+        (v["threads"] for v in summary["per_controller"].values() if v.get("threads")), None
+    )
+    cvar_note = (
+        "CVaR10: mean MAE of the worst 10 % of runs (at least the worst one)"
+        if len(camp.spec.seeds) >= 3
+        else f"CVaR10 n/a: {len(camp.spec.seeds)} seed(s) in this grid, it needs >= 3"
+    )
+    threads_text = (
+        ", ".join(f"{n} {api}" for api, n in threads.items()) + " thread(s)"
+        if threads
+        else "thread counts unknown"
+    )
+    lines = [
+        "",
+        "Per controller over the grid run (tasks, payloads, seeds and load changes): means, "
+        f"worst cases as max (stop margin: min); {cvar_note}; settle: time to stay within 5 % "
+        "of each step on tasks with dwells (n/a on continuous paths); at u_max: share of steps "
+        "with a motor at its velocity limit; slack / over-T ev: cable slack and over-tension "
+        "onsets (n/a without tension sensing); step times measured around `Policy.act`, "
+        f"{threads_text} per process.",
+        "",
+        "| controller | " + " | ".join(t for _, t, _ in METRIC_COLUMNS) + " |",
+        "|---" * (len(METRIC_COLUMNS) + 1) + "|",
+    ]
+    for name in camp.controllers:
+        row = summary["per_controller"].get(name, {})
+        cells = " | ".join(_cell(row, k, d) for k, _, d in METRIC_COLUMNS)
+        lines.append(f"| {name} | {cells} |")
+    return lines
 
 
 def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool = True) -> str:
@@ -109,14 +222,19 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
     stale = camp.timing.get("cells_stale", 0)
     if stale:
         runs += f"; {stale} of them made with other code or settings than today's"
+    held = held_out_in_grid(camp)
+    changes_text = f", plus the load changes on {CHANGE_TASK}" if s.load_changes else ""
+    held_text = f"; held-out payloads in *italics*: {', '.join(held)} kg" if held else ""
     lines = [
         f"Measured with `{command}` ({runs}: {len(s.payloads)} payloads x "
-        f"{len(s.seeds)} seeds x tasks {', '.join(s.tasks)}, plus the load changes on "
-        f"{CHANGE_TASK}; held-out payloads in *italics*). Mean absolute tracking error, deg, "
-        "mean over tasks and seeds; `F` = runs that failed (diverged / joint limit / error).",
+        f"{len(s.seeds)} seeds x tasks {', '.join(s.tasks)}{changes_text}{held_text}). Mean "
+        "absolute tracking error, deg, mean over tasks and seeds; `F` = runs that failed "
+        "(diverged / joint limit / error).",
         "",
-        "| controller | " + " | ".join(f"*{x}*" if float(x) in HELD_OUT else x for x in loads)
-        + " | " + " | ".join(f"{c} kg" for c in changes) + " | F | step ms (median) |",
+        "| controller | " + " | ".join(
+            [*(f"*{x}*" if float(x) in HELD_OUT else x for x in loads),
+             *(f"{c} kg" for c in changes), "F", "step ms (median)"]
+        ) + " |",
         "|---" * (len(loads) + len(changes) + 3) + "|",
     ]  # fmt: skip
     for name in camp.controllers:
@@ -129,26 +247,31 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
                 txt += f" ({v['failures']}F)"
             cells.append(txt)
         fails = sum(v["failures"] for v in row.values())
-        steps = [v["step_ms_median"] for v in row.values() if v["step_ms_median"] is not None]
+        steps = [v["step_ms_p50"] for v in row.values() if v["step_ms_p50"] is not None]
         lines.append(
             f"| {name} | " + " | ".join(cells) + f" | {fails} | "
             f"{_fmt(float(np.median(steps)) if steps else None)} |"
         )
+    lines += metrics_table(camp, summary)
     if g:
+        oracle = (
+            f"**{'yes' if g['within_10pct_of_oracle'] else 'no'}** (worst ratio "
+            f"{_fmt(g['worst_ratio'], 2)})"
+            if g["oracle_in_grid"]
+            else "n/a (no single-dataset DDMPC in this grid)"
+        )
         lines += [
             "",
             "Goals for `ddmpc-online` (online data selection):",
             "",
             f"- stable in every cell: **{'yes' if g['stable_everywhere'] else 'no'}** "
             f"({g['failures']} failed runs)",
-            f"- MAE within 10 % of the oracle (best single dataset) at every payload: "
-            f"**{'yes' if g['within_10pct_of_oracle'] else 'no'}** (worst ratio "
-            f"{_fmt(g['worst_ratio'], 2)})",
+            f"- MAE within 10 % of the oracle (best single dataset) at every payload: {oracle}",
             f"- grid-average MAE <= 0.25 deg: **{_fmt(g['grid_mean_mae_deg'])} deg**",
             "- back under 0.5 deg within 2 s after a load change: "
             + ", ".join(f"{k} kg: **{_fmt(v, 2)} s**" if v is not None else f"{k} kg: **not "
                         "within 2 s**" for k, v in g["recovery_s_max"].items()),
-            f"- step (selection + QP) median: **{_fmt(g['step_ms_median'])} ms** (<= 0.25)",
+            f"- step (selection + QP) median: **{_fmt(g['step_ms_p50'])} ms** (<= 0.25)",
             "",
             "| payload, kg | online | oracle | oracle dataset | ratio |",
             "|---|---|---|---|---|",
@@ -162,12 +285,15 @@ def markdown(camp: Campaign, summary: dict[str, Any], command: str, goals: bool 
 
 
 def write_outputs(camp: Campaign, command: str) -> dict[str, Path]:
-    """compare.json, compare.md, compare_heatmap.png and compare_load_change.png in ``out``."""
+    """compare.json, compare.md, compare.csv (one row per cell), compare_heatmap.png and
+    compare_load_change.png in ``out``."""
     summary = summarize(camp)
     out = camp.out
     files = {"json": out / "compare.json", "markdown": out / "compare.md"}
+    files["csv"] = out / "compare.csv"
     write_text(files["json"], report_json(camp, summary, command))
     write_text(files["markdown"], markdown(camp, summary, command))
+    write_text(files["csv"], cells_csv(camp.records))
     files["heatmap"] = plot_heatmap(camp, summary, out / "compare_heatmap.png")
     files["load_change"] = plot_load_changes(camp, out / "compare_load_change.png")
     return files
@@ -186,6 +312,26 @@ def report_json(camp: Campaign, summary: dict[str, Any], command: str) -> str:
         "cells": [{k: v for k, v in r.items() if k != "error_series_deg"} for r in camp.records],
     }
     return json.dumps(report, indent=1)
+
+
+CSV_SKIP = ("error_series_deg", "settling_per_move", "choices", "fingerprint")
+"""Cell fields left out of the CSV (series and lists stay in the cell files and the JSON)."""
+
+
+def cells_csv(records: list[dict]) -> str:
+    """One row per cell: every scalar field of the records (``threads`` as ``threads_<api>``;
+    empty where a cell has no value, e.g. a failed run or n/a)."""
+    rows = []
+    for r in records:
+        row = {k: v for k, v in r.items() if k not in CSV_SKIP and k != "threads"}
+        row |= {f"threads_{k}": v for k, v in (r.get("threads") or {}).items()}
+        rows.append(row)
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
 
 
 def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
@@ -224,7 +370,8 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
             ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w" if dark else "k")
     ax.set_xticks(range(len(loads)), [f"{x}" for x in loads], rotation=45, ha="right")
     ax.set_yticks(range(len(camp.controllers)), camp.controllers)
-    ax.set_xlabel("payload, kg (held out: 0.25, 0.75, 1.25, 1.75, 2.25)")
+    held = held_out_in_grid(camp)
+    ax.set_xlabel("payload, kg" + (f" (held out: {', '.join(held)})" if held else ""))
     ax.set_title("mean absolute tracking error, deg (Nx: N of its runs failed)")
     fig.colorbar(im, ax=ax, label="MAE, deg")
     fig.tight_layout()

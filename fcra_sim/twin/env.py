@@ -35,6 +35,10 @@ DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
 """Free camera of the ``rgb_array`` and ``human`` views: lookat (m), distance (m), angles (deg)."""
 
 
+RENDER_MODES = ["human", "rgb_array"]
+"""Every render mode of the envs; ``human`` needs a display (:func:`available_render_modes`)."""
+
+
 class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     r"""Drive the flexible cable-driven arm's joints to a goal with motor velocities.
 
@@ -142,13 +146,15 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     Headless ``rgb_array`` rendering needs an offscreen OpenGL backend chosen before
     ``mujoco`` is first imported: ``MUJOCO_GL=egl`` (GPU or Mesa EGL) or ``MUJOCO_GL=osmesa``.
-    ``human`` opens a passive MuJoCo viewer, paced at real time, and needs a display.
+    ``human`` opens a passive MuJoCo viewer, paced at real time, and needs a display; an
+    instance lists it in ``metadata["render_modes"]`` only where there is one, so
+    ``gymnasium.utils.env_checker.check_env`` passes headless with its defaults.
 
     ## Version History
     * v0: first version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": RENDER_MODES, "render_fps": 50}
     REWARD_TERMS: ClassVar[tuple[str, ...]] = ("reward_tracking", "reward_action", "reward_limit")
     """Names of the reward terms in ``info``; the reward is their sum."""
 
@@ -187,8 +193,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 f"payload_range must satisfy 0 <= low <= high <= {self.cfg.payload_max} kg, "
                 f"got {payload_range}"
             )
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be one of {RENDER_MODES}")
         if render_mode == "human" and not _has_display():
             raise gymnasium.error.Error(
                 "render_mode='human' opens a MuJoCo viewer window and needs a display "
@@ -213,7 +219,11 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.arm = SimArm(self.cfg, payload=self.payload)
         self.arm.connect()
         self.dt = self.arm.dt
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
+        self.metadata = {
+            **self.metadata,
+            "render_modes": available_render_modes(),
+            "render_fps": round(1.0 / self.dt),
+        }
         nj, nm = self.arm.n_joints, self.arm.n_motors
         self.action_space = spaces.Box(-1.0, 1.0, (nm,), np.float32)
         joint_bound = np.pi
@@ -811,6 +821,14 @@ class FCRAEnvV2(FCRAEnvV1):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Hold the joint targets ``action * target_range`` for ``action_repeat`` periods."""
         return self._hold(action, self.action_repeat)
+
+
+def available_render_modes() -> list[str]:
+    """The render modes this machine offers: ``rgb_array`` always (offscreen, given
+    ``MUJOCO_GL``), ``human`` only with a display. An instance lists these in its
+    ``metadata["render_modes"]``, so Gymnasium's ``check_env`` with its defaults tries only
+    what can work here."""
+    return [m for m in RENDER_MODES if m != "human" or _has_display()]
 
 
 def _has_display() -> bool:

@@ -1,0 +1,225 @@
+"""Controllers from outside the package: one context every controller factory receives, and the
+registry that turns a name on a command line into a factory.
+
+A *controller factory* is any callable ``factory(ctx: ControllerContext) -> Policy`` (a
+function, or a class whose constructor takes the context): it gets what the built-in
+controllers are built from (the arm's sizes, limits and period, the datasets, the payload
+where it is known) and returns a :class:`fcra_sim.loop.Policy`. Wherever a controller is named
+(``fcra run --controller``, ``fcra compare --controllers``, ``fcra demo --controllers``,
+``compare(..., controllers={"mine": factory})``) a *reference* to a factory is accepted:
+
+* ``package.module:factory``: imported by name; the current folder is on the import path
+  (as ``python -m`` has it), so ``my_ctrl:make`` finds ``./my_ctrl.py``;
+* ``path/to/file.py:factory``: loaded from that file;
+* ``name``: an entry point of the group :data:`ENTRY_POINT_GROUP` of an installed package
+  (``[project.entry-points."fcra_sim.controllers"] mine = "my_pkg.ctrl:make"``).
+
+The reference is what travels to worker processes and Ray tasks (:func:`reference_of` names a
+factory object by its module and qualified name), so a plug-in campaign resumes and runs in
+parallel like the built-in one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
+import os
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fcra_sim.arm import Arm
+from fcra_sim.config import ArmConfig
+from fcra_sim.datasets.dataset import Dataset
+from fcra_sim.loop import Policy
+
+ENTRY_POINT_GROUP = "fcra_sim.controllers"
+"""The entry-point group where installed packages register controller factories."""
+
+
+class PluginError(ValueError):
+    """A controller reference that names nothing loadable (the message says what and why)."""
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a controller factory is built from (the same the built-in controllers get).
+
+    Attributes:
+        n_joints: c = 2n joint angles (numbering: docs/architecture.md).
+        n_motors: m = 3n motors.
+        dt: control period, s (``Policy.act`` is called once per period).
+        u_max: [m] motor velocity limit, rad/s (the arm clips commands to it).
+        joint_range: symmetric range of every hinge, rad (|beta| <= joint_range).
+        cfg: the arm's parameters: the twin's own, else the arm the datasets were recorded on,
+            else the defaults.
+        datasets: the stored datasets (sorted by payload; may be empty), as
+            :class:`fcra_sim.datasets.Dataset`: ``u`` [N, m] rad/s, ``y`` [N, c] rad,
+            ``motor_angles`` [N, m] rad, ``payload`` kg.
+        payload: the payload, kg, where it is known (the twin), else None. In a load-change
+            cell it is the payload at the start.
+        seed: the run's noise seed where there is one, else None.
+    """
+
+    n_joints: int
+    n_motors: int
+    dt: float
+    u_max: np.ndarray
+    joint_range: float
+    cfg: ArmConfig
+    datasets: tuple[Dataset, ...] = ()
+    payload: float | None = None
+    seed: int | None = None
+
+    @classmethod
+    def of(
+        cls,
+        arm: Arm,
+        cfg: ArmConfig,
+        datasets: tuple[Dataset, ...] | list[Dataset] = (),
+        payload: float | None = None,
+        seed: int | None = None,
+    ) -> ControllerContext:
+        """The context of the connected ``arm`` described by ``cfg``."""
+        return cls(
+            n_joints=arm.n_joints,
+            n_motors=arm.n_motors,
+            dt=arm.dt,
+            u_max=np.array(arm.u_max, dtype=float),
+            joint_range=cfg.joint_range,
+            cfg=cfg,
+            datasets=tuple(datasets),
+            payload=payload,
+            seed=seed,
+        )
+
+
+ControllerFactory = Callable[[ControllerContext], Policy]
+"""``factory(ctx) -> Policy``: builds one controller for one episode's arm."""
+
+
+def is_reference(name: str) -> bool:
+    """Whether ``name`` is a plug-in reference (``module:attr``, ``file.py:attr``, or an
+    installed entry point) rather than a built-in controller's name."""
+    return ":" in name or name in entry_points()
+
+
+def entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    """The installed controller factories, by entry-point name."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def resolve(reference: str) -> ControllerFactory:
+    """The factory a reference names (see the module docstring).
+
+    Raises:
+        PluginError: no such module, file, attribute or entry point, or not callable.
+    """
+    installed = entry_points()
+    if ":" not in reference:
+        if reference in installed:
+            return _callable(installed[reference].load(), reference)
+        raise PluginError(
+            f"controller {reference!r}: not a built-in name, not module:factory or "
+            f"file.py:factory, and no installed entry point of group {ENTRY_POINT_GROUP!r} "
+            f"(installed: {sorted(installed) or 'none'})"
+        )
+    where, _, attr = reference.rpartition(":")
+    if not where or not attr:
+        raise PluginError(f"controller {reference!r}: expected module:factory or file.py:factory")
+    module = _load_file(where, reference) if where.endswith(".py") else _import(where, reference)
+    obj = module
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise PluginError(
+                f"controller {reference!r}: {module.__name__} ({module.__file__}) has no "
+                f"attribute {attr!r}"
+            ) from None
+    return _callable(obj, reference)
+
+
+def _callable(obj: object, reference: str) -> ControllerFactory:
+    if not callable(obj):
+        raise PluginError(f"controller {reference!r}: {obj!r} is not callable")
+    return obj  # type: ignore[return-value]
+
+
+def _import(module: str, reference: str):
+    cwd = os.getcwd()
+    if cwd not in sys.path and "" not in sys.path:
+        sys.path.append(cwd)
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        raise PluginError(
+            f"controller {reference!r}: cannot import {module!r} ({err}); run from the folder "
+            "that holds it, install it, or name the file: path/to/file.py:factory"
+        ) from None
+
+
+def _load_file(file: str, reference: str):
+    path = Path(file).resolve()
+    if not path.is_file():
+        raise PluginError(f"controller {reference!r}: no such file {path}")
+    name = "fcra_plugin_" + re.sub(r"\W", "_", path.stem) + "_" + _digest(str(path).encode())[:8]
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # so its classes pickle by reference
+    try:
+        spec.loader.exec_module(module)
+    except Exception as err:
+        del sys.modules[name]
+        raise PluginError(
+            f"controller {reference!r}: {path} raised {type(err).__name__}: {err}"
+        ) from err
+    return module
+
+
+def reference_of(factory: ControllerFactory | str) -> str | None:
+    """The reference a worker process can load ``factory`` by (``module:qualname``, or
+    ``file.py:qualname`` for a module loaded from a file), or None where there is none: a
+    lambda, a closure, or a factory defined in the ``__main__`` script (those run in the
+    calling process)."""
+    if isinstance(factory, str):
+        return factory
+    module_name = getattr(factory, "__module__", None)
+    qualname = getattr(factory, "__qualname__", "")
+    if module_name in (None, "__main__", "__mp_main__") or "<" in qualname:
+        return None
+    module = sys.modules.get(module_name)
+    if module_name.startswith("fcra_plugin_") and module is not None and module.__file__:
+        return f"{module.__file__}:{qualname}"
+    return f"{module_name}:{qualname}"
+
+
+def sources(factory: ControllerFactory | str) -> tuple[list[str], list[Path]]:
+    """What a plug-in's results depend on, for a resume fingerprint
+    (:func:`fcra_sim.provenance.fingerprint`): the module it is defined in, by name (its
+    first-party imports follow from it), or, for one loaded from a file or the ``__main__``
+    script, that file.
+
+    Raises:
+        PluginError: a reference that cannot be loaded.
+    """
+    obj = resolve(factory) if isinstance(factory, str) else factory
+    module_name = getattr(obj, "__module__", None) or type(obj).__module__
+    module = sys.modules.get(module_name)
+    file = getattr(module, "__file__", None)
+    if module_name.startswith("fcra_plugin_") or module_name in ("__main__", "__mp_main__"):
+        return [], [Path(file)] if file else []
+    return [module_name], []
+
+
+def _digest(data: bytes) -> str:
+    return hashlib.sha1(data).hexdigest()[:16]

@@ -1,0 +1,289 @@
+"""Timed trajectories from files (CSV, JSON) and from task-space shapes, as joint references.
+
+A trajectory is a list of timed waypoints (:class:`Waypoints`), in one of two spaces:
+
+* task space: the tool point (the end effector) in the base frame, columns ``t, x, y, z``
+  (s, mm; x along the straight arm, z up);
+* joint space: ``t`` plus one column per joint angle, ``beta_1 .. beta_c`` (s, rad; c = 2n,
+  numbered as docs/architecture.md numbers them: ``beta_{2k-1}``, ``beta_{2k}`` are the two
+  hinges of joint k = 1..n).
+
+CSV: a header row naming the columns, one waypoint per row (``#`` starts a comment line).
+JSON: the same columns as an object of lists (``{"t": [...], "x": [...], ...}``) or a list of
+row objects (``[{"t": 0, "x": 370, ...}, ...]``).
+
+Shapes (:func:`shape_waypoints`), in the plane facing the arm (y-z) around
+:data:`SHAPE_CENTRE_MM`: ``circle:radius=40,period=8``, ``line:length=80,period=4`` (along y,
+there and back), ``figure8:width=80,height=40,period=10``; every shape also takes ``cycles``
+and the centre ``cx``, ``cy``, ``cz`` (mm).
+
+:func:`waypoints_reference` turns waypoints into the loop's :class:`~fcra_sim.reference.Reference`:
+an approach from the arm's current pose to the first waypoint (a quintic of
+:data:`APPROACH_S`, then :data:`APPROACH_HOLD_S` still), then the waypoints at the times of
+their ``t`` (shifted to start after the approach), linearly interpolated every control period,
+task-space points through the inverse kinematics. Every error (a malformed file, time that
+does not increase, an angle outside the joint range, an unreachable point) is a
+:class:`TrajectoryError` naming the row and the value.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from fcra_sim.config import ArmConfig
+from fcra_sim.reference import Reference
+from fcra_sim.twin.kinematics import Kinematics, OutOfReachError
+
+APPROACH_S = 3.0
+"""The move from the arm's pose to the first waypoint, s."""
+APPROACH_HOLD_S = 1.0
+"""Still at the first waypoint before the trajectory's clock starts, s."""
+TASK_COLUMNS = ("t", "x", "y", "z")
+SHAPE_CENTRE_MM = (375.0, 20.0, -25.0)
+"""Default centre of the shapes, mm: in the middle of the five points' workspace."""
+SHAPES = {
+    "circle": {"radius": 40.0, "period": 8.0},
+    "line": {"length": 80.0, "period": 4.0},
+    "figure8": {"width": 80.0, "height": 40.0, "period": 10.0},
+}
+"""The shapes and their parameters' defaults (mm, s); each also takes cycles, cx, cy, cz."""
+
+
+class TrajectoryError(ValueError):
+    """A trajectory that cannot be followed (the message names the source, row and value)."""
+
+
+@dataclass(frozen=True)
+class Waypoints:
+    """Timed waypoints.
+
+    Attributes:
+        t: [K] times, s, strictly increasing.
+        points: [K, 3] tool positions, m (``space == "task"``), or [K, c] joint angles, rad
+            (``space == "joint"``).
+        space: ``"task"`` or ``"joint"``.
+        source: where they come from (a file name, a shape), for messages.
+    """
+
+    t: np.ndarray
+    points: np.ndarray
+    space: Literal["task", "joint"]
+    source: str
+
+    @property
+    def duration(self) -> float:
+        """Time from the first waypoint to the last, s."""
+        return float(self.t[-1] - self.t[0])
+
+
+def joint_columns(n_joints: int) -> tuple[str, ...]:
+    """The joint-space column names: ``t, beta_1 .. beta_c``."""
+    return ("t", *(f"beta_{i}" for i in range(1, n_joints + 1)))
+
+
+def read_waypoints(path: str | Path, n_joints: int) -> Waypoints:
+    """The waypoints of a CSV or JSON file (see the module docstring).
+
+    Args:
+        path: ``.csv`` or ``.json`` file.
+        n_joints: c, the arm's joint angles (the joint-space columns it needs).
+
+    Raises:
+        TrajectoryError: unreadable, malformed, too short, non-numeric or non-increasing.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TrajectoryError(f"{path}: no such trajectory file")
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        header, rows = _csv_rows(path)
+    elif suffix == ".json":
+        header, rows = _json_rows(path)
+    else:
+        raise TrajectoryError(f"{path}: a trajectory file is .csv or .json, not {suffix!r}")
+    joints = joint_columns(n_joints)
+    if tuple(header) == TASK_COLUMNS:
+        space: Literal["task", "joint"] = "task"
+    elif tuple(header) == joints:
+        space = "joint"
+    else:
+        raise TrajectoryError(
+            f"{path}: columns {', '.join(header)}; expected {', '.join(TASK_COLUMNS)} (s, mm) "
+            f"or {', '.join(joints)} (s, rad)"
+        )
+    values = np.empty((len(rows), len(header)))
+    for i, (label, row) in enumerate(rows):
+        if len(row) != len(header):
+            raise TrajectoryError(
+                f"{path}: {label} has {len(row)} values, the header {len(header)}"
+            )
+        for j, (name, text) in enumerate(zip(header, row, strict=True)):
+            try:
+                values[i, j] = float(text)
+            except (TypeError, ValueError):
+                raise TrajectoryError(
+                    f"{path}: {label}, {name} = {text!r} is not a number"
+                ) from None
+            if not np.isfinite(values[i, j]):
+                raise TrajectoryError(f"{path}: {label}, {name} = {text!r} is not finite")
+    if len(values) < 2:
+        raise TrajectoryError(f"{path}: needs at least 2 waypoints, has {len(values)}")
+    for i in range(1, len(values)):
+        if values[i, 0] <= values[i - 1, 0]:
+            raise TrajectoryError(
+                f"{path}: {rows[i][0]}, t = {values[i, 0]:g} s does not increase (the "
+                f"previous row has t = {values[i - 1, 0]:g} s)"
+            )
+    points = values[:, 1:] * 1e-3 if space == "task" else values[:, 1:]
+    return Waypoints(values[:, 0], points, space, str(path))
+
+
+def _csv_rows(path: Path) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    lines = [
+        (n, line)
+        for n, line in enumerate(path.read_text().splitlines(), start=1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not lines:
+        raise TrajectoryError(f"{path}: empty file")
+    parsed = list(csv.reader(line for _, line in lines))
+    header = [h.strip() for h in parsed[0]]
+    rows = [
+        (f"row {k} (line {n})", [v.strip() for v in values])
+        for k, ((n, _), values) in enumerate(zip(lines[1:], parsed[1:], strict=True), start=1)
+    ]
+    return header, rows
+
+
+def _json_rows(path: Path) -> tuple[list[str], list[tuple[str, list]]]:
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise TrajectoryError(f"{path}: not valid JSON ({err})") from None
+    if isinstance(data, dict):
+        header = list(data)
+        columns = [data[k] for k in header]
+        if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) > 1:
+            lengths = (f"{k}: {len(v) if isinstance(v, list) else 0}" for k, v in data.items())
+            raise TrajectoryError(
+                f"{path}: an object of columns needs lists of one length, got {', '.join(lengths)}"
+            )
+        n = len(columns[0]) if columns else 0
+        return header, [(f"row {i + 1}", [c[i] for c in columns]) for i in range(n)]
+    if isinstance(data, list) and data and all(isinstance(r, dict) for r in data):
+        header = list(data[0])
+        rows = []
+        for i, r in enumerate(data, start=1):
+            if list(r) != header:
+                raise TrajectoryError(
+                    f"{path}: row {i} has keys {', '.join(r)}, the first row {', '.join(header)}"
+                )
+            rows.append((f"row {i}", list(r.values())))
+        return header, rows
+    raise TrajectoryError(f"{path}: expected an object of columns or a list of row objects")
+
+
+def parse_shape(spec: str) -> tuple[str, dict[str, float]]:
+    """``"circle:radius=40,period=8"`` -> ``("circle", {"radius": 40.0, "period": 8.0, ...})``
+    with every parameter's default filled in.
+
+    Raises:
+        TrajectoryError: unknown shape or parameter, or a value that is not a positive number
+            (the centre may be any number).
+    """
+    name, _, text = spec.partition(":")
+    if name not in SHAPES:
+        raise TrajectoryError(f"unknown shape {name!r}; shapes: {', '.join(SHAPES)}")
+    cx, cy, cz = SHAPE_CENTRE_MM
+    params = {**SHAPES[name], "cycles": 1.0, "cx": cx, "cy": cy, "cz": cz}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or key.strip() not in params:
+            raise TrajectoryError(
+                f"{spec}: {item!r} is not one of {', '.join(f'{k}=...' for k in params)}"
+            )
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            raise TrajectoryError(f"{spec}: {key.strip()} = {value!r} is not a number") from None
+        if key.strip() not in ("cx", "cy", "cz") and not params[key.strip()] > 0:
+            raise TrajectoryError(f"{spec}: {key.strip()} = {value} must be > 0")
+    return name, params
+
+
+def shape_waypoints(spec: str, dt: float) -> Waypoints:
+    """A shape (see the module docstring) sampled every ``dt`` s, in task space (m), starting
+    on the shape at its speed."""
+    name, p = parse_shape(spec)
+    duration = p["cycles"] * p["period"]
+    t = np.arange(round(duration / dt) + 1) * dt
+    phase = 2 * np.pi * t / p["period"]
+    if name == "circle":
+        dy, dz = p["radius"] * np.sin(phase), -p["radius"] * np.cos(phase)
+    elif name == "line":
+        dy, dz = p["length"] / 2 * np.sin(phase), np.zeros_like(t)
+    else:
+        dy, dz = p["width"] / 2 * np.sin(phase), p["height"] / 2 * np.sin(2 * phase)
+    centre = np.array([p["cx"], p["cy"], p["cz"]])
+    points = (centre + np.column_stack([np.zeros_like(t), dy, dz])) * 1e-3
+    return Waypoints(t, points, "task", spec)
+
+
+def waypoints_reference(
+    waypoints: Waypoints, cfg: ArmConfig, start: np.ndarray, kin: Kinematics | None = None
+) -> Reference:
+    """The joint reference that follows ``waypoints`` from the joint angles ``start`` [c]
+    (rad): the approach, then the waypoints on their clock (module docstring).
+
+    Raises:
+        TrajectoryError: a joint angle outside the joint range, or an unreachable point
+            (named by its row, or its time for a point between rows).
+    """
+    dt = cfg.control_dt
+    src = waypoints.source
+    t_rel = waypoints.t - waypoints.t[0]
+    grid = np.arange(round(t_rel[-1] / dt) + 1) * dt
+    if waypoints.space == "joint":
+        if waypoints.points.shape[1] != len(start):
+            raise TrajectoryError(
+                f"{src}: {waypoints.points.shape[1]} joint angles per row, the arm has {len(start)}"
+            )
+        rows, cols = np.nonzero(np.abs(waypoints.points) > cfg.joint_range)
+        if len(rows):
+            i, j = rows[0], cols[0]
+            raise TrajectoryError(
+                f"{src}: row {i + 1}, beta_{j + 1} = {waypoints.points[i, j]:g} rad is outside "
+                f"the joint range +-{cfg.joint_range:.4f} rad"
+            )
+        path = _interpolate(t_rel, waypoints.points, grid)
+    else:
+        kin = kin or Kinematics(cfg)
+        beta = None
+        for i, p in enumerate(waypoints.points):  # each row first, to name it if it fails
+            try:
+                beta = kin.inverse(p, beta0=beta).joint_angles
+            except OutOfReachError as err:
+                raise TrajectoryError(
+                    f"{src}: row {i + 1}, t = {waypoints.t[i]:g} s, (x, y, z) = "
+                    f"({', '.join(f'{v * 1e3:g}' for v in p)}) mm: {err}"
+                ) from None
+        targets = _interpolate(t_rel, waypoints.points, grid)
+        try:
+            path = kin.inverse_path(targets)
+        except OutOfReachError as err:
+            raise TrajectoryError(f"{src}: between two rows: {err}") from None
+    lead = Reference.via_points(
+        np.vstack([start, path[0]]), APPROACH_S, dt, dwell_time=APPROACH_HOLD_S
+    )
+    return Reference.path(np.vstack([lead.y, path[1:]]), dt)
+
+
+def _interpolate(t: np.ndarray, points: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """[len(grid), d] ``points`` [K, d] linearly interpolated from times ``t`` onto ``grid``."""
+    return np.column_stack([np.interp(grid, t, points[:, k]) for k in range(points.shape[1])])
