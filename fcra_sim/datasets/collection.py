@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from controllers.hankel import persistency_rank
-from fcra_sim import __version__
+from fcra_sim import __version__, storage
 from fcra_sim.arm import Arm, ArmError
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets.dataset import Dataset, DatasetError, load, save
@@ -331,14 +331,6 @@ def _plan(
     return todo, done
 
 
-def _remove_stale_temporaries(out: Path) -> list[str]:
-    """Delete the temporary files a killed run may have left (``.load_*.npz.*.tmp``)."""
-    stale = sorted(out.glob(".load_*.npz.*.tmp"))
-    for p in stale:
-        p.unlink(missing_ok=True)
-    return [p.name for p in stale]
-
-
 def collect_payloads(
     payloads: Sequence[float] = PAPER_PAYLOADS,
     n_samples: int = PAPER_SAMPLES,
@@ -388,7 +380,7 @@ def collect_payloads(
     payloads = [float(p) for p in payloads]
     todo, done = _plan(payloads, n_samples, out, seed, excitation, cfg, overwrite)
     out.mkdir(parents=True, exist_ok=True)
-    stale = _remove_stale_temporaries(out)
+    stale = storage.remove_temporaries(out, "load_*.npz")
     if stale:
         log(f"removed {len(stale)} unfinished temporary file(s) of an earlier run: {stale}")
     for entry in done:
@@ -430,7 +422,7 @@ def collect_payloads(
         "wall_seconds": round(time.perf_counter() - start, 3),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
-    _write_json(out / SUMMARY_NAME, summary)
+    storage.write_json(out / SUMMARY_NAME, summary)
     if errors:
         raise CollectError(
             f"{len(errors)} of {len(payloads)} payload(s) failed (finished files are kept; "
@@ -450,14 +442,3 @@ def _carry_over_seconds(summary_path: Path, done: list[dict[str, Any]]) -> None:
         old = by_name.get(entry["file"], {})
         if old.get("created") == entry["created"]:
             entry["seconds"] = old.get("seconds")
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    """Write JSON atomically (temporary file, fsync, rename)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)

@@ -17,10 +17,8 @@ raises :class:`DatasetError` naming the file and the problem.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fcra_sim import storage
 from fcra_sim.config import ArmConfig
 
 FORMAT = "fcra-dataset"
@@ -193,8 +192,10 @@ def _header(ds: Dataset) -> str:
 def save(ds: Dataset, path: str | os.PathLike[str]) -> Path:
     """Write ``ds`` to ``path`` (a ``.npz``) atomically; the folder is created if needed.
 
-    The data goes to a hidden temporary file beside ``path`` (``.NAME.XXXX.tmp``), is fsynced,
-    and replaces ``path`` in one step, so a reader or a crash never sees half a file.
+    Through :func:`fcra_sim.storage.write_npz`: the data goes to a hidden temporary file
+    beside ``path`` (``.NAME.XXXX.tmp``), is fsynced, and replaces ``path`` in one step, so a
+    reader or a crash never sees half a file, and a dataset that fails its checks is refused
+    before anything is written.
 
     Returns:
         The path written.
@@ -205,39 +206,15 @@ def save(ds: Dataset, path: str | os.PathLike[str]) -> Path:
     problems = _problems(ds)
     if problems:
         raise DatasetError(f"{path}: not saved: " + "; ".join(problems))
-    header = _header(ds)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0o600; a dataset is not a secret
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                u=ds.u,
-                y=ds.y,
-                motor_angles=ds.motor_angles,
-                time=ds.time,
-                **{_HEADER: np.array(header)},
-            )
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
+    storage.write_npz(
+        path,
+        u=ds.u,
+        y=ds.y,
+        motor_angles=ds.motor_angles,
+        time=ds.time,
+        **{_HEADER: np.array(_header(ds))},
+    )
     return path
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable (a no-op where directories cannot be opened)."""
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def load(path: str | os.PathLike[str]) -> Dataset:
