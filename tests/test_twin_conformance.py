@@ -23,6 +23,8 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fcra_sim.hardware import TwinOnBus, load_hw_config
 from fcra_sim.hardware.od import state_of
@@ -281,17 +283,31 @@ def test_value_out_of_range_aborts(rig, index, subindex, value):
     assert var.raw == before
 
 
-def test_values_in_range_are_taken(rig):
-    sdo = rig.drive.sdo
-    for option in range(9):
-        sdo[0x605A].raw = option
-        assert sdo[0x605A].raw == option
-    for option in range(4):
-        sdo[0x6007].raw = option
-    for behaviour in range(3):
-        sdo[0x1029][1].raw = behaviour
-    sdo[0x6060].raw = 3
-    assert sdo[0x6061].raw == 3
+RANGES = [
+    # (index, subindex, data type bits, signed, accepted values)
+    (0x605A, 0, 16, True, range(0, 9)),  # quick stop option code
+    (0x6007, 0, 16, True, range(0, 4)),  # abort connection option code
+    (0x1029, 1, 8, False, range(0, 3)),  # error behaviour: communication error
+    (0x6060, 0, 8, True, (0, 3)),  # modes of operation: none, profile velocity
+]
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_a_value_is_taken_exactly_when_in_range(rig, data):
+    index, subindex, bits, signed, accepted = data.draw(st.sampled_from(RANGES))
+    low, high = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if signed else (0, (1 << bits) - 1)
+    value = data.draw(st.one_of(st.sampled_from(list(accepted)), st.integers(low, high)))
+    var = rig.drive.sdo[index] if not subindex else rig.drive.sdo[index][subindex]
+    before = var.raw
+    if value in accepted:
+        var.raw = value
+        assert var.raw == value
+    else:
+        assert abort_code(lambda: setattr(var, "raw", value)) == ABORT_RANGE
+        assert var.raw == before
 
 
 # -- CiA 301: PDOs ----------------------------------------------------------------------
