@@ -15,7 +15,13 @@ from ``fcra_sim.hardware.od``, from CiA 301 / CiA 402 as a drive vendor implemen
 - The CiA 402 state machine on the controlword (fault reset on the rising edge of bit 7),
   statusword bits 0..6 and 9; quick stop as 0x605A says (0 coast, 1/2 ramp then disabled,
   5/6 ramp then hold in QUICK STOP ACTIVE); a fault: EMCY, 0x603F, 0x1001, FAULT, the motor
-  ramps down on 0x6085 and the power stage goes off.
+  ramps down on 0x6085 and the power stage goes off. Transitions follow commands: a
+  controlword acts when it is received, a stored one never acts again by itself.
+- Drive-side events, as a test injects them: the quick-stop input (the way an external
+  emergency-stop chain is wired to drives: while it is open the drive takes every
+  controlword as a quick stop, so it cannot be enabled; closed again, it stays where it is
+  until a new command), a fault of its own, and a drop out of OPERATION ENABLED by itself
+  (SWITCHED ON, SWITCH ON DISABLED).
 - Profile velocity mode only (0x6060 = 3): the velocity follows 0x60FF on the ramps 0x6083
   (away from zero) and 0x6084 (toward zero); position integrates it. Torque is on in
   OPERATION ENABLED, QUICK STOP ACTIVE and while a fault reaction ramps down.
@@ -262,6 +268,10 @@ class Cia402Drive:
         self.lock = threading.RLock()
         self.received: list[tuple[float, int]] = []
         """(time, 0x60FF) of every target velocity received (SDO or RPDO)."""
+        self.controlwords: list[tuple[float, int]] = []
+        """(time, 0x6040) of every controlword received (SDO or RPDO)."""
+        self.quick_stop_open = False
+        """The quick-stop input is open (the emergency-stop chain is broken)."""
         self.dead = False
         self._rpdo = False
         self.profile = 0x6041 in self.node.object_dictionary
@@ -372,6 +382,7 @@ class Cia402Drive:
             elif index == 0x1017:
                 self._next_beat = self.time.now() + value / 1000
             elif index == 0x6040:
+                self.controlwords.append((self.time.now(), value))
                 self._on_controlword(value)
             elif index == 0x60FF:
                 self.received.append((self.time.now(), value))
@@ -525,6 +536,8 @@ class Cia402Drive:
     def _on_controlword(self, cw: int) -> None:
         rising = cw & ~self.controlword
         self.controlword = cw
+        if self.quick_stop_open:
+            cw &= ~0x04  # the input in series with bit 2: every command is a quick stop
         s = self.state
         if s in ("FAULT", "FAULT REACTION ACTIVE"):
             if rising & 0x80 and s == "FAULT" and not self.b.fault_stays:
@@ -572,6 +585,24 @@ class Cia402Drive:
         """A fault of the drive's own (default 0x2310: continuous over-current)."""
         with self.lock:
             self._fault(code, 0x03)
+
+    def quick_stop_input(self, open_: bool) -> None:
+        """The quick-stop input opens (``open_``: an emergency stop pressed) or closes again.
+        Opening it is a quick stop command (0x605A decides: 5/6 hold in QUICK STOP ACTIVE);
+        closing it changes no state."""
+        with self.lock:
+            self.quick_stop_open = open_
+            if open_ and self.state not in ("FAULT", "FAULT REACTION ACTIVE"):
+                self._on_controlword(self.controlword)
+
+    def drop_to(self, state: str) -> None:
+        """The drive leaves OPERATION ENABLED by itself for ``state``: SWITCHED ON (an
+        internal disable operation), SWITCH ON DISABLED (its enable input opens) or READY
+        TO SWITCH ON; the power stage goes off."""
+        if state not in ("SWITCHED ON", "SWITCH ON DISABLED", "READY TO SWITCH ON"):
+            raise ValueError(f"drop_to: {state!r} is not a state a drive drops to by itself")
+        with self.lock:
+            self._enter(state)
 
     # -- timers ---------------------------------------------------------------------------
     def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:

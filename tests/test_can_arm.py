@@ -76,7 +76,7 @@ def test_connect_maps_pdos_and_enables_every_drive():
             assert node.sdo[0x6083].raw == node.sdo[0x6084].raw == round(1e4 * counts_per_rad)
             assert node.sdo[0x6085].raw == round(2000 * counts_per_rad)
             rpdo, tpdo1, tpdo2 = node.rpdo[1], node.tpdo[1], node.tpdo[2]
-            assert [v.index for v in rpdo] == [0x6040, 0x60FF]
+            assert [v.index for v in rpdo] == [0x60FF]  # no controlword: see sync_cycle
             assert rpdo.trans_type == 255
             assert [v.index for v in tpdo1] == [0x6064, 0x606C] and tpdo1.trans_type == 1
             assert [v.index for v in tpdo2] == [0x6041, 0x6061] and tpdo2.trans_type == 255

@@ -10,6 +10,7 @@ the load of the machine.
 from __future__ import annotations
 
 import dataclasses
+import re
 import time as wall
 
 import numpy as np
@@ -23,6 +24,8 @@ from cia402_drives import (
     vendor_eds,
 )
 from cia402_drives import real_arm_config as drives_config
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fcra_sim.arm import ArmError
 from fcra_sim.hardware import HwConfig
@@ -335,3 +338,129 @@ def test_a_silent_drive_is_noticed_after_the_consumer_time(eds):
     assert "heartbeat of drive node 25 (motor 4) lost" in arm.fault
     limit, producer = hw.heartbeat.pc_consumer_time, hw.heartbeat.node_producer_time
     assert limit - producer <= noticed <= limit + arm.dt / 4 + 0.001
+
+
+U_RUN = np.full(9, 10.0)
+"""rad/s: every motor moving when a drive stops on its own."""
+
+
+def running(hw: HwConfig, time: SimulatedTime, drives: DriveRack) -> CanArm:
+    """A connected arm after 5 periods of ``U_RUN``."""
+    arm = sim_arm(hw, time)
+    arm.connect()
+    for _ in range(5):
+        arm.send_action(U_RUN)
+    assert drives.states() == ["OPERATION ENABLED"] * 9
+    return arm
+
+
+DRIVE_EVENTS = {
+    "quick-stop input": (lambda d: (d.quick_stop_input(True), d.quick_stop_input(False)),
+                         "QUICK STOP ACTIVE", "left OPERATION ENABLED: it is in QUICK STOP "
+                         "ACTIVE (statusword 0x0217)"),
+    "switched on": (lambda d: d.drop_to("SWITCHED ON"), "SWITCHED ON",
+                    "left OPERATION ENABLED: it is in SWITCHED ON (statusword 0x0233)"),
+    "disabled": (lambda d: d.drop_to("SWITCH ON DISABLED"), "SWITCH ON DISABLED",
+                 "left OPERATION ENABLED: it is in SWITCH ON DISABLED (statusword 0x0250)"),
+    "fault": (lambda d: d.fault(0x2310), "FAULT", "code 0x2310 (Current)"),
+}  # fmt: skip
+"""A drive leaving OPERATION ENABLED by itself: the event (the quick-stop input pressed and
+released at once), the state the drive must keep, what the arm's error says."""
+
+
+@pytest.mark.parametrize("event", DRIVE_EVENTS)
+@settings(max_examples=3, deadline=None)
+@given(stopped=st.sampled_from(DRIVE_IDS), phase=st.floats(0.0, 0.019))
+def test_a_drive_that_stops_on_its_own_stays_stopped(eds, event, stopped, phase):
+    """The statusword TPDO of a drive that leaves OPERATION ENABLED latches the fault the
+    moment it arrives (the simulated clock stands still meanwhile); from then on no drive
+    receives a controlword until the disconnect's quick stop, so the drive keeps the state
+    it chose, and every other drive is at target 0, holding."""
+    inject, keeps, says = DRIVE_EVENTS[event]
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives:
+        arm = running(hw, time, drives)
+        time.sleep(phase)
+        marks = {i: len(d.controlwords) for i, d in drives.drives.items()}
+        inject(drives[stopped])
+        wait_for(lambda: arm.fault is not None)  # no period has passed: the TPDO2 event
+        name = f"drive node {stopped} (motor {DRIVE_IDS.index(stopped)})"
+        assert name in arm.fault and says in arm.fault
+        for _ in range(10):  # the loop carries on for 10 periods: every call is refused
+            with pytest.raises(ArmError, match="CanArm stopped: .*" + re.escape(says)):
+                arm.send_action(U_RUN)
+            time.sleep(arm.dt)
+        others = [d for i, d in drives.drives.items() if i != stopped]
+        for drive in others:  # the zeros of the trip are on their way (wall clock)
+            wait_for(lambda d=drive: d.received[-1][1] == 0)
+        time.sleep(0.01)  # the ramp on 0x6084: 10 rad/s at 1e4 rad/s^2 is 1 ms
+        assert drives[stopped].state == keeps
+        assert [(d.state, d.torque, d.velocity()) for d in others] == [
+            ("OPERATION ENABLED", True, 0.0)
+        ] * 8
+        assert all(len(d.controlwords) == marks[i] for i, d in drives.drives.items())
+        arm.disconnect()
+    after = {i: {cw for _, cw in d.controlwords[marks[i] :]} for i, d in drives.drives.items()}
+    assert after == {i: {0x000B} for i in DRIVE_IDS}  # only the disconnect's quick stop
+    assert drives[stopped].state == (keeps if keeps in ("QUICK STOP ACTIVE", "FAULT")
+                                     else "SWITCH ON DISABLED")  # fmt: skip
+    assert [d.state for d in others] == ["QUICK STOP ACTIVE"] * 8
+
+
+def test_a_connect_reports_stopped_drives_and_is_the_restart(eds):
+    """An emergency stop pressed on drive 24 while running: the arm stops. A connect with
+    it still pressed reports every drive it finds in QUICK STOP ACTIVE, fails naming drive
+    24 and leaves the others holding; released, the next connect enables all nine."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives:
+        arm = running(hw, time, drives)
+        drives[24].quick_stop_input(True)
+        wait_for(lambda: arm.fault is not None)
+        arm.disconnect()
+        assert drives.states() == ["QUICK STOP ACTIVE"] * 9  # the disconnect holds them all
+        with pytest.raises(ArmError) as info:
+            arm.connect()
+        message = str(info.value)
+        assert arm.found_stopped == [(i, "QUICK STOP ACTIVE (statusword 0x0217)")
+                                     for i in DRIVE_IDS]  # fmt: skip
+        assert (
+            "did not reach OPERATION ENABLED within 1.0 s: drive node 24 (motor 3) is in "
+            "QUICK STOP ACTIVE (statusword 0x0217; its quick-stop input (an emergency stop) "
+            "may be open)" in message
+        )
+        assert "Stopped: the failed connect left drive node 21 (motor 0) in QUICK STOP " in message
+        assert drives.states() == ["QUICK STOP ACTIVE"] * 9
+        assert all(d.torque and d._get(0x1016, 1) == 0 for d in drives.drives.values())
+        drives[24].quick_stop_input(False)
+        with sim_arm(hw, time) as arm:
+            assert len(arm.found_stopped) == 9
+            assert drives.states() == ["OPERATION ENABLED"] * 9
+            arm.send_action(U_RUN)
+            assert arm.fault is None
+
+
+def test_a_refused_connect_holds_every_drive_it_enabled(eds):
+    """Drive 27 cannot be enabled (its quick-stop input is open from power-on): the connect
+    fails naming it, and the eight drives it did enable end at target 0, holding in QUICK
+    STOP ACTIVE, with their heartbeat consumers off."""
+    hw = real_arm_config(eds)
+    time = SimulatedTime()
+    with rack(hw, time) as drives:
+        drives[27].quick_stop_input(True)
+        with pytest.raises(ArmError) as info:
+            sim_arm(hw, time).connect()
+        others = [d for i, d in drives.drives.items() if i != 27]
+        assert [(d.state, d.torque, d.velocity(), d._get(0x60FF)) for d in others] == [
+            ("QUICK STOP ACTIVE", True, 0.0, 0)
+        ] * 8
+        assert all(d._get(0x1016, 1) == 0 for d in drives.drives.values())
+        assert all(d.node.nmt.state == "PRE-OPERATIONAL" for d in drives.drives.values())
+        assert drives[27].state == "SWITCH ON DISABLED" and not drives[27].torque
+    message = str(info.value)
+    assert "drive node 27 (motor 6) is in SWITCH ON DISABLED (statusword 0x0250)" in message
+    held = message.split("Stopped: the failed connect left ")[1]
+    for i in DRIVE_IDS:
+        if i != 27:
+            assert f"drive node {i} (motor {DRIVE_IDS.index(i)}) in QUICK STOP ACTIVE" in held

@@ -7,24 +7,32 @@ heartbeat producer. The object-dictionary entries are named in :mod:`fcra_sim.ha
 What :meth:`CanArm.connect` does, in order (everything by confirmed SDO, read before write):
 
 1. NMT pre-operational to all; the watchdog thread starts and with it the PC's heartbeat.
-2. Each drive, then the board: identity (0x1000, 0x1018) against the config; the drive's
-   statusword (0x6041): a drive in FAULT is reported with its error code (0x603F) and error
-   register (0x1001), and reset only when asked (``reset_faults``); the heartbeat producer
+2. Every drive, before anything is written: identity (0x1000, 0x1018) against the config,
+   and the statusword (0x6041): every drive found in QUICK STOP ACTIVE or FAULT is reported
+   by name (:attr:`CanArm.found_stopped`, a warning: it may be a pressed emergency stop);
+   drives in FAULT, each with its error code (0x603F) and error register (0x1001), are an
+   error unless ``reset_faults``, and then reset (and reported). Each drive, then the
+   board: the heartbeat producer
    (0x1017), and from that moment the PC watches that node's heartbeat; what the drive does
    alone when the PC dies (0x6007 abort connection option, 0x1029:01 communication error,
    0x1016:01 heartbeat consumer of the PC), how it stops (0x605A quick stop option,
    0x6083 / 0x6084 / 0x6085 ramps), all read back; the PDO mapping, each PDO's COB-ID read
-   first so the drive's bit 30 (no RTR) is kept (drive RPDO1: controlword 0x6040, target
-   velocity 0x60FF, on receipt; drive TPDO1 on SYNC: position actual 0x6064, velocity
+   first so the drive's bit 30 (no RTR) is kept (drive RPDO1: target velocity 0x60FF, on
+   receipt, no controlword; drive TPDO1 on SYNC: position actual 0x6064, velocity
    actual 0x606C; drive TPDO2 on change: statusword, mode display; board TPDO1..: the joint
    angles 0x2000 two per PDO, then the encoder status 0x2001, on SYNC; unused PDOs off);
    profile velocity mode (0x6060 = 3, 0x6502 must support it), target velocity 0.
 3. NMT operational; one SYNC gives the first sample (and the motor-angle zeros when
    ``drives.zero_at_connect``).
 4. Unless ``dry_run``: every drive to OPERATION ENABLED, in lockstep, statusword read and
-   controlword written by SDO; then the mode display (0x6061) must show profile velocity.
+   controlword written by SDO (a drive found in QUICK STOP ACTIVE goes back: a connect is
+   the deliberate restart); then the mode display (0x6061) must show profile velocity.
    A dry run leaves the drives as they are (disabled after power-on) and never sends a
    controlword or a target.
+
+A connect that fails stops what it started: every drive it sent a controlword to gets the
+disconnect below (target 0, quick stop, holding), the heartbeat consumers it set go off,
+and its error names the drives it left holding.
 
 Each :meth:`CanArm.send_action` sends the target velocities at once (RPDOs), waits for the
 next SYNC slot of the 50 Hz grid, sends SYNC and waits until every synchronous TPDO of that
@@ -33,9 +41,11 @@ SYNC has arrived: the returned state is the arm one period after the previous sa
 0x60FF is an integer). Observation times are SYNC slots (k * period) since connect.
 
 The safe-stop policy (docs/hardware.md, "Safety"): a fault the PC sees (a missed deadline,
-a lost heartbeat, an EMCY, a SYNC not answered, a drive leaving OPERATION ENABLED, an
-encoder status bit, an angle beyond its limit) sends target velocity 0 to every drive at
-once: the drives ramp down on 0x6084 and hold, enabled. When the PC goes silent, each drive
+a lost heartbeat, an EMCY, a SYNC not answered, a drive leaving OPERATION ENABLED, seen in
+its statusword TPDO the moment it arrives, an encoder status bit, an angle beyond its
+limit) sends target velocity 0 to every drive at once: the drives ramp down on 0x6084 and
+hold, enabled; a drive that stopped on its own stays as it is, since the PC never sends a
+controlword while running (the RPDOs carry targets only). When the PC goes silent, each drive
 stops alone: its heartbeat consumer times out after ``drive_consumer_time``, and 0x6007 /
 0x605A (quick stop, ramp 0x6085, stay in QUICK STOP ACTIVE, holding) take it from there.
 :meth:`disconnect` sends zero, waits for the ramp, quick-stops every drive (holding torque:
@@ -165,6 +175,12 @@ class CanArm(Arm):
         return self.setup.identities
 
     @property
+    def found_stopped(self) -> list[tuple[int, str]]:
+        """(node id, state with its statusword, and error code in FAULT) of each drive the
+        last connect found in QUICK STOP ACTIVE or FAULT."""
+        return self.setup.found_stopped
+
+    @property
     def faults_reset(self) -> list[tuple[int, str]]:
         """(node id, error) of each drive reset at connect."""
         return self.setup.faults_reset
@@ -201,14 +217,24 @@ class CanArm(Arm):
             ) from e
         try:
             self._start_session()
-        except BaseException:
-            self._close_session()
+        except BaseException as e:
+            held = self._close_session()
+            if held:
+                stopped = ", ".join(f"{self.sdo.name(i)} in {state}" for i, state in held)
+                summary = (
+                    f"the failed connect left {stopped} (target 0, quick stop, holding; the "
+                    "heartbeat consumers it set are off)"
+                )
+                logger.warning("CanArm: %s", summary)
+                if isinstance(e, ArmError):
+                    raise ArmError(f"{e}. Stopped: {summary}") from e
             raise
 
     def _start_session(self) -> None:
         network, cycle, setup = self.network, self.cycle, self.setup
         network.nmt.state = "PRE-OPERATIONAL"
         self.watchdog.start(network, (*self.drives, self.board))
+        setup.survey_drives(self.drives)
         for motor, node in enumerate(self.drives):
             setup.configure_drive(node, motor)
             cycle.add_drive(node, motor)
@@ -222,17 +248,18 @@ class CanArm(Arm):
     def _disconnect(self) -> None:
         self._close_session()
 
-    def _close_session(self) -> None:
+    def _close_session(self) -> list[tuple[int, str]]:
         """The disconnect of the safe-stop policy (:meth:`NodeSetup.stop_drives`), then the
         watchdog (and the PC's heartbeat) off and the bus closed. A drive that does not
         answer is skipped and reported in :attr:`disconnect_problems`; the others are still
-        stopped."""
+        stopped. Returns (node id, state) of each drive quick-stopped."""
         self.watchdog.closing = True
         network = self.network
         problems: list[str] = []
+        held: list[tuple[int, str]] = []
         try:
             if network is not None and network.bus is not None:
-                self.setup.stop_drives(network, self.drives, problems)
+                held = self.setup.stop_drives(network, self.drives, problems)
         finally:
             self.watchdog.stop()
             if network is not None:
@@ -241,6 +268,7 @@ class CanArm(Arm):
             self.disconnect_problems = problems
         for problem in problems:
             logger.warning("CanArm disconnect: %s", problem)
+        return held
 
     def _read(self) -> Observation:
         return self.cycle.latest()

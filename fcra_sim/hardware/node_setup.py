@@ -1,15 +1,19 @@
 """What :class:`~fcra_sim.hardware.can_arm.CanArm` sets in its nodes by SDO: their
-configuration at connect, the drives' enable, and their stop at disconnect.
+configuration at connect, the drives' enable, and their stop at disconnect (also the end of
+a connect that failed).
 
 Everything by confirmed SDO (:class:`~fcra_sim.hardware.sdo.SdoAccess`), read before write,
-in the order of docs/hardware.md ("The cycle"): identity (0x1000, 0x1018) against the config
-(else the EDS); a drive's statusword (0x6041): a drive in FAULT is reported with its error
-code and reset only when asked (``reset_faults``); the heartbeat producer (0x1017), from
-which moment the watchdog watches the node; what the drive does alone when the PC dies
-(0x6007, 0x1029:01, 0x1016:01) and how it stops (0x605A, 0x6083 / 0x6084 / 0x6085), all
-read back; profile velocity mode (0x6502 must support it, 0x6060 = 3) at target velocity 0;
-the PDO mapping, each PDO's COB-ID read first so the node's bit 30 (no RTR) is kept. The
-board: identity, heartbeat, its counts per revolution (0x2002), its TPDOs.
+in the order of docs/hardware.md ("The cycle"): every drive's identity (0x1000, 0x1018)
+against the config (else the EDS) and its statusword (0x6041), before anything is written:
+each drive found in QUICK STOP ACTIVE or FAULT is reported by name, drives in FAULT are an
+error naming their error codes unless ``reset_faults``; then per drive the heartbeat
+producer (0x1017), from which moment the watchdog watches the node; what the drive does
+alone when the PC dies (0x6007, 0x1029:01, 0x1016:01) and how it stops (0x605A, 0x6083 /
+0x6084 / 0x6085), all read back; profile velocity mode (0x6502 must support it, 0x6060 = 3)
+at target velocity 0; the PDO mapping, each PDO's COB-ID read first so the node's bit 30
+(no RTR) is kept. The board: identity, heartbeat, its counts per revolution (0x2002), its
+TPDOs. The controlword is written here only, by SDO, when the PC means a state change: the
+enable (and a fault reset) at connect, the quick stop at disconnect.
 """
 
 from __future__ import annotations
@@ -54,7 +58,11 @@ class NodeSetup:
 
     Attributes:
         identities: node id -> (device type, vendor-ID, product code, revision, serial).
+        found_stopped: (node id, state, statusword and error code) of each drive found in
+            QUICK STOP ACTIVE or FAULT at connect.
         faults_reset: (node id, error) of each drive reset.
+        commanded: ids of the drives the enable sent a controlword to (the drives a failed
+            connect must stop).
     """
 
     def __init__(
@@ -74,17 +82,52 @@ class NodeSetup:
         self._sleep = timebase.sleep
         self.reset_faults = reset_faults
         self.identities: dict[int, tuple[int, ...]] = {}
+        self.found_stopped: list[tuple[int, str]] = []
         self.faults_reset: list[tuple[int, str]] = []
+        self.commanded: set[int] = set()
         self._consuming: set[int] = set()
+        self._faulted: dict[int, str] = {}
 
     # -- connect ------------------------------------------------------------------------
-    def configure_drive(self, node: canopen.RemoteNode, motor: int) -> None:
-        """Drive ``node`` of ``motor``, pre-operational: identity, fault, heartbeat, the
-        safe-stop settings, profile velocity mode, its PDOs (RPDO1 on receipt, TPDO1 on
-        SYNC, TPDO2 on change)."""
+    def survey_drives(self, drives: list[canopen.RemoteNode]) -> None:
+        """Each drive's identity and CiA 402 state, before anything is written. Every drive
+        in QUICK STOP ACTIVE or FAULT is reported by name (a warning, :attr:`found_stopped`):
+        it may be an emergency stop still pressed. Drives in FAULT are one error naming each
+        one's error code, unless ``reset_faults``."""
         sdo = self.sdo
-        self._check_identity(node, "drives")
-        self._clear_fault(node)
+        for node in drives:
+            self._check_identity(node, "drives")
+            state = self._wait_state(node, lambda s: s != od.FAULT_REACTION_ACTIVE)
+            if state not in (od.QUICK_STOP_ACTIVE, od.FAULT):
+                continue
+            found = f"{state} (statusword 0x{self.cycle.statusword[node.id]:04X})"
+            if state == od.FAULT:
+                self._faulted[node.id] = sdo.fault_reason(node)
+                found += f", error code {self._faulted[node.id]}"
+            self.found_stopped.append((node.id, found))
+        if self.found_stopped:
+            logger.warning(
+                "CanArm connect found %s; a quick stop may be an emergency stop still pressed",
+                "; ".join(f"{sdo.name(i)} in {found}" for i, found in self.found_stopped),
+            )
+        if self._faulted and not self.reset_faults:
+            raise ArmError(
+                "CanArm: "
+                + "; ".join(
+                    f"{sdo.name(i)} is in FAULT: error code {reason}"
+                    for i, reason in self._faulted.items()
+                )
+                + ". Find and remove the cause, then connect with reset_faults=True "
+                "(--reset-faults)"
+            )
+
+    def configure_drive(self, node: canopen.RemoteNode, motor: int) -> None:
+        """Drive ``node`` of ``motor``, surveyed and pre-operational: the fault reset of a
+        drive found in FAULT, heartbeat, the safe-stop settings, profile velocity mode, its
+        PDOs (RPDO1 on receipt, TPDO1 on SYNC, TPDO2 on change)."""
+        sdo = self.sdo
+        if node.id in self._faulted:
+            self._reset_fault(node, self._faulted[node.id])
         self._watch_node(node)
         safety, drives, hb = self.hw.safety, self.hw.drives, self.hw.heartbeat
         for entry, value in (
@@ -109,7 +152,7 @@ class NodeSetup:
             )
         sdo.set(node, od.TARGET_VELOCITY, 0)
         sdo.set_checked(node, od.MODES_OF_OPERATION, od.PROFILE_VELOCITY_MODE)
-        self._map(node, node.rpdo, "RPDO", [[od.CONTROLWORD, od.TARGET_VELOCITY]], [255])
+        self._map(node, node.rpdo, "RPDO", [[od.TARGET_VELOCITY]], [255])
         tpdos = [
             [od.POSITION_ACTUAL, od.VELOCITY_ACTUAL],
             [od.STATUSWORD, od.MODES_OF_OPERATION_DISPLAY],
@@ -191,19 +234,10 @@ class NodeSetup:
                 return state
             self._sleep(STATE_POLL)
 
-    def _clear_fault(self, node: canopen.RemoteNode) -> None:
-        """A drive in FAULT: an error naming its error code, or (``reset_faults``) a
-        reported fault reset that must take the drive out of FAULT."""
+    def _reset_fault(self, node: canopen.RemoteNode, reason: str) -> None:
+        """A drive found in FAULT (error code ``reason``), ``reset_faults`` given: a reported
+        fault reset that must take the drive out of FAULT."""
         sdo = self.sdo
-        state = self._wait_state(node, lambda s: s != od.FAULT_REACTION_ACTIVE)
-        if state != od.FAULT:
-            return
-        reason = sdo.fault_reason(node)
-        if not self.reset_faults:
-            raise ArmError(
-                f"CanArm: {sdo.name(node.id)} is in FAULT: error code {reason}. Find and "
-                "remove the cause, then connect with reset_faults=True (--reset-faults)"
-            )
         logger.warning("%s is in FAULT (error code %s); resetting it", sdo.name(node.id), reason)
         sdo.set(node, od.CONTROLWORD, od.CW_DISABLE_VOLTAGE)
         sdo.set(node, od.CONTROLWORD, od.CW_FAULT_RESET)  # the rising edge of bit 7
@@ -251,10 +285,12 @@ class NodeSetup:
 
     def enable_drives(self, drives: list[canopen.RemoteNode]) -> None:
         """Every drive to OPERATION ENABLED, in lockstep: statusword read and controlword
-        written by SDO; then the mode display must show profile velocity."""
+        written by SDO (a drive in QUICK STOP ACTIVE goes straight back, unless its
+        quick-stop input holds it there); then the mode display must show profile velocity.
+        Each drive sent a controlword joins :attr:`commanded`."""
         sdo, cycle = self.sdo, self.cycle
         deadline = self._clock() + CONNECT_TIMEOUT
-        commanded: dict[int, str] = {}
+        asked: dict[int, str] = {}  # node id -> the state its last controlword was for
         while True:
             states = {}
             for node in drives:
@@ -272,16 +308,17 @@ class NodeSetup:
                         f"CanArm: {sdo.name(node.id)} went to FAULT while being enabled: "
                         f"error code {sdo.fault_reason(node)}"
                     )
-                if commanded.get(node.id) != state and state in State402.SW_MASK:
+                if asked.get(node.id) != state and state in State402.SW_MASK:
+                    self.commanded.add(node.id)
                     sdo.set(node, od.CONTROLWORD, _step_toward(state))
-                    commanded[node.id] = state
+                    asked[node.id] = state
             if self._clock() > deadline:
                 raise ArmError(
                     f"CanArm: drives did not reach {od.OPERATION_ENABLED} within "
                     f"{CONNECT_TIMEOUT} s: "
                     + "; ".join(
                         f"{sdo.name(n.id)} is in {states[n.id]} (statusword "
-                        f"0x{cycle.statusword[n.id]:04X})"
+                        f"0x{cycle.statusword[n.id]:04X}{_hint(states[n.id])})"
                         for n in late
                     )
                 )
@@ -295,25 +332,39 @@ class NodeSetup:
                     f"{od.MODES_OF_OPERATION_DISPLAY}, not profile velocity "
                     f"({od.PROFILE_VELOCITY_MODE})"
                 )
+        if cycle.fault is not None:  # a drive stopped, or an EMCY, after the last check
+            raise ArmError(f"CanArm: connect failed: {cycle.fault}")
 
     # -- disconnect ---------------------------------------------------------------------
     def stop_drives(
         self, network: canopen.Network, drives: list[canopen.RemoteNode], problems: list[str]
-    ) -> None:
-        """The disconnect of the safe-stop policy: zero, the ramp down, quick stop (the
-        drives hold), NMT pre-operational, heartbeat consumers off. A drive that does not
-        answer is skipped and its error added to ``problems``; the others are still stopped."""
+    ) -> list[tuple[int, str]]:
+        """The disconnect of the safe-stop policy, for every drive the session may have
+        enabled (all once the connect enabled them; before that, as when the connect failed,
+        those in :attr:`commanded`): target 0, the ramp down, quick stop (the drives hold);
+        then NMT pre-operational and the heartbeat consumers this session set off. A drive
+        that does not answer is skipped and its error added to ``problems``; the others are
+        still stopped. Returns (node id, state read back) of each drive quick-stopped."""
+        cycle = self.cycle
         dead: set[int] = set()
-        if self.cycle.enabled:
-            self.cycle.stop()
-            self._wait_standstill(drives, problems, dead)  # down on 0x6084
-            for node in drives:
-                if node.id not in dead:
-                    try:
-                        self.sdo.set(node, od.CONTROLWORD, od.CW_QUICK_STOP)  # and hold
-                    except ArmError as e:
-                        problems.append(str(e))
-                        dead.add(node.id)
+        stopping = [
+            (motor, node)
+            for motor, node in enumerate(drives)
+            if cycle.enabled or node.id in self.commanded
+        ]
+        if cycle.enabled:
+            cycle.stop()  # before the enable, 0x60FF still holds the 0 of the configuration
+        self._wait_standstill(stopping, problems, dead)  # down on 0x6084
+        cycle.enabled = False  # the quick stops to come are the PC's own, not a fault
+        held = []
+        for _, node in stopping:
+            if node.id not in dead:
+                try:
+                    self.sdo.set(node, od.CONTROLWORD, od.CW_QUICK_STOP)  # and hold
+                    held.append((node.id, od.state_of(self.sdo.get(node, od.STATUSWORD))))
+                except ArmError as e:
+                    problems.append(str(e))
+                    dead.add(node.id)
         network.nmt.state = "PRE-OPERATIONAL"
         for node in drives:  # a polite goodbye: no heartbeat fault in the drives
             if node.id in self._consuming and node.id not in dead:
@@ -321,17 +372,21 @@ class NodeSetup:
                     self.sdo.set(node, od.HEARTBEAT_CONSUMER_1, 0)
                 except ArmError as e:
                     problems.append(str(e))
+        return held
 
     def _wait_standstill(
-        self, drives: list[canopen.RemoteNode], problems: list[str], dead: set[int]
+        self,
+        drives: list[tuple[int, canopen.RemoteNode]],
+        problems: list[str],
+        dead: set[int],
     ) -> None:
-        """Read each drive's velocity actual (0x606C) by SDO until all stand still (below
-        ``STANDSTILL``), at most the deceleration ramp from the last sample plus
-        ``CONNECT_TIMEOUT``. A drive that does not answer joins ``dead``."""
+        """Read the velocity actual (0x606C) of each (motor, drive) in ``drives`` by SDO
+        until all stand still (below ``STANDSTILL``), at most the deceleration ramp from the
+        last sample plus ``CONNECT_TIMEOUT``. A drive that does not answer joins ``dead``."""
         units = self.cycle.velocity_units
         ramp = np.abs(self.cycle.motor_velocities) / np.asarray(self.hw.drives.deceleration)
         deadline = self._clock() + float(np.max(ramp)) + CONNECT_TIMEOUT
-        moving = list(enumerate(drives))
+        moving = list(drives)
         while moving:
             still = []
             for motor, node in moving:
@@ -352,6 +407,13 @@ class NodeSetup:
                 return
             if moving:
                 self._sleep(self.cycle.dt)
+
+
+def _hint(state: str) -> str:
+    """What a drive that stays in ``state`` while being enabled may mean, for a message."""
+    if state == od.QUICK_STOP_ACTIVE:
+        return "; its quick-stop input (an emergency stop) may be open"
+    return ""
 
 
 def _step_toward(state: str) -> int:

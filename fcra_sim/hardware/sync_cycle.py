@@ -3,11 +3,20 @@
 Each period: the target velocities go out at once (one RPDO per drive), the PC waits for the
 next SYNC slot of the grid, sends SYNC and waits until every synchronous TPDO of that SYNC
 has arrived (``bus.sync_timeout``); the sample is the arm one period after the previous one.
-Observation times are SYNC slots, k * period since connect. A sample is checked before it is
-used: an encoder-board status bit, a drive that left OPERATION ENABLED, an angle beyond its
-limit stop the arm. A stop (from here, or from the watchdog or an EMCY, in any thread) is
+Observation times are SYNC slots, k * period since connect. A drive's statusword (its TPDO2,
+sent on change) that shows any state but OPERATION ENABLED while the drives are enabled
+stops the arm the moment it arrives. A sample is checked before it is used: an
+encoder-board status bit, a drive not in OPERATION ENABLED, an angle beyond its limit stop
+the arm. A stop (from here, or from the watchdog or an EMCY, in any thread) is
 :meth:`SyncCycle.trip`: the first reason is latched in :attr:`SyncCycle.fault` and target
 velocity 0 goes to every drive at once.
+
+The RPDOs carry the target velocity only, never the controlword: a controlword sent every
+period would take a drive that stopped on its own (its quick-stop input, QUICK STOP ACTIVE
+with 0x605A = 6) straight back to OPERATION ENABLED (CiA 402 transition 16) before the PC
+heard of the stop. The PC writes the controlword by SDO when it means a state change (the
+enable at connect, the quick stop at disconnect, :mod:`~fcra_sim.hardware.node_setup`), so
+nothing it sends while running can undo a stop the drive made.
 """
 
 from __future__ import annotations
@@ -43,8 +52,9 @@ class SyncCycle:
         late_calls: steps that came after their SYNC slot.
         fault: why the arm was stopped, or None.
         fault_time: when, ``time.time()`` (the clock of python-can's frame timestamps).
-        enabled: the drives are in OPERATION ENABLED (set by the connect); only then do
-            targets go out.
+        enabled: the drives are in OPERATION ENABLED (set by the connect, cleared by the
+            disconnect before its quick stop); only then do targets go out, and a drive's
+            statusword showing another state stops the arm.
         statusword: node id -> the drive's latest statusword (TPDO2, or read by SDO).
         tx_lock: held while targets or SYNC go out and while the schedule changes.
     """
@@ -97,11 +107,11 @@ class SyncCycle:
 
     # -- the PDOs of a session ----------------------------------------------------------
     def add_drive(self, node: canopen.RemoteNode, motor: int) -> None:
-        """Drive ``node`` (of ``motor``), its PDOs mapped: RPDO1 carries its targets, TPDO1
-        its position and velocity actual every SYNC, TPDO2 its statusword."""
+        """Drive ``node`` (of ``motor``), its PDOs mapped: RPDO1 carries its target velocity
+        (no controlword), TPDO1 its position and velocity actual every SYNC, TPDO2 its
+        statusword."""
         rpdo = node.rpdo[1]
-        rpdo.map[0].raw = od.CW_ENABLE_OPERATION  # what RPDO1 says once the drive is enabled
-        rpdo.map[1].raw = 0
+        rpdo.map[0].raw = 0
         self._expect(node.tpdo[1], [(self._raw_position, motor), (self._raw_velocity, motor)])
         node.tpdo[2].add_callback(self._statusword_callback(node.id))
         self.drives.append(node)
@@ -130,10 +140,25 @@ class SyncCycle:
         pdo.add_callback(on_tpdo)
 
     def _statusword_callback(self, node_id: int) -> Callable[[PdoMap], None]:
+        """Store the drive's statusword; while enabled, any other state than OPERATION
+        ENABLED stops the arm at once (the bus receive thread: no SDO here)."""
+
         def on_status(message: PdoMap) -> None:
-            self.statusword[node_id] = message.map[0].raw
+            status = message.map[0].raw
+            self.statusword[node_id] = status
+            if self.enabled and self.fault is None:
+                if od.state_of(status) != od.OPERATION_ENABLED:
+                    self.trip(self.left_enabled(node_id, status))
 
         return on_status
+
+    def left_enabled(self, node_id: int, status: int, why: str = "") -> str:
+        """The fault of drive ``node_id`` showing ``status`` instead of OPERATION ENABLED
+        (``why``: more, e.g. its error code)."""
+        return (
+            f"{self.sdo.name(node_id)} left {od.OPERATION_ENABLED}: it is in "
+            f"{od.state_of(status)} (statusword 0x{status:04X}{why})"
+        )
 
     # -- the cycle ----------------------------------------------------------------------
     def first_sample(self, timeout: float, zero_motors: bool) -> None:
@@ -181,7 +206,7 @@ class SyncCycle:
         if not self.enabled:
             return
         for pdo, value in zip(self._targets, self.counts(u), strict=True):
-            pdo.map[1].raw = int(value)
+            pdo.map[0].raw = int(value)
             pdo.transmit()
 
     def _wait_for_slot(self) -> None:
@@ -261,10 +286,7 @@ class SyncCycle:
             state = od.state_of(status)
             if state != od.OPERATION_ENABLED:
                 why = f", error code {self.sdo.fault_reason(node)}" if state == od.FAULT else ""
-                problems.append(
-                    f"{self.sdo.name(node.id)} left {od.OPERATION_ENABLED}: it is in {state} "
-                    f"(statusword 0x{status:04X}{why})"
-                )
+                problems.append(self.left_enabled(node.id, status, why))
         obs = self._latest
         limit = self.hw.joint_encoders.max_angle
         for k in np.flatnonzero(np.abs(obs.joint_angles) > limit):
