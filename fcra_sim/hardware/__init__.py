@@ -6,10 +6,10 @@ object-dictionary entries by name are in :mod:`fcra_sim.hardware.od`; ``CanArm``
 on the bus (:mod:`fcra_sim.hardware.can_arm`); ``TwinOnBus`` serves the MuJoCo twin as the
 arm's CANopen nodes (CiA 301 devices, :mod:`fcra_sim.hardware.cia301_device`, and CiA 402
 drives, :mod:`fcra_sim.hardware.cia402_drive`) and ``TwinCanArm`` is a ``CanArm`` with that
-twin in the same process (:mod:`fcra_sim.hardware.twin_on_bus`); ``make_arm`` builds the arm a command asked for
-(:mod:`fcra_sim.hardware.arms`). Imports run one way: this facade imports its modules, they
-import each other (config and bus first, then the arm, then the twin on the bus, then
-``arms``) and never this file's names.
+twin in the same process (:mod:`fcra_sim.hardware.twin_on_bus`); ``make_arm`` builds the
+arm a command asked for (:mod:`fcra_sim.hardware.arms`). Imports run one way: this facade
+imports its modules, they import each other (config and bus first, then the arm, then the
+twin on the bus, then ``arms``) and never this file's names.
 """
 
 from __future__ import annotations

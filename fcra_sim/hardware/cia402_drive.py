@@ -36,7 +36,12 @@ from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo import SdoAbortedError
 
 from fcra_sim.hardware import od
-from fcra_sim.hardware.cia301_device import ABORT_RANGE, EMCY_HEARTBEAT, Cia301Device
+from fcra_sim.hardware.cia301_device import (
+    ABORT_RANGE,
+    EMCY_HEARTBEAT,
+    ERROR_COMMUNICATION,
+    Cia301Device,
+)
 
 STATE_BITS = {
     od.SWITCH_ON_DISABLED: 0x0050,
@@ -59,7 +64,8 @@ stay in QUICK STOP ACTIVE."""
 MODES = (0, od.PROFILE_VELOCITY_MODE)
 """0x6060: no mode, profile velocity."""
 EMCY_UNDERVOLTAGE = 0x3220
-"""EMCY code: DC link under-voltage."""
+EMCY_COMMUNICATION = 0x8100
+"""EMCY codes: DC link under-voltage; communication (NMT stopped, reset communication)."""
 ERROR_CURRENT, ERROR_VOLTAGE = 0x02, 0x04
 """Error register (0x1001) bits."""
 TORQUE_ON = (od.OPERATION_ENABLED, od.QUICK_STOP_ACTIVE, od.FAULT_REACTION_ACTIVE)
@@ -70,7 +76,7 @@ class VelocityDrive(Cia301Device):
 
     Args:
         on_target: called with (bus time s, 0x60FF value) for every target velocity the
-            drive receives (SDO: the time it arrived; RPDO: its frame's timestamp).
+            drive receives: an RPDO's frame timestamp, None for an SDO (now).
 
     Attributes:
         state: the CiA 402 state.
@@ -96,6 +102,7 @@ class VelocityDrive(Cia301Device):
         super().__init__(network, node_id, dictionary, lock)
 
     def _initial(self) -> None:
+        """The drive as after power-on: SWITCH ON DISABLED, no fault."""
         self.state = od.SWITCH_ON_DISABLED
         self.controlword = 0
         self.fault_code = 0
@@ -123,6 +130,7 @@ class VelocityDrive(Cia301Device):
 
     @property
     def enabled(self) -> bool:
+        """OPERATION ENABLED: the drive runs its motor (the twin moves)."""
         return self.state == od.OPERATION_ENABLED
 
     def measure(self, position: int, velocity: int) -> None:
@@ -130,6 +138,7 @@ class VelocityDrive(Cia301Device):
         self.position, self.velocity = position, velocity
 
     def statusword(self) -> int:
+        """0x6041 now."""
         status = STATE_BITS[self.state] | SW_REMOTE
         if self.undervoltage:
             status &= ~SW_VOLTAGE_ENABLED
@@ -172,7 +181,8 @@ class VelocityDrive(Cia301Device):
     def on_communication_lost(self, why: str) -> None:
         option = self.stored(od.ABORT_CONNECTION_OPTION.index)
         if option == od.ABORT_FAULT:
-            self._fault(EMCY_HEARTBEAT, 0x10)
+            code = EMCY_HEARTBEAT if why == "heartbeat" else EMCY_COMMUNICATION
+            self._fault(code, ERROR_COMMUNICATION)
         elif option == od.ABORT_DISABLE_VOLTAGE:
             self._enter(od.SWITCH_ON_DISABLED)
         elif option == od.ABORT_QUICK_STOP and self.state == od.OPERATION_ENABLED:
