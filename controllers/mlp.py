@@ -208,6 +208,13 @@ class MLPModel:
         path = Path(path)
         if path.suffix != ".npz":
             raise ValueError(f"MLPModel.save: {path}: the file name must end in .npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **self.arrays())
+        return path
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of the version-1 ``.npz`` file, by name (what :meth:`save` writes; an
+        atomic writer can take them instead)."""
         weights, biases, x_mean, x_std, y_mean, y_std = self.params
         arrays: dict[str, Any] = {
             "format": np.str_(FORMAT),
@@ -223,9 +230,7 @@ class MLPModel:
         }  # fmt: skip
         for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
             arrays[f"W{i}"], arrays[f"b{i}"] = w, b
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **arrays)
-        return path
+        return arrays
 
     @classmethod
     def load(

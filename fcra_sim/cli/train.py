@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from fcra_sim import storage
 from fcra_sim.datasets import dataset as datasets
 
 
@@ -117,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
     for (ds, path), pair in zip(loaded, trained, strict=True):
         for result in (pair.forward, pair.inverse):
-            model_path = result.model.save(out / f"{path.stem}_{result.model.kind}.npz")
+            model_path = storage.write_npz(
+                out / f"{path.stem}_{result.model.kind}.npz", **result.model.arrays()
+            )
             rows.append(_row(path, ds.payload, result.model.kind, model_path, result.metrics))
     report = {
         "config": dataclasses.asdict(config),
@@ -126,8 +128,7 @@ def run(args: argparse.Namespace) -> int:
         "seconds": time.perf_counter() - t0,
         "models": rows,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train.json").write_text(json.dumps(report, indent=2) + "\n")
+    storage.write_json(out / "train.json", report)
     print(format_table(rows))
     print(f"models and train.json written to {out} in {report['seconds']:.1f} s")
     return 0

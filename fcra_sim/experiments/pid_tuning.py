@@ -44,7 +44,6 @@ the same for every joint (three numbers); the map ``M`` carries the coupling.
 from __future__ import annotations
 
 import itertools
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from controllers.pid import PID, GainSchedule, PIDGains, identify_joint_to_motor_map
+from fcra_sim import storage
 from fcra_sim.arm import Arm, ArmError
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
@@ -125,9 +125,9 @@ class TuningResult:
         }
 
     def save(self, path: Path) -> None:
-        """Gains and map as JSON (``PIDGains`` fields plus ``joint_to_motor`` and the score)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        """Gains and map as JSON (``PIDGains`` fields plus ``joint_to_motor`` and the score),
+        written atomically."""
+        storage.write_json(path, self.to_dict())
 
 
 @dataclass(frozen=True)
@@ -147,14 +147,14 @@ class ScheduleResult:
     validated_at: tuple[float, ...] = field(default=())
 
     def save(self, path: Path) -> None:
-        """The schedule and map as JSON (``GainSchedule.to_dict`` plus ``joint_to_motor``)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """The schedule and map as JSON (``GainSchedule.to_dict`` plus ``joint_to_motor``),
+        written atomically."""
         d = self.schedule.to_dict() | {
             "joint_to_motor": self.joint_to_motor.tolist(),
             "score_mae_deg": [p.score_deg for p in self.parts],
             "validated_at_kg": list(self.validated_at),
         }
-        path.write_text(json.dumps(d, indent=2) + "\n")
+        storage.write_json(path, d)
 
 
 TUNING_ROUTES = ((1, 2, 0), (3, 4, 0))
