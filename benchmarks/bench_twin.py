@@ -21,6 +21,7 @@ Run: ``.venv/bin/python benchmarks/bench_twin.py`` (writes benchmarks/results/tw
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -58,7 +59,12 @@ def bare_period(arm: SimArm, u: np.ndarray) -> float:
 
 
 def main() -> None:
-    results = {"machine": platform.processor() or platform.machine(), "periods": PERIODS}
+    results = {
+        "machine": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_1min_at_start": os.getloadavg()[0],  # a shared machine slows every case
+        "periods": PERIODS,
+    }
     effects = ArmConfig(
         drive_gain=tuple(np.linspace(0.9, 1.1, 9)),
         latency_steps=12,

@@ -397,7 +397,7 @@ class ArmConfig:
         if bound.integer and not integral:
             return [f"{name} must be an integer, got {value!r}"]
         try:
-            values = np.asarray(value, dtype=float)
+            values = None if isinstance(value, (bool, str)) else np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             values = None
         scalar_only = name not in VECTOR_FIELDS
