@@ -1,7 +1,7 @@
 """Data-driven controllers for cable-driven arms: plain arrays in, motor velocities out.
 
 This package never imports ``mujoco`` or ``fcra_sim``: it runs on the robot PC against the
-real arm. Dependencies: numpy, scipy, osqp.
+real arm. Dependencies: numpy, scipy, osqp, threadpoolctl (one BLAS thread for its builds).
 """
 
 from __future__ import annotations

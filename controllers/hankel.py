@@ -22,11 +22,13 @@ whole Hankel matrix: the DDMPC predictor and the data selector are both built fr
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.linalg
 from numpy.lib.stride_tricks import as_strided
+from threadpoolctl import ThreadpoolController
 
 __all__ = [
     "block_hankel",
@@ -40,6 +42,23 @@ __all__ = [
 
 #: Hankel columns handled per QR block in :func:`hankel_r_factor` (bounds peak memory).
 _CHUNK_COLUMNS = 16384
+
+FACTOR_THREADS = 1
+"""BLAS threads of the factorisations that build predictors and selectors
+(:func:`hankel_r_factor`, the selector's score matrices). Their matrices are tall and thin
+(blocks of 16384 x L(m+c)), where more threads gain little, and a BLAS pool of one thread
+per core spins against any other busy process: with the other of 2 cores busy, building the
+selector of ``fcra run`` took 24-33 s instead of about 3 s. One thread keeps the build's
+time whatever else runs (``benchmarks/bench_threads.py``)."""
+
+_BLAS = ThreadpoolController()  # the BLAS libraries of numpy and scipy, loaded above
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def on_factor_threads(fn: _F) -> _F:
+    """Decorator: ``fn`` runs with the BLAS pools limited to :data:`FACTOR_THREADS`
+    (threadpoolctl; the limits are restored when it returns)."""
+    return _BLAS.wrap(limits=FACTOR_THREADS, user_api="blas")(fn)
 
 
 def _as_signal(w: np.ndarray, name: str = "w") -> np.ndarray:
@@ -135,6 +154,7 @@ def paper_min_samples(m: int, c: int, n_ini: int, l: int, h: int) -> int:
     return max((m + 1) * (L + h), (m + c + 1) * L)
 
 
+@on_factor_threads
 def hankel_r_factor(segments: Sequence[tuple[np.ndarray, np.ndarray]], L: int) -> np.ndarray:
     """Triangular factor of the Gram matrix of the stacked Hankel matrix of several experiments.
 
@@ -142,7 +162,8 @@ def hankel_r_factor(segments: Sequence[tuple[np.ndarray, np.ndarray]], L: int) -
     horizontal concatenation of ``H_s = [H_L(u_s); H_L(y_s)]`` ([L(m+c), N_s-L+1] each).
     Returns ``R`` [r, L(m+c)] with ``R^T R = H H^T`` (``r = min(L(m+c), columns)``), i.e. the
     R of a QR factorization ``H^T = Q R``. It is computed blockwise (a QR per block of
-    columns, then a QR of the stacked R's), so peak memory stays near one block, whatever N.
+    columns, then a QR of the stacked R's), so peak memory stays near one block, whatever N,
+    on :data:`FACTOR_THREADS` BLAS threads.
 
     Rows of ``R``'s column space follow ``H``'s rows: columns ``0 : L*m`` belong to
     ``H_L(u)`` (block row i at ``i*m``), columns ``L*m :`` to ``H_L(y)``.

@@ -31,7 +31,7 @@ import numpy as np
 import scipy.linalg
 
 from controllers.ddmpc import DDMPC, MPCResult, model_segments
-from controllers.hankel import hankel_r_factor
+from controllers.hankel import hankel_r_factor, on_factor_threads
 
 __all__ = [
     "CRITERIA",
@@ -124,6 +124,7 @@ class DataSelector:
         obj._init_from_factors(list(factors), m, c, window, slack_weight)
         return obj
 
+    @on_factor_threads
     def _init_from_factors(self, factors, m: int, c: int, window: int, slack_weight) -> None:
         if not slack_weight > 0:
             raise ValueError(f"slack_weight must be > 0, got {slack_weight!r}")
