@@ -1,4 +1,4 @@
-"""`fcra calibrate`: fit the twin's uncertain parameters to recorded datasets by replay."""
+"""`fcra calibrate`: fit the twin to recordings of an arm by replay; write a TOML arm file."""
 
 from __future__ import annotations
 
@@ -6,20 +6,25 @@ import argparse
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument
+from fcra_sim.parallel import add_backend_arguments
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fcra_sim.experiments.calibration import DEFAULT_PARAMETERS, FITTABLE
+    from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE
 
     p = subparsers.add_parser(
         "calibrate",
-        help="fit the twin's parameters to recorded datasets; write a TOML arm file",
-        description="Replay the recorded motor commands of each dataset (the `fcra collect` "
-        "format, from the twin or --arm can) on the twin and fit the chosen parameters so its "
-        "joint and motor angles match the recorded ones (scipy least_squares, all cores). The "
-        "last --holdout of every dataset is not fitted and gives the held-out replay error. "
-        "Writes arm.toml (use it with --arm-config on any command), calibration.json and "
-        "calibration.png.",
+        help="fit the twin to recordings of an arm; write a TOML arm file",
+        description="Replay the recorded motor commands of each recording (the `fcra collect` "
+        "format, from any arm) on the twin and fit it so its joint and motor angles match the "
+        "recorded ones: the command delay (physics steps), a drive gain per motor, the chosen "
+        "physics, the joint-encoder offsets and noise (scipy least_squares on parallel "
+        "replays). Held out: --holdout-files whole; without them the last recording of each "
+        "payload with several, else the middle payload's recording, else the last --holdout "
+        "of each recording (said to be the same continuous replay). Reports the held-out "
+        "error per joint and payload, HAC standard errors, parameters at a bound or that "
+        "the data cannot tell apart, and structure left in the residual. Writes arm.toml (use "
+        "it with --arm-config on any command), calibration.json and calibration.png.",
     )
     p.add_argument(
         "data", type=Path, nargs="+", metavar="PATH", help="dataset files or folders of them"
@@ -27,68 +32,85 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--params",
         default=",".join(DEFAULT_PARAMETERS),
-        help=f"comma-separated parameters to fit (default {','.join(DEFAULT_PARAMETERS)}; "
-        f"fittable: {','.join(FITTABLE)})",
+        help=f"comma-separated physics to fit (default {','.join(DEFAULT_PARAMETERS)}; "
+        f"fittable: {','.join(FITTABLE)}; empty: none)",
     )
     p.add_argument(
-        "--holdout", type=float, default=0.25, help="held-out end of each dataset (0.25)"
+        "--holdout-files",
+        nargs="+",
+        default=(),
+        metavar="NAME",
+        help="recordings held out whole (file paths, names or stems)",
     )
-    p.add_argument("--samples", type=int, default=None, help="use the first N of each dataset")
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=0.25,
+        help="held-out end of each recording where none can be held out whole (0.25)",
+    )
+    p.add_argument("--no-gains", action="store_true", help="keep the drive gains as they are")
+    p.add_argument("--no-delay", action="store_true", help="keep the command delay as it is")
+    p.add_argument("--samples", type=int, default=None, help="use the first N of each recording")
     p.add_argument("--iterations", type=int, default=12, help="solver iterations at most (12)")
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, default=Path("out/calibrate"), help="output folder")
     add_arm_config_argument(p)
+    add_backend_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fcra_sim.config import arm_config_from_args
-    from fcra_sim.datasets import dataset as datasets
-    from fcra_sim.experiments.calibration import calibrate, write_outputs
+    from fcra_sim.identification.fit import calibrate, write_outputs
+    from fcra_sim.identification.recordings import Recording, load_recordings
+    from fcra_sim.parallel import ParallelError, backend_options
 
-    data, sources = [], []
-    for path in args.data:
-        if path.is_dir():
-            for f in sorted(path.glob("*.npz")):
-                data.append(datasets.load(f))
-                sources.append(str(f))
-        elif path.exists():
-            data.append(datasets.load(path))
-            sources.append(str(path))
-        else:
-            print(f"{path}: no such file or folder")
-            return 2
-    if not data:
-        print(f"no datasets in {[str(p) for p in args.data]}")
-        return 2
-    if args.samples is not None:
-        data = [ds[: args.samples] for ds in data]
     params = [p.strip() for p in args.params.split(",") if p.strip()]
     try:
-        start = arm_config_from_args(args)
+        recordings = load_recordings(args.data)
+        if args.samples is not None:
+            recordings = [Recording(r.name, r.data[: args.samples]) for r in recordings]
         cal = calibrate(
-            data,
-            start,
+            recordings,
+            arm_config_from_args(args),
             params,
             holdout=args.holdout,
+            holdout_files=args.holdout_files,
+            fit_gains=not args.no_gains,
+            fit_delay=not args.no_delay,
             max_iterations=args.iterations,
-            jobs=args.jobs,
+            parallel=backend_options(args),
             show_progress=not args.quiet,
         )
-    except ValueError as err:
+    except (ValueError, ParallelError) as err:
         print(err)
         return 2
-    files = write_outputs(cal, args.out, sources)
-    print(f"{'parameter':<22} {'start':>12} {'fitted':>12} {'change':>9} {'std':>8}")
+    files = write_outputs(cal, args.out)
+    print(f"{'parameter':<26} {'start':>12} {'fitted':>12} {'change':>9} {'std':>8}")
     for row in cal.table():
-        print(
-            f"{row['parameter']:<22} {row['start']:>12.5g} {row['fitted']:>12.5g} "
-            f"{row['change_pct']:>8.1f}% {row['std_pct']:>7.2f}%"
-        )
+        if "std_pct" in row:
+            flags = " AT BOUND" * row["at_bound"] + " UNDETERMINED" * row["undetermined"]
+            print(
+                f"{row['parameter']:<26} {row['start']:>12.5g} {row['fitted']:>12.5g} "
+                f"{row['change_pct']:>8.1f}% {row['std_pct']:>7.2f}%{flags}"
+            )
+        else:
+            print(
+                f"{row['parameter']:<26} {row['start']:>12.5g} {row['fitted']:>12.5g} "
+                f"{row['unit']:>9}"
+            )
+    print(f"held out: {cal.split_rule}")
     (fb, fa), (hb, ha) = cal.fit_rmse_deg, cal.holdout_rmse_deg
     print(f"replay RMSE, fitted part: {fb:.4f} -> {fa:.4f} deg")
-    print(f"replay RMSE, held out:    {hb:.4f} -> {ha:.4f} deg ({hb / max(ha, 1e-12):.1f}x)")
+    if hb is not None:
+        print(f"replay RMSE, held out:    {hb:.4f} -> {ha:.4f} deg ({hb / max(ha, 1e-12):.1f}x)")
+        for payload, v in sorted(cal.holdout_per_joint_deg.items()):
+            joints = " ".join(
+                f"{a:.3f}->{b:.3f}" for a, b in zip(v["start"], v["fitted"], strict=True)
+            )
+            print(f"  {payload:g} kg, per joint (deg): {joints}")
+    for line in cal.warnings():
+        print(f"WARNING: {line}")
     print(f"{cal.evaluations} replays in {cal.seconds:.0f} s")
-    print(f"wrote {files['arm']}, {files['report']} and {files['figure']}")
+    print(f"wrote {', '.join(str(f) for f in files.values())}")
     return 0

@@ -70,10 +70,14 @@ class StandInSpec:
 
     def __post_init__(self) -> None:
         base = ArmConfig()
-        problems = [f"physics: unknown ArmConfig field {k!r}" for k in self.physics
-                    if not hasattr(base, k)]  # fmt: skip
-        problems += [f"physics[{k!r}] must be a positive factor, got {v}"
-                     for k, v in self.physics.items() if not v > 0]  # fmt: skip
+        problems = [
+            f"physics: unknown ArmConfig field {k!r}" for k in self.physics if not hasattr(base, k)
+        ]
+        problems += [
+            f"physics[{k!r}] must be a positive factor, got {v}"
+            for k, v in self.physics.items()
+            if not v > 0
+        ]
         for name in ("gain_error", "backlash", "joint_offset", "joint_noise", "payload_offset"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -93,9 +97,11 @@ class StandInTruth:
     """What a stand-in arm really is.
 
     Attributes:
-        physics: the inner twin's config with the whole delay as ``latency`` would hold it
-            if it could (``latency`` here is only the part within one period; see
-            ``delay_steps``).
+        physics: the config of the twin inside it (its ``latency_steps`` only the part of
+            the delay within one period, the whole periods queued by the stand-in).
+        config: the twin of its true values where a config can hold them (physics, drive
+            gains, the whole delay, backlash, offsets, noise; not the payload offset): what
+            the best fit would find.
         drive_gain: [3n] motor velocity per commanded velocity.
         delay_steps: command delay, physics steps (from the command to the drive acting).
         backlash: half the motor play, rad.
@@ -106,6 +112,7 @@ class StandInTruth:
     """
 
     physics: ArmConfig
+    config: ArmConfig
     drive_gain: np.ndarray
     delay_steps: int
     backlash: float
@@ -124,15 +131,23 @@ def truth(spec: StandInSpec | None = None) -> StandInTruth:
     delay = base.latency_steps + spec.extra_delay_steps
     physics = base.replace(
         **{k: getattr(base, k) * f for k, f in spec.physics.items()},
-        latency=(delay % base.substeps) * base.timestep,
+        latency_steps=delay % base.substeps,
     )
+    noise = float(np.hypot(base.joint_encoder_noise, spec.joint_noise))
     return StandInTruth(
         physics=physics,
+        config=physics.replace(
+            drive_gain=tuple(gain),
+            latency_steps=delay,
+            motor_backlash=spec.backlash,
+            joint_encoder_offset=tuple(offset),
+            joint_encoder_noise=noise,
+        ),
         drive_gain=gain,
         delay_steps=delay,
         backlash=spec.backlash,
         joint_offset=offset,
-        joint_noise=float(np.hypot(base.joint_encoder_noise, spec.joint_noise)),
+        joint_noise=noise,
         payload_offset=spec.payload_offset,
     )
 
