@@ -65,14 +65,13 @@ import argparse
 import json
 import platform
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import gymnasium
 import numpy as np
 
 import fcra_sim  # noqa: F401  (registers FCRA-v0, FCRA-v1 and FCRA-v2)
+from fcra_sim.parallel import map_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "rl.json"
@@ -174,6 +173,11 @@ def make_agent(algo: str, variant: str, seed: int):
 def run_file(algo: str, variant: str, seed: int) -> Path:
     """Where one training run keeps its learning curve (rewritten after every evaluation)."""
     return RESULTS.parent / f"rl_run_{algo}_{variant}_seed{seed}.json"
+
+
+def train_job(job: tuple[str, str, int, int, int, int]) -> dict:
+    """:func:`train` of ``(algo, variant, seed, steps, eval_every, n_goals)``, for the pool."""
+    return train(*job)
 
 
 def train(algo: str, variant: str, seed: int, steps: int, eval_every: int, n_goals: int) -> dict:
@@ -451,15 +455,13 @@ def main() -> None:
         }
         print(json.dumps(results["speed"], indent=2))
     if args.part in ("learn", "all"):
-        jobs = [(v, s) for v in variants for s in range(args.seeds)]
-        with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
-            futures = [
-                pool.submit(train, args.algo, v, s, args.steps, args.eval_every, args.goals)
-                for v, s in jobs
-            ]
-            update_baselines(variants, args)
-            for f in futures:
-                f.result()
+        update_baselines(variants, args)
+        jobs = [
+            (args.algo, v, s, args.steps, args.eval_every, args.goals)
+            for v in variants
+            for s in range(args.seeds)
+        ]
+        map_jobs(train_job, jobs, workers=args.jobs)
     if args.part == "baselines":
         update_baselines(variants, args)
     if args.part in ("learn", "report", "all"):

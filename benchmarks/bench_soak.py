@@ -14,12 +14,12 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from fcra_sim import ArmConfig, SimArm
+from fcra_sim.parallel import map_jobs
 from fcra_sim.twin.stress import (
     KINDS,
     SLIDER_TOLERANCE,
@@ -86,8 +86,7 @@ def main() -> None:
     chunks = [(list(range(j, n_runs, args.jobs)), args.run_seconds, args.seed)
               for j in range(args.jobs)]  # fmt: skip
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.jobs) as pool:
-        parts = list(pool.map(soak_chunk, chunks))
+    parts = map_jobs(soak_chunk, chunks, workers=args.jobs)
     wall = time.perf_counter() - t0
     runs = sorted((r for rs, _ in parts for r in rs), key=lambda r: r["run"])
     sim_s = sum(r["periods"] for r in runs) * ArmConfig().control_dt
