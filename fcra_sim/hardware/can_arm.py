@@ -11,17 +11,17 @@ What :meth:`CanArm.connect` does, in order (everything by confirmed SDO, read be
    and the statusword (0x6041): every drive found in QUICK STOP ACTIVE or FAULT is reported
    by name (:attr:`CanArm.found_stopped`, a warning: it may be a pressed emergency stop);
    drives in FAULT, each with its error code (0x603F) and error register (0x1001), are an
-   error unless ``reset_faults``, and then reset (and reported). Each drive, then the
-   board: the heartbeat producer
-   (0x1017), and from that moment the PC watches that node's heartbeat; what the drive does
-   alone when the PC dies (0x6007 abort connection option, 0x1029:01 communication error,
-   0x1016:01 heartbeat consumer of the PC), how it stops (0x605A quick stop option,
-   0x6083 / 0x6084 / 0x6085 ramps), all read back; the PDO mapping, each PDO's COB-ID read
-   first so the drive's bit 30 (no RTR) is kept (drive RPDO1: target velocity 0x60FF, on
-   receipt, no controlword; drive TPDO1 on SYNC: position actual 0x6064, velocity
-   actual 0x606C; drive TPDO2 on change: statusword, mode display; board TPDO1..: the joint
-   angles 0x2000 two per PDO, then the encoder status 0x2001, on SYNC; unused PDOs off);
-   profile velocity mode (0x6060 = 3, 0x6502 must support it), target velocity 0.
+   error unless ``reset_faults``, and then reset (and reported). Each drive, then the board:
+   the heartbeat producer (0x1017), and from that moment the PC watches that node's
+   heartbeat; what the drive does alone when the PC dies (0x6007 abort connection option,
+   0x1029:01 communication error, 0x1016:01 heartbeat consumer of the PC), how it stops
+   (0x605A quick stop option, 0x6083 / 0x6084 / 0x6085 ramps), all read back; the PDO
+   mapping, each PDO's COB-ID read first so the drive's bit 30 (no RTR) is kept (drive
+   RPDO1: target velocity 0x60FF, on receipt, no controlword; drive TPDO1 on SYNC: position
+   actual 0x6064, velocity actual 0x606C; drive TPDO2 on change: statusword, mode display;
+   board TPDO1..: the joint angles 0x2000 two per PDO, then the encoder status 0x2001, on
+   SYNC; unused PDOs off); profile velocity mode (0x6060 = 3, 0x6502 must support it),
+   target velocity 0.
 3. NMT operational; one SYNC gives the first sample (and the motor-angle zeros when
    ``drives.zero_at_connect``).
 4. Unless ``dry_run``: every drive to OPERATION ENABLED, in lockstep, statusword read and

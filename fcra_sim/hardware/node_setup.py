@@ -286,19 +286,24 @@ class NodeSetup:
     def enable_drives(self, drives: list[canopen.RemoteNode]) -> None:
         """Every drive to OPERATION ENABLED, in lockstep: statusword read and controlword
         written by SDO (a drive in QUICK STOP ACTIVE goes straight back, unless its
-        quick-stop input holds it there); then the mode display must show profile velocity.
-        Each drive sent a controlword joins :attr:`commanded`."""
+        quick-stop input holds it there), the drives not there yet read again every
+        ``STATE_POLL`` and all of them once more at the end; then the mode display must show
+        profile velocity. Each drive sent a controlword joins :attr:`commanded`."""
         sdo, cycle = self.sdo, self.cycle
         deadline = self._clock() + CONNECT_TIMEOUT
         asked: dict[int, str] = {}  # node id -> the state its last controlword was for
+        late = drives
         while True:
             states = {}
-            for node in drives:
+            for node in late:
                 cycle.statusword[node.id] = sdo.get(node, od.STATUSWORD)
                 states[node.id] = od.state_of(cycle.statusword[node.id])
-            late = [node for node in drives if states[node.id] != od.OPERATION_ENABLED]
-            if not late:
+            late = [node for node in late if states[node.id] != od.OPERATION_ENABLED]
+            if not late and len(states) == len(drives):
                 break
+            if not late:  # all there: read every drive once more (none fell back meanwhile)
+                late = drives
+                continue
             if cycle.fault is not None:
                 raise ArmError(f"CanArm: connect failed: {cycle.fault}")
             for node in late:
