@@ -41,7 +41,17 @@ class StepInfo:
 
 
 class Policy(Protocol):
-    """A controller with its on-arm bookkeeping."""
+    """A controller with its on-arm bookkeeping: what :func:`run` drives an arm with.
+
+    Any object with these three members is a policy (a structural protocol: no base class to
+    inherit). A controller of your own enters every command as a factory returning one
+    (:mod:`fcra_sim.control.plugins`).
+
+    Attributes:
+        horizon: how many future targets ``act`` receives as ``y_ref`` each period (>= 1): an
+            MPC's prediction horizon, 1 for a controller that looks one period ahead (a PID).
+            Read once per step by the loop; a plain class attribute (``horizon = 1``) will do.
+    """
 
     horizon: int
 

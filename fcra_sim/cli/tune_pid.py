@@ -72,9 +72,13 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim.experiments.pid_tuning import TuningError, tune_pid, tune_schedule
     from fcra_sim.parallel import backend_options, map_jobs
 
-    data = datasets.load_all(args.data)
-    if not data:
-        print(f"no datasets in {args.data}: make them with `fcra collect --out {args.data}`")
+    try:
+        data = datasets.load_all(args.data)
+    except datasets.DatasetError as err:
+        print(
+            f"fcra tune-pid: error: {err}: make the datasets with `fcra collect --out "
+            f"{args.data}` (or point --data at them)"
+        )
         return 2
     try:
         cfg = _tuning_config(args, data)

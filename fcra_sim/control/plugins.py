@@ -189,36 +189,39 @@ def _load_file(file: str, reference: str):
 def reference_of(factory: ControllerFactory | str) -> str | None:
     """The reference a worker process can load ``factory`` by (``module:qualname``, or
     ``file.py:qualname`` for a module loaded from a file), or None where there is none: a
-    lambda, a closure, or a factory defined in the ``__main__`` script (those run in the
-    calling process)."""
+    lambda, a closure, a factory defined in the ``__main__`` script or in code run by
+    ``exec`` (those run in the calling process)."""
     if isinstance(factory, str):
         return factory
     module_name = getattr(factory, "__module__", None)
     qualname = getattr(factory, "__qualname__", "")
-    if module_name in (None, "__main__", "__mp_main__") or "<" in qualname:
-        return None
-    module = sys.modules.get(module_name)
-    if module_name.startswith("fcra_plugin_") and module is not None and module.__file__:
-        return f"{module.__file__}:{qualname}"
+    file = getattr(sys.modules.get(module_name or ""), "__file__", None)
+    if module_name in ("__main__", "__mp_main__") or file is None or "<" in qualname:
+        return None  # also a module made by exec, which a worker could not import
+    if module_name.startswith("fcra_plugin_"):
+        return f"{file}:{qualname}"
     return f"{module_name}:{qualname}"
 
 
-def sources(factory: ControllerFactory | str) -> tuple[list[str], list[Path]]:
+def sources(factory: ControllerFactory | str) -> tuple[list[str], list[Path], str | None]:
     """What a plug-in's results depend on, for a resume fingerprint
-    (:func:`fcra_sim.provenance.fingerprint`): the module it is defined in, by name (its
-    first-party imports follow from it), or, for one loaded from a file or the ``__main__``
-    script, that file.
+    (:func:`fcra_sim.provenance.fingerprint`): ``(modules, files, code)``: the module it is
+    defined in, by name (its first-party imports follow from it); or, for one loaded from a
+    file or the ``__main__`` script, that file; or, where neither locates it (a factory made
+    by ``exec``), ``code``: a digest of its bytecode.
 
     Raises:
         PluginError: a reference that cannot be loaded.
     """
     obj = resolve(factory) if isinstance(factory, str) else factory
     module_name = getattr(obj, "__module__", None) or type(obj).__module__
-    module = sys.modules.get(module_name)
-    file = getattr(module, "__file__", None)
+    file = getattr(sys.modules.get(module_name), "__file__", None)
+    if file is None:
+        code = getattr(obj, "__code__", None)
+        return [], [], _digest(code.co_code if code is not None else repr(obj).encode())
     if module_name.startswith("fcra_plugin_") or module_name in ("__main__", "__mp_main__"):
-        return [], [Path(file)] if file else []
-    return [module_name], []
+        return [], [Path(file)], None
+    return [module_name], [], None
 
 
 def _digest(data: bytes) -> str:

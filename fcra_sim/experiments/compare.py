@@ -751,10 +751,12 @@ def _plugin_digest(factory: plugins.ControllerFactory | str) -> str | None:
     (:func:`fcra_sim.control.plugins.sources`), or None where it cannot be loaded (a report
     of cells whose plug-in is not at hand: ``timing["cells_unverified"]``)."""
     try:
-        modules, files = plugins.sources(factory)
+        modules, files, code = plugins.sources(factory)
     except plugins.PluginError:
         return None
-    return provenance.fingerprint([*CODE, *modules], files=[*MODEL_FILES, *files]).digest
+    return provenance.fingerprint(
+        [*CODE, *modules], files=[*MODEL_FILES, *files], data=code
+    ).digest
 
 
 def _task_digest(task: str) -> str:
