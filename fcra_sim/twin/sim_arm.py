@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections import deque
 
 import mujoco
 import numpy as np
@@ -272,9 +273,10 @@ class SimArm(Arm):
         self._resolution = _channels(self.n_joints, self.n_motors, joint_res, motor_res)
         self._lead_steps = cfg.latency_steps % cfg.substeps
         self._rest_steps = cfg.substeps - self._lead_steps
-        # the commands sent, oldest next: row _head is the one reaching the drives
-        self._commands = np.zeros((cfg.latency_steps // cfg.substeps + 1, self.n_motors))
-        self._head = 0
+        # the commands on their way, oldest first: whole periods of delay
+        self._queued = cfg.latency_steps // cfg.substeps
+        self._commands: deque[np.ndarray] = deque()
+        self._clear_commands()
         self._gain = cfg.per_channel("drive_gain")
         backlash = cfg.per_channel("motor_backlash")
         self._backlash = backlash if backlash.any() else np.empty(0)  # empty: none
@@ -343,10 +345,9 @@ class SimArm(Arm):
             self._update_friction()
         if self._lead_steps:
             mujoco.mj_step(m, d, nstep=self._lead_steps)
-        commands = self._commands
-        commands[self._head] = u
-        self._head = (self._head + 1) % len(commands)
-        acting = commands[self._head]
+        # a command that waits whole periods is copied: the caller holds the array returned
+        self._commands.append(u.copy() if self._queued else u)
+        acting = self._commands.popleft()
         if self._drive_effects:
             drive_command(
                 acting, self._gain, self._backlash, self._play, self.cfg.control_dt, self._drive
@@ -391,7 +392,12 @@ class SimArm(Arm):
     def _write_stop(self) -> None:
         """Stop the drives now, dropping the commands still on their way."""
         self._ctrl[:] = 0.0
-        self._commands[:] = 0.0
+        self._clear_commands()
+
+    def _clear_commands(self) -> None:
+        """No command on its way: the drives receive zeros for the whole periods of delay."""
+        self._commands.clear()
+        self._commands.extend(np.zeros(self.n_motors) for _ in range(self._queued))
 
     def simulation(self) -> SimArm:
         """The twin is its own :class:`~fcra_sim.arm.Simulation` (config, payload, end
@@ -435,8 +441,7 @@ class SimArm(Arm):
         self._lengthen_cables()
         self._frictionloss[:] = self._friction0
         self._periods = 0
-        self._commands[:] = 0.0
-        self._head = 0
+        self._clear_commands()
         self._play[:] = 0.0
         mujoco.mj_resetData(m, d)  # also clears MuJoCo's warning counters
         if settle:
