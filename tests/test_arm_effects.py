@@ -345,3 +345,19 @@ def test_a_stop_drops_the_commands_on_their_way():
         for _ in range(4):
             arm.send_action(np.zeros(9))
         np.testing.assert_allclose(arm.true_motor_angles(), before, atol=1e-3)
+
+
+def test_a_command_on_its_way_is_what_was_sent_whatever_the_caller_does_after():
+    """The array send_action returns is the caller's: writing into it does not change the
+    command still waiting a period for the drives."""
+    cfg = ArmConfig.ideal(latency_steps=12)
+    moved = []
+    for scribble in (False, True):
+        with SimArm(cfg, seed=0) as arm:
+            sent = arm.send_action(np.full(9, 20.0))
+            if scribble:
+                sent[:] = -200.0
+            arm.send_action(np.zeros(9))
+            arm.send_action(np.zeros(9))
+            moved.append(arm.true_motor_angles())
+    assert np.array_equal(moved[0], moved[1]) and moved[0].min() > 0.2
