@@ -15,8 +15,9 @@ Goals (issue 23): the twin's predicted MAE within max(20 %, 0.02 deg) on every s
 closer than the default twin on average, the ranking of the controllers unchanged.
 
 Run: ``.venv/bin/python benchmarks/bench_transfer.py [--twin calibrate|truth|FILE]
-[--samples 6000] [--jobs 2]`` (writes benchmarks/results/transfer.json; the work folder,
-``out/bench_transfer`` by default, keeps every command's output).
+[--samples 6000] [--margin 1.25] [--jobs 2]`` (writes benchmarks/results/transfer.json; the
+work folder, ``out/bench_transfer`` by default, keeps every command's output, and a rerun
+reuses its recordings and tuned gains).
 """
 
 from __future__ import annotations
@@ -57,8 +58,8 @@ def twin_file(choice: str, work: Path, jobs: int, log: list[dict]) -> Path:
         return truth().config.to_toml(work / "truth.toml", comment="the stand-in's true values")
     if choice == "calibrate":
         out = work / "calibrate"
-        run(["calibrate", "--data", str(work / "rec"), "--jobs", str(jobs), "--quiet",
-             "--out", str(out)], log)  # fmt: skip
+        run(["calibrate", str(work / "rec"), "--jobs", str(jobs), "--quiet", "--out", str(out)],
+            log)  # fmt: skip
         return out / "arm.toml"
     return Path(choice)
 
@@ -67,7 +68,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--twin", default="calibrate", help="calibrate, truth or an arm file")
     parser.add_argument("--samples", type=int, default=6000, help="samples per recording")
-    parser.add_argument("--evaluations", type=int, default=20, help="PID tuning candidates")
+    parser.add_argument("--evaluations", type=int, default=30, help="PID tuning candidates")
+    parser.add_argument(
+        "--margin", type=float, default=1.25, help="PID tuning gain margin (tune-pid's default)"
+    )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--work", type=Path, default=ROOT / "out/bench_transfer")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/transfer.json")
@@ -79,10 +83,14 @@ def main() -> None:
         run(["collect", "--arm", ARM, "--payloads", *PAYLOADS, "--samples", str(args.samples),
              "--quiet", "--out", str(rec)], log)  # fmt: skip
     twin = twin_file(args.twin, work, args.jobs, log)
-    pid = work / f"pid_{twin.stem}.json"
-    run(["tune-pid", "--data", str(rec), "--arm-config", str(twin), "--payloads", *PAYLOADS,
-         "--evaluations", str(args.evaluations), "--jobs", str(args.jobs), "--out", str(pid)],
-        log)  # fmt: skip
+    pid = work / f"pid_{twin.stem}_margin{args.margin:g}.json"
+    tune = ["tune-pid", "--data", str(rec), "--arm-config", str(twin), "--payloads", *PAYLOADS,
+            "--evaluations", str(args.evaluations), "--margin", f"{args.margin:g}",
+            "--jobs", str(args.jobs), "--out", str(pid)]  # fmt: skip
+    if pid.exists():  # tuned by the same command before (the work folder resumes)
+        log.append({"command": "fcra " + shlex.join(tune), "reused": True})
+    else:
+        run(tune, log)
     out = work / f"transfer_{twin.stem}"
     run(["transfer", "--arm", ARM, "--data", str(rec), "--arm-config", str(twin),
          "--pid-gains", str(pid), "--tasks", "five", "es-ee", "--payloads", *PAYLOADS,
@@ -104,6 +112,7 @@ def main() -> None:
             "twin": args.twin,
             "twin_file": str(twin),
             "samples_per_recording": args.samples,
+            "pid_margin": args.margin,
             "goals": goals,
             "predictors": summary["predictors"],
             "ranking": summary["ranking"],
