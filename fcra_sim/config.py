@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from fcra_sim import storage
+
 INTEGRATORS = ("auto", "Euler", "implicitfast", "implicit", "RK4")
 """``ArmConfig.integrator``'s choices: MuJoCo's integrators by their MJCF names, or ``auto``."""
 
@@ -534,13 +536,12 @@ class ArmConfig:
 
     def to_toml(self, path: Path | str, comment: str = "") -> Path:
         """Write every field as the ``[arm]`` table of a TOML arm file (``comment`` lines on
-        top); returns the path."""
+        top), atomically (an earlier file stays whole until the new one replaces it); returns
+        the path."""
         import tomli_w
 
-        path = Path(path)
         head = "".join(f"# {line}\n" for line in comment.splitlines())
-        path.write_text(head + tomli_w.dumps({"arm": self.to_dict()}))
-        return path
+        return storage.write_text(path, head + tomli_w.dumps({"arm": self.to_dict()}))
 
     @classmethod
     def from_toml(cls, path: Path | str, **overrides: Any) -> ArmConfig:

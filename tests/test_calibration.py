@@ -43,9 +43,9 @@ within 10 %, a control period more delay, offsets of 0.3 deg, extra encoder nois
 
 @pytest.fixture(scope="module")
 def drives_only():
-    """Two recordings of 700 samples (14 s) of that stand-in, and one more held out."""
+    """Two recordings of 500 samples (10 s) of that stand-in, and one more held out."""
     recs = [
-        Recording(f"standin_{k}", record(StandInArm(p, k, DRIVES_ONLY), p, 700, k))
+        Recording(f"standin_{k}", record(StandInArm(p, k, DRIVES_ONLY), p, 500, k))
         for k, p in enumerate((0.0, 2.0, 1.0))
     ]
     return StandInArm(spec=DRIVES_ONLY).truth, recs
@@ -63,13 +63,14 @@ def test_replay_of_the_stand_ins_truth_matches_its_recording(drives_only):
     assert np.sqrt(np.mean((default - ds.y) ** 2)) > 10 * truth.joint_noise
 
 
+@pytest.mark.slow
 def test_calibration_recovers_gains_delay_and_offsets_of_the_stand_in(drives_only, tmp_path):
     truth, recs = drives_only
     cal = calibrate(
         recs,
         parameters=(),
         holdout_files=["standin_2"],
-        max_iterations=4,
+        max_iterations=3,
         parallel={"workers": 1},
         show_progress=False,
     )

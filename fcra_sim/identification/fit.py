@@ -94,6 +94,9 @@ through the stick-slip of dry friction, small against the parameters' uncertaint
 GAIN_STEP = 0.005
 """Forward-difference step on the log of a drive gain (0.5 %): replays are nearly linear in
 it, and it must be found to 2 %."""
+TOLERANCE = 1e-6
+"""The solver stops when the cost or the log-parameters change by less than this (relative):
+far below what the data determine, and it saves iterations that change nothing."""
 MAX_DELAY_PERIODS = 3
 """The delay search covers 0 to this many control periods."""
 FIR_PERIODS = MAX_DELAY_PERIODS + 3
@@ -448,6 +451,8 @@ def calibrate(
             bounds=(lower, upper),
             method="trf",
             x_scale=1.0,
+            ftol=TOLERANCE,
+            xtol=TOLERANCE,
             max_nfev=max_iterations if attempt == 0 else max(2, max_iterations // 2),
         )
         x = result.x
@@ -669,9 +674,7 @@ def write_outputs(cal: Calibration, out: Path) -> dict[str, Path]:
         "joint_encoder_offset, joint_encoder_noise fitted by replay of\n"
         + "\n".join(f"  {s}" for s in cal.names)
     )
-    toml = out / "arm.toml"
-    with storage.atomic_file(toml, "w") as f:  # written by name into the temporary file
-        cal.fitted.replace(payload=0.0).to_toml(f.name, comment)
+    toml = cal.fitted.replace(payload=0.0).to_toml(out / "arm.toml", comment)
     report = storage.write_json(out / "calibration.json", cal.to_dict())
     if not cal.series:
         return {"arm": toml, "report": report}

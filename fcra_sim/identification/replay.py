@@ -51,8 +51,8 @@ def replay(cfg: ArmConfig, ds: Dataset, segment: Segment) -> tuple[np.ndarray, n
     Returns:
         [segment.stop, 2n] joint angles and [segment.stop, 3n] motor angles (rad; noise-free,
         without the encoder offsets), each read before the command of the same index was
-        sent, as the recording's were. A run that diverges keeps its last reading for the rest (a large
-        residual, not an exception).
+        sent, as the recording's were. A run that diverges keeps its last reading for the
+        rest (a large residual, not an exception).
     """
     cfg = cfg.replace(payload=ds.payload)
     u = ds.u[: segment.stop]
