@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fcra_sim import ArmConfig, SimArm
+from fcra_sim.control import probe
 from fcra_sim.datasets.collection import collect_dataset
 from fcra_sim.datasets.excitation import make_excitation
 from fcra_sim.experiments import dsa
@@ -42,10 +43,32 @@ def test_paper_table_two_selects_the_nearest_load(datasets):
         assert run["window_accuracy"] > 0.6  # single 16-sample probe windows
 
 
+@pytest.fixture(scope="module")
+def selector(datasets):
+    return probe.selector_for(datasets)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_probe_before_a_task_picks_the_nearest_load(datasets, selector, seed):
+    """What `fcra run` and `fcra reproduce` do before a task (``probe.identify``: a 4 s probe,
+    eq. (15) averaged over its windows) picks the dataset nearest each of the paper's loads."""
+    guard = probe.guard_for(datasets[0])
+    picked = []
+    for payload in dsa.PAPER_PAYLOADS:
+        with SimArm(CFG, payload=payload, seed=seed) as arm:
+            index, scores = probe.identify(arm, selector, guard, seed=seed)
+        assert scores.shape == (6,) and scores.min() > 0 and index == int(np.argmin(scores))
+        picked.append(LOADS[index])
+    assert picked == [0.0, 1.0, 2.0]
+
+
+@pytest.mark.parametrize("seed", [7, 8])
 @pytest.mark.parametrize(("before", "after"), [(0.0, 2.0), (2.0, 0.5)])
-def test_selection_follows_a_payload_change(datasets, before, after):
+def test_selection_follows_a_payload_change(datasets, before, after, seed):
+    """eq. (15) voted over the last 0.2 s of windows (``dsa.payload_switch``) finds the new
+    load within 1 s of a change, on two seeds."""
     result = dsa.payload_switch(
-        datasets, before=before, after=after, switch_time=6.0, total_time=12.0
+        datasets, before=before, after=after, switch_time=6.0, total_time=12.0, seed=seed
     )
     assert result["accuracy_before"] > 0.8
     assert result["delay_s"] is not None and result["delay_s"] < 1.0  # the issue's 1 s
