@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from fcra_sim import datasets
-from fcra_sim.cli.compare import README_BEGIN, README_END, replace_block
+from fcra_sim.cli.compare import README_BEGIN, README_END
 from fcra_sim.datasets.collection import collect_payloads
 from fcra_sim.experiments import compare as cp
-from fcra_sim.experiments import compare_report, pid_tuning
+from fcra_sim.experiments import compare_report, docs_report, pid_tuning
 
 SPEC = cp.Spec(
     payloads=(1.0,),
@@ -96,7 +96,7 @@ def test_outputs_and_markdown(campaign, tmp_path):
     assert f"| 1 | {online:.3f} | {oracle:.3f} | ddmpc-0kg | {ratio:.2f} |" in md
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n{README_BEGIN}\nold\n{README_END}\ntail\n")
-    replace_block(readme, README_BEGIN, README_END, md)
+    docs_report.publish(files["json"].read_text(), "compare.json", readme)  # as --readme does
     text = readme.read_text()
     assert "old" not in text and md in text and text.endswith(f"{README_END}\ntail\n")
 

@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.cli.calibrate",
     "fcra_sim.cli.import_recordings",
     "fcra_sim.cli.transfer",
+    "fcra_sim.cli.report",
 )
 
 

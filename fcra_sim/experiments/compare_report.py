@@ -24,6 +24,7 @@ from fcra_sim.experiments.compare import (
     HELD_OUT,
     RECOVERY_DEG,
     Campaign,
+    Spec,
 )
 from fcra_sim.storage import save_figure, write_text
 
@@ -312,6 +313,20 @@ def report_json(camp: Campaign, summary: dict[str, Any], command: str) -> str:
         "cells": [{k: v for k, v in r.items() if k != "error_series_deg"} for r in camp.records],
     }
     return json.dumps(report, indent=1)
+
+
+def campaign_from_report(report: dict[str, Any]) -> tuple[Campaign, dict[str, Any], str]:
+    """The inverse of :func:`report_json` (its parsed JSON): the campaign (cells without the
+    load changes' error series), its summary and command, for :func:`markdown` to render
+    again (``fcra report --docs``)."""
+
+    def tuples(x: Any) -> Any:
+        return tuple(tuples(v) for v in x) if isinstance(x, list) else x
+
+    spec = Spec(**{k: tuples(v) for k, v in report["spec"].items()})
+    camp = Campaign(spec, tuple(report["controllers"]), report["cells"], report["pid"],
+                    Path("."), report["timing"])  # fmt: skip
+    return camp, report["summary"], report["command"]
 
 
 CSV_SKIP = ("error_series_deg", "settling_per_move", "choices", "fingerprint")
