@@ -31,8 +31,9 @@ def test_a_prediction_holds_within_20_percent(measured, ratio):
 
 @given(measured=st.floats(0.0, 0.05), error=st.floats(-0.05, 0.05))
 def test_small_errors_hold_within_two_hundredths_of_a_degree(measured, error):
-    expected = abs(error) <= max(0.2 * measured, 0.02)
-    assert within(measured + error, measured) == expected
+    predicted = measured + error
+    expected = abs(predicted - measured) <= max(0.2 * measured, 0.02)
+    assert within(predicted, measured) == expected
 
 
 def runs_of(values: dict[tuple, float | None]) -> list[dict]:
