@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import os
 import pkgutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,3 +178,95 @@ def test_run_repeatability_reports_table_iii_from_the_encoders(tmp_path, capsys)
     assert np.sqrt(np.mean(gap**2)) < 0.25 and gap.max() < 0.5
     assert (out / "repeatability.png").stat().st_size > 0
     assert "forward kinematics of the joint encoders" in capsys.readouterr().out
+
+
+# -- a first run, and your own controller and trajectory, as a user types them --------------
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE_CONTROLLER = f"{ROOT / 'examples' / 'joint_p_controller.py'}:make"
+EXAMPLE_TASK = str(ROOT / "examples" / "circle.csv")
+
+
+def fcra(cwd: Path, *argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``fcra ARGV`` in a fresh process in ``cwd`` (a folder without data or models: a fresh
+    clone's state); it never prints a traceback or a numpy repr."""
+    done = subprocess.run(
+        [sys.executable, "-m", "fcra_sim.cli", *argv], cwd=cwd, capture_output=True,
+        text=True, timeout=timeout, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )  # fmt: skip
+    text = done.stdout + done.stderr
+    assert "Traceback" not in text and "np.float" not in text and "np.int" not in text, text
+    return done
+
+
+def test_own_controller_on_own_trajectory_without_any_data(tmp_path):
+    done = fcra(tmp_path, "run", "--controller", EXAMPLE_CONTROLLER, "--task", EXAMPLE_TASK,
+                "--out", "out")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "no such dataset folder; the plug-in gets no datasets" in done.stdout
+    report = json.loads((tmp_path / "out" / "run.json").read_text())
+    m = report["metrics"]
+    assert report["steps"] == 200 + 400  # 3 s + 1 s approach, then the 8 s circle at 50 Hz
+    assert m["tool_rmse_mm"] < 5.0 and m["mae_deg"] < 1.0  # 2.1 mm / 0.35 deg when written
+    assert m["settling_s_max"] is None and m["step_ms_p99"] >= m["step_ms_p50"] > 0
+    assert "tool_rmse_mm" in done.stdout and "settling_s_max         n/a" in done.stdout
+
+
+def test_a_first_run_says_what_to_do(tmp_path):
+    """No data, no gains tuned: every command says which command makes what it lacks, and
+    `fcra run --controller pid` runs on the gains shipped with the package."""
+    for argv in (["run", "--task", "five"], ["compare", "--quick"], ["tune-pid"]):
+        done = fcra(tmp_path, *argv)
+        assert done.returncode == 2, (argv, done.stdout, done.stderr)
+        assert "data/loads: no such dataset folder" in done.stdout + done.stderr
+        assert "`fcra collect --out data/loads`" in done.stdout + done.stderr
+    done = fcra(tmp_path, "run", "--controller", "pid", "--task", "five", "--out", "pid")
+    assert done.returncode == 0, done.stderr
+    assert "the package's defaults" in done.stdout and "warning" not in done.stdout
+    assert json.loads((tmp_path / "pid" / "run.json").read_text())["metrics"]["mae_deg"] < 1.5
+    arm = tmp_path / "arm.toml"
+    arm.write_text("[arm]\ncable_pretension = 90.0\n")
+    done = fcra(tmp_path, "run", "--controller", "pid", "--task", "five", "--arm-config",
+                str(arm), "--out", "pid2")  # fmt: skip
+    assert done.returncode == 0 and "tuned on another arm" in done.stdout
+    assert "cable_pretension" in done.stdout
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--task", "bad.csv"], "bad.csv: row 2 (line 3), t = 0 s does not increase"),
+        (["--task", "far.csv"], "far.csv: row 2, t = 1 s, (x, y, z) = (600, 0, -45) mm"),
+        (["--task", "spiral"], "unknown task 'spiral'"),
+        (["--controller", "no_such_module:make"], "cannot import 'no_such_module'"),
+    ],
+)
+def test_bad_tasks_and_controllers_are_named_not_raised(tmp_path, monkeypatch, capsys, argv,
+                                                       message):  # fmt: skip
+    (tmp_path / "bad.csv").write_text("t,x,y,z\n0,375,0,-45\n0,375,10,-45\n")
+    (tmp_path / "far.csv").write_text("t,x,y,z\n0,375,0,-45\n1,600,0,-45\n")
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--controller", EXAMPLE_CONTROLLER, *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_compare_with_a_plugin_and_a_trajectory_resumes_and_reports(tmp_path):
+    assert main(["collect", "--payloads", "1.0", "--samples", "2500", "--jobs", "1",
+                 "--quiet", "--out", str(tmp_path / "data")]) == 0  # fmt: skip
+    argv = ["compare", "--data", "data", "--out", "cmp", "--payloads", "1", "--seeds", "0",
+            "--no-load-changes", "--jobs", "1", "--quiet", "--tasks", EXAMPLE_TASK, "five",
+            "--controllers", "ddmpc-1kg", EXAMPLE_CONTROLLER]  # fmt: skip
+    done = fcra(tmp_path, *argv)
+    assert done.returncode == 0, done.stderr
+    assert "4 cells run" in done.stdout and "| examples/" not in done.stdout
+    rows = list(csv.DictReader((tmp_path / "cmp" / "compare.csv").open()))
+    assert len(rows) == 4 and {r["controller"] for r in rows} == {"ddmpc-1kg", EXAMPLE_CONTROLLER}
+    five = [r for r in rows if r["task"] == "five"]
+    assert all(float(r["settling_s_max"] or "nan") > 0 or r["unsettled_moves"] for r in five)
+    assert all(r["settling_s_max"] == "" for r in rows if r["task"] == EXAMPLE_TASK)  # n/a
+    again = fcra(tmp_path, *argv)
+    assert "0 cells run" in again.stdout and "(4 reused)" in again.stdout
+    report = fcra(tmp_path, "compare", "--data", "data", "--out", "cmp", "--payloads", "1",
+                  "--seeds", "0", "--no-load-changes", "--tasks", EXAMPLE_TASK, "five",
+                  "--controllers", "ddmpc-1kg", "--report-only")  # fmt: skip
+    assert report.returncode == 0 and f"| {EXAMPLE_CONTROLLER} |" in report.stdout
+    assert "(4 runs:" in report.stdout and "incomplete" not in report.stdout
