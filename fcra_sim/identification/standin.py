@@ -208,6 +208,11 @@ class StandInArm(Arm):
         self._play = play
         self._inner.send_action(screw / self.dt)
 
+    def screw_angles(self) -> np.ndarray:
+        """[3n] the leadscrews' angles, rad, noise-free: the motor shafts' less the play
+        (ground truth of the stand-in, not a sensor)."""
+        return self._inner.true_motor_angles()
+
     def _write_stop(self) -> None:
         self._queue = deque(np.zeros(self.n_motors) for _ in range(self._periods))
         self._inner.stop()
