@@ -124,3 +124,32 @@ def test_resume_reuses_finished_cells(campaign, data):
 def test_unknown_controller_is_named():
     with pytest.raises(ValueError, match="unknown controller 'mpc'"):
         cp.controller_names(cp.Spec(controllers=("mpc",)), [])
+
+
+def test_reports_are_labelled_with_the_grid_run(campaign, tmp_path):
+    """Every metric per cell in the CSV; the goals say n/a (not "no") without a single-dataset
+    DDMPC to compare with; held-out payloads are named only when the grid has them."""
+    files = compare_report.write_outputs(campaign, "fcra compare --test")
+    rows = files["csv"].read_text().splitlines()
+    assert len(rows) == 1 + len(campaign.records)
+    header = rows[0].split(",")
+    keys = ("rmse_deg", "tool_rmse_mm", "settling_s_max", "velocity_limit_share",
+            "joint_limit_margin_deg", "slack_events", "step_ms_p90", "threads_blas")  # fmt: skip
+    assert set(keys) <= set(header)
+    summary = compare_report.summarize(campaign)
+    online = summary["per_controller"]["ddmpc-online"]
+    assert online["failure_rate"] == 0.0 and online["mae_cvar10_deg"] is None  # one seed
+    assert summary["per_controller"]["pid-nominal"]["failure_rate"] == 1.0
+    md = files["markdown"].read_text()
+    assert "held-out" not in md  # 1 kg is a dataset load
+    assert "CVaR10 n/a: 1 seed(s) in this grid" in md
+    alone = cp.Campaign(
+        cp.with_options(SPEC, payloads=(1.25,), controllers=("ddmpc-online",)),
+        ("ddmpc-online",),
+        [r | {"payload": 1.25, "load": "1.25"} if r["change_to"] is None else r
+         for r in campaign.records if r["controller"] == "ddmpc-online"],
+        {}, tmp_path, {"cells_expected": 2},
+    )  # fmt: skip
+    text = compare_report.markdown(alone, compare_report.summarize(alone), "x")
+    assert "n/a (no single-dataset DDMPC in this grid)" in text and "worst ratio" not in text
+    assert "held-out payloads in *italics*: 1.25 kg" in text and "**2 runs" not in text
