@@ -12,7 +12,13 @@ process on python-can's ``virtual`` bus, the real-arm timing of docs/hardware.md
    drive's velocity is 0 (polled each ms);
 3. a dry run: every drive still SWITCH ON DISABLED, no controlword received;
 4. ``send_action`` returns what the drives received: 9 drives x 150 periods, mixed gears
-   and directions in rpm units; mismatches counted bit-exactly.
+   and directions in rpm units; mismatches counted bit-exactly;
+5. a drive's own stop (issue 24): at 10 rad/s, drive 24's quick-stop input opens and
+   closes at once, and the loop goes on calling ``send_action`` every period for 0.5 s;
+   from the input to the arm's latched fault, and at the end that drive's state, the
+   drives in OPERATION ENABLED, the enable-operation controlwords it received;
+6. a refused connect: drive 27's quick-stop input open from power-on; the states, torque
+   and heartbeat consumers of the other drives after the error.
 
 Run: ``.venv/bin/python benchmarks/bench_can.py`` (writes benchmarks/results/can.json).
 """
@@ -40,6 +46,7 @@ from fcra_sim.hardware.timebase import SYSTEM_TIME
 
 CONNECTS = 20
 SILENCES = 5
+OWN_STOPS = 10
 
 
 def config(eds: Path, **drives) -> HwConfig:
@@ -128,6 +135,53 @@ def bit_exact(eds: Path) -> dict:
     return {"values": 150 * 9, "mismatches": mismatches}
 
 
+def own_stops(eds: Path) -> dict:
+    latch, states, enabled, enables = [], [], [], []
+    for _ in range(OWN_STOPS):
+        hw = config(eds)
+        with rack(hw) as drives, CanArm(hw) as arm:
+            for _ in range(10):
+                arm.send_action(np.full(9, 10.0))
+            drive, mark = drives[24], len(drives[24].controlwords)
+            t0 = time.time()
+            drive.quick_stop_input(True)
+            drive.quick_stop_input(False)
+            while time.time() - t0 < 0.5:  # the loop carries on, refused or not
+                try:
+                    arm.send_action(np.full(9, 10.0))
+                except ArmError:
+                    time.sleep(arm.dt)
+            latch.append(arm.fault_time - t0 if arm.fault else None)
+            states.append(drive.state)
+            enabled.append(drives.states().count("OPERATION ENABLED"))
+            enables.append(sum(cw & 0x0F == 0x0F for _, cw in drive.controlwords[mark:]))
+    done = [t for t in latch if t is not None]
+    return {"trials": OWN_STOPS, "input_to_latched_s": latch,
+            "median_s": float(np.median(done)) if done else None,
+            "max_s": float(np.max(done)) if done else None,
+            "stopped_drive_state_after_0_5_s": states,
+            "drives_enabled_after_0_5_s": enabled,
+            "enable_operation_received_after_input": enables}  # fmt: skip
+
+
+def refused_connect(eds: Path) -> dict:
+    hw = config(eds)
+    with rack(hw) as drives:
+        drives[27].quick_stop_input(True)
+        try:
+            CanArm(hw).connect()
+            error = None
+        except ArmError as e:
+            error = str(e)
+        others = [d for i, d in drives.drives.items() if i != 27]
+        return {
+            "error": error,
+            "others_states": [d.state for d in others],
+            "others_torque_on": [d.torque for d in others],
+            "others_heartbeat_consumer": [d._get(0x1016, 1) for d in others],
+        }
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         eds = vendor_eds(PACKAGE_DIR / "fcra_drive.eds", Path(tmp) / "vendor.eds")
@@ -138,6 +192,8 @@ def main() -> None:
             "pc_silence": silences(eds),
             "dry_run": dry_run(eds),
             "send_action_bit_exact": bit_exact(eds),
+            "own_stop": own_stops(eds),
+            "refused_connect": refused_connect(eds),
         }
     out = Path(__file__).parent / "results" / "can.json"
     out.write_text(json.dumps(results, indent=2))

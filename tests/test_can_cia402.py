@@ -430,7 +430,10 @@ def test_a_connect_reports_stopped_drives_and_is_the_restart(eds):
             "QUICK STOP ACTIVE (statusword 0x0217; its quick-stop input (an emergency stop) "
             "may be open)" in message
         )
-        assert "Stopped: the failed connect left drive node 21 (motor 0) in QUICK STOP " in message
+        assert (
+            "Stopped: the failed connect sent target 0 and quick stop to every drive it had "
+            "commanded: in QUICK STOP ACTIVE, holding: drive node 21 (motor 0), " in message
+        )
         assert drives.states() == ["QUICK STOP ACTIVE"] * 9
         assert all(d.torque and d._get(0x1016, 1) == 0 for d in drives.drives.values())
         drives[24].quick_stop_input(False)
@@ -460,7 +463,10 @@ def test_a_refused_connect_holds_every_drive_it_enabled(eds):
         assert drives[27].state == "SWITCH ON DISABLED" and not drives[27].torque
     message = str(info.value)
     assert "drive node 27 (motor 6) is in SWITCH ON DISABLED (statusword 0x0250)" in message
-    held = message.split("Stopped: the failed connect left ")[1]
-    for i in DRIVE_IDS:
-        if i != 27:
-            assert f"drive node {i} (motor {DRIVE_IDS.index(i)}) in QUICK STOP ACTIVE" in held
+    holding = ", ".join(f"drive node {i} (motor {DRIVE_IDS.index(i)})" for i in DRIVE_IDS)
+    holding = holding.replace(", drive node 27 (motor 6)", "")
+    assert (
+        f"Stopped: the failed connect sent target 0 and quick stop to every drive it had "
+        f"commanded: in QUICK STOP ACTIVE, holding: {holding}; in SWITCH ON DISABLED: drive "
+        "node 27 (motor 6); the heartbeat consumers it set are off" in message
+    )

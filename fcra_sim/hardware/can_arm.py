@@ -220,10 +220,18 @@ class CanArm(Arm):
         except BaseException as e:
             held = self._close_session()
             if held:
-                stopped = ", ".join(f"{self.sdo.name(i)} in {state}" for i, state in held)
+                names: dict[str, list[str]] = {}
+                for node_id, state in held:
+                    names.setdefault(state, []).append(self.sdo.name(node_id))
                 summary = (
-                    f"the failed connect left {stopped} (target 0, quick stop, holding; the "
-                    "heartbeat consumers it set are off)"
+                    "the failed connect sent target 0 and quick stop to every drive it had "
+                    "commanded: "
+                    + "; ".join(
+                        f"in {state}{', holding' if state == od.QUICK_STOP_ACTIVE else ''}: "
+                        + ", ".join(nodes)
+                        for state, nodes in names.items()
+                    )
+                    + "; the heartbeat consumers it set are off"
                 )
                 logger.warning("CanArm: %s", summary)
                 if isinstance(e, ArmError):
