@@ -132,3 +132,15 @@ def test_cvar_is_the_mean_of_the_worst_tenth(values):
     worst = sorted(values, reverse=True)[: max(1, int(np.ceil(0.1 * len(values))))]
     assert c == pytest.approx(np.mean(worst))
     assert np.mean(values) - 1e-9 <= c <= max(values) + 1e-9
+
+
+def test_a_bare_controller_gets_a_horizon_a_reset_and_a_step_info():
+    class Bare:  # only act, returning the command itself
+        def act(self, obs, u_last, y_ref, y_ter):
+            return [1.0] * 9
+
+    p = metrics.MeasuredPolicy(Bare())
+    p.reset(None)
+    info = p.act(None, None, None, None)
+    assert p.horizon == 1 and isinstance(info, StepInfo)
+    assert np.array_equal(info.u, np.ones(9)) and info.solve_time > 0

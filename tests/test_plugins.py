@@ -70,7 +70,9 @@ def test_references_resolve_by_module_file_and_attribute(plugin_dir):
     by_module = plugins.resolve("my_ctrl:make")  # the current folder is on the import path
     by_file = plugins.resolve(f"{plugin_dir / 'my_ctrl.py'}:Nested.make")
     assert by_module.__module__ == "my_ctrl" and callable(by_file)
-    assert plugins.reference_of(by_module) == "my_ctrl:make"
+    # a loose module travels by its file (a Ray task's folder is not this one)
+    assert plugins.reference_of(by_module) == f"{plugin_dir / 'my_ctrl.py'}:make"
+    assert plugins.reference_of(np.linalg.norm) == "numpy.linalg:norm"
     assert plugins.reference_of(by_file) == f"{plugin_dir / 'my_ctrl.py'}:make"
     assert plugins.reference_of(lambda ctx: None) is None
     assert plugins.sources(by_module) == (["my_ctrl"], [], None)

@@ -60,6 +60,24 @@ def test_joint_space_columns_and_rows_json_and_csv_agree(tmp_path):
     assert refs[0].steps == LEAD + round(2.5 / DT)
 
 
+def test_columns_match_by_name_whatever_their_order_case_units_or_delimiter(tmp_path):
+    plain = tmp_path / "plain.csv"
+    plain.write_text(SQUARE)
+    other = tmp_path / "other.csv"  # Excel's BOM, semicolons, units, another order
+    lines = [line.split(",") for line in SQUARE.splitlines()[1:]]
+    other.write_text("\ufeffZ [mm]; Time (s); x [mm]; Y\n"
+                     + "".join(f"{z};{t};{x};{y}\n" for t, x, y, z in lines),
+                     encoding="utf-8")  # fmt: skip
+    wrapped = tmp_path / "wrapped.json"
+    rows = [{"y": float(y), "x": float(x), "t": float(t), "z": float(z)} for t, x, y, z in lines]
+    wrapped.write_text(json.dumps({"waypoints": rows}))
+    ref = tf.read_waypoints(plain, 6)
+    for path in (other, wrapped):
+        wp = tf.read_waypoints(path, 6)
+        assert wp.space == "task"
+        assert np.array_equal(wp.t, ref.t) and np.allclose(wp.points, ref.points)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     gaps=st.lists(st.floats(0.1, 3.0), min_size=2, max_size=8),

@@ -199,6 +199,10 @@ class MeasuredPolicy:
     ``StepInfo.solve_time`` becomes the wall time of the whole ``act`` (s, what the
     controller spends: selection, solve, bookkeeping); ``tensions`` collects the [3n] cable
     tensions (N) read before every step from ``tension_source`` (None: none are read).
+
+    It also fills in what a hand-written controller may leave out: no ``horizon`` is a
+    horizon of 1, no ``reset`` is nothing to reset, and an ``act`` that returns the bare [m]
+    command (rad/s) instead of a :class:`~fcra_sim.loop.StepInfo` is wrapped in one.
     """
 
     policy: Policy
@@ -207,11 +211,13 @@ class MeasuredPolicy:
 
     @property
     def horizon(self) -> int:
-        return self.policy.horizon
+        return int(getattr(self.policy, "horizon", 1))
 
     def reset(self, obs: Observation) -> None:
         self.tensions.clear()
-        self.policy.reset(obs)
+        reset = getattr(self.policy, "reset", None)
+        if reset is not None:
+            reset(obs)
 
     def act(
         self, obs: Observation, u_last: np.ndarray, y_ref: np.ndarray, y_ter: np.ndarray
@@ -220,7 +226,10 @@ class MeasuredPolicy:
             self.tensions.append(np.array(self.tension_source(), dtype=float))
         start = time.perf_counter()
         info = self.policy.act(obs, u_last, y_ref, y_ter)
-        info.solve_time = time.perf_counter() - start
+        elapsed = time.perf_counter() - start
+        if not isinstance(info, StepInfo):
+            info = StepInfo(u=np.asarray(info, dtype=float))
+        info.solve_time = elapsed
         return info
 
 

@@ -28,6 +28,7 @@ import importlib.util
 import os
 import re
 import sys
+import sysconfig
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -198,9 +199,24 @@ def reference_of(factory: ControllerFactory | str) -> str | None:
     file = getattr(sys.modules.get(module_name or ""), "__file__", None)
     if module_name in ("__main__", "__mp_main__") or file is None or "<" in qualname:
         return None  # also a module made by exec, which a worker could not import
-    if module_name.startswith("fcra_plugin_"):
+    if module_name.startswith("fcra_plugin_") or _loose(module_name, file):
         return f"{file}:{qualname}"
     return f"{module_name}:{qualname}"
+
+
+def _loose(module_name: str, file: str) -> bool:
+    """Whether a module is a single file outside any installation (e.g. one in the current
+    folder): named by its file, so a worker whose folder and import path differ (a Ray task)
+    finds it too."""
+    if "." in module_name:
+        return False
+    paths = sysconfig.get_paths()
+    path = Path(file).resolve()
+    return not any(
+        path.is_relative_to(Path(paths[k]).resolve())
+        for k in ("purelib", "platlib", "stdlib")
+        if k in paths
+    )
 
 
 def sources(factory: ControllerFactory | str) -> tuple[list[str], list[Path], str | None]:

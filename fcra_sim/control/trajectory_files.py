@@ -8,9 +8,12 @@ A trajectory is a list of timed waypoints (:class:`Waypoints`), in one of two sp
   numbered as docs/architecture.md numbers them: ``beta_{2k-1}``, ``beta_{2k}`` are the two
   hinges of joint k = 1..n).
 
-CSV: a header row naming the columns, one waypoint per row (``#`` starts a comment line).
-JSON: the same columns as an object of lists (``{"t": [...], "x": [...], ...}``) or a list of
-row objects (``[{"t": 0, "x": 370, ...}, ...]``).
+CSV: a header row naming the columns, one waypoint per row (``#`` starts a comment line;
+``,``, ``;`` or tab between values). JSON: the same columns as an object of lists
+(``{"t": [...], "x": [...], ...}``) or a list of row objects (``[{"t": 0, "x": 370, ...}]``,
+also under one key: ``{"waypoints": [...]}``). Columns are matched by name, in any order, case
+aside, with a unit in brackets ignored (``x [mm]``); ``time`` is ``t``, ``beta1`` is
+``beta_1``.
 
 Shapes (:func:`shape_waypoints`), in the plane facing the arm (y-z) around
 :data:`SHAPE_CENTRE_MM`: ``circle:radius=40,period=8``, ``line:length=80,period=4`` (along y,
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -108,14 +112,17 @@ def read_waypoints(path: str | Path, n_joints: int) -> Waypoints:
     else:
         raise TrajectoryError(f"{path}: a trajectory file is .csv or .json, not {suffix!r}")
     joints = joint_columns(n_joints)
-    if tuple(header) == TASK_COLUMNS:
+    names = [_column_name(h) for h in header]
+    if sorted(names) == sorted(TASK_COLUMNS):
         space: Literal["task", "joint"] = "task"
-    elif tuple(header) == joints:
+        order = [names.index(c) for c in TASK_COLUMNS]
+    elif sorted(names) == sorted(joints):
         space = "joint"
+        order = [names.index(c) for c in joints]
     else:
         raise TrajectoryError(
-            f"{path}: columns {', '.join(header)}; expected {', '.join(TASK_COLUMNS)} (s, mm) "
-            f"or {', '.join(joints)} (s, rad)"
+            f"{path}: columns {', '.join(map(str, header))}; expected "
+            f"{', '.join(TASK_COLUMNS)} (s, mm) or {', '.join(joints)} (s, rad)"
         )
     values = np.empty((len(rows), len(header)))
     for i, (label, row) in enumerate(rows):
@@ -132,6 +139,7 @@ def read_waypoints(path: str | Path, n_joints: int) -> Waypoints:
                 ) from None
             if not np.isfinite(values[i, j]):
                 raise TrajectoryError(f"{path}: {label}, {name} = {text!r} is not finite")
+    values = values[:, order]
     if len(values) < 2:
         raise TrajectoryError(f"{path}: needs at least 2 waypoints, has {len(values)}")
     for i in range(1, len(values)):
@@ -144,15 +152,26 @@ def read_waypoints(path: str | Path, n_joints: int) -> Waypoints:
     return Waypoints(values[:, 0], points, space, str(path))
 
 
+def _column_name(header: object) -> str:
+    """``" X [mm]"`` -> ``"x"``, ``"Time (s)"`` -> ``"t"``, ``"beta1"`` -> ``"beta_1"``."""
+    name = re.sub(r"[\[(].*?[\])]", "", str(header)).strip().lower().replace(" ", "")
+    name = {"time": "t"}.get(name, name)
+    return re.sub(r"^beta_?(\d+)$", r"beta_\1", name)
+
+
 def _csv_rows(path: Path) -> tuple[list[str], list[tuple[str, list[str]]]]:
     lines = [
         (n, line)
-        for n, line in enumerate(path.read_text().splitlines(), start=1)
+        for n, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines(), start=1)
         if line.strip() and not line.lstrip().startswith("#")
     ]
     if not lines:
         raise TrajectoryError(f"{path}: empty file")
-    parsed = list(csv.reader(line for _, line in lines))
+    try:
+        dialect: type[csv.Dialect] | csv.Dialect = csv.Sniffer().sniff(lines[0][1], ",;\t")
+    except csv.Error:
+        dialect = csv.excel
+    parsed = list(csv.reader((line for _, line in lines), dialect))
     header = [h.strip() for h in parsed[0]]
     rows = [
         (f"row {k} (line {n})", [v.strip() for v in values])
@@ -163,9 +182,13 @@ def _csv_rows(path: Path) -> tuple[list[str], list[tuple[str, list[str]]]]:
 
 def _json_rows(path: Path) -> tuple[list[str], list[tuple[str, list]]]:
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
     except json.JSONDecodeError as err:
         raise TrajectoryError(f"{path}: not valid JSON ({err})") from None
+    if isinstance(data, dict) and len(data) == 1 and isinstance(next(iter(data.values())), list):
+        inner = next(iter(data.values()))
+        if inner and all(isinstance(r, dict) for r in inner):  # {"waypoints": [rows]}
+            data = inner
     if isinstance(data, dict):
         header = list(data)
         columns = [data[k] for k in header]
@@ -180,11 +203,11 @@ def _json_rows(path: Path) -> tuple[list[str], list[tuple[str, list]]]:
         header = list(data[0])
         rows = []
         for i, r in enumerate(data, start=1):
-            if list(r) != header:
+            if set(r) != set(header):
                 raise TrajectoryError(
                     f"{path}: row {i} has keys {', '.join(r)}, the first row {', '.join(header)}"
                 )
-            rows.append((f"row {i}", list(r.values())))
+            rows.append((f"row {i}", [r[k] for k in header]))
         return header, rows
     raise TrajectoryError(f"{path}: expected an object of columns or a list of row objects")
 
