@@ -268,23 +268,6 @@ def _calibration(results: Results) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _can(results: Results) -> str:
-    c = results("can.json")
-    silent = c["pc_silence"]["last_pc_heartbeat_to_all_stopped_s"]
-    bits = c["send_action_bit_exact"]
-    disabled = sum(s == "SWITCH ON DISABLED" for s in c["dry_run"]["states_after_disconnect"])
-    return (
-        f"`python benchmarks/bench_can.py` ({_machine(c)}): "
-        f"{c['connect']['succeeded']} of {c['connect']['connects']} connects (median "
-        f"{c['connect']['connect_s_median']:.2f} s) with the real arm's timing; PC silent to all "
-        f"drives stopped and holding: {min(silent) * 1e3:.0f}-{max(silent) * 1e3:.0f} ms over "
-        f"{c['pc_silence']['trials']} trials; a dry run left {disabled} of "
-        f"{len(c['dry_run']['states_after_disconnect'])} drives in SWITCH ON DISABLED; "
-        f"`send_action` equal to what the drives received in {bits['values'] - bits['mismatches']}"
-        f" of {bits['values']} values.\n"
-    )
-
-
 @dataclass(frozen=True)
 class Row:
     """One line of the performance table."""
@@ -424,21 +407,35 @@ def _performance(results: Results) -> str:
 def _twin_report(results: Results) -> str:
     """The twin's plausibility table from ``fcra twin-report``'s JSON."""
     t = results("twin_report.json")
-    h, hid, fs = t["hysteresis"], t["hysteresis_ideal"], t["friction_sweep"]
-    hold, pe, cp, cr = t["holding"], t["payload_effect"], t["coupling"], t["creep"]
+    reach, hold, pe = t["reach"], t["holding"], t["payload_effect"]
+    h, hid, fs, cr = t["hysteresis"], t["hysteresis_ideal"], t["friction_sweep"], t["creep"]
+    targets = [k for k, v in reach.items() if isinstance(v, dict)]
+    lo, hi = pe["payloads_kg"]
     rows = [
-        ("reach E_s and E_e", "reachable", f"IK residual {_fmt_max(t['reach'], 'residual_mm')} mm"),
-        ("holds itself, 0 to 2.5 kg, zero velocity", "settles < 2 s, drift < 0.05 deg/s, taut",
-         _holding(hold)),
-        ("payload matters (same excitation, 0 vs 2.5 kg)", ">= 1 deg RMS",
+        (f"reach {', '.join(targets)}", "reachable",
+         f"IK residual <= {max(reach[k]['residual_mm'] for k in targets):.3f} mm, largest joint "
+         f"{max(reach[k]['max_joint_deg'] for k in targets):.0f} deg of "
+         f"{reach['joint_range_deg']:.0f}"),
+        (f"holds itself, {min(hold, key=float)} to {max(hold, key=float)} kg, zero velocity",
+         "settles < 2 s, drift < 0.05 deg/s, taut",
+         f"settles in {min(v['settle_time_s'] for v in hold.values()):.2f} to "
+         f"{max(v['settle_time_s'] for v in hold.values()):.2f} s, drift <= "
+         f"{max(v['drift_deg_s'] for v in hold.values()):.3f} deg/s, min tension "
+         f"{min(v['min_tension_n'] for v in hold.values()):.0f} N"),
+        (f"payload matters (same excitation, {lo:g} vs {hi:g} kg)", ">= 1 deg RMS",
          f"{pe['rms_difference_deg']:.2f} deg RMS"),
         ("hysteresis (slow triangle sweep of one motor)", ">= 0.3 deg wide, ideal < 0.05",
-         f"{h['width_deg']:.2f} deg, ideal {hid['width_deg']:.3f} deg"),
-        ("hysteresis vs pretension and payload", "widens with both", _sweep(fs)),
+         f"{h['loop_width_deg']:.2f} deg, ideal {hid['loop_width_deg']:.3f} deg"),
+        ("hysteresis vs pretension (0 kg) and payload", "widens with both",
+         f"{_series(fs['width_by_pretension_deg'])} deg at {_series(fs['pretension_n'], 0)} N; "
+         f"{_series(fs['width_by_payload_deg'])} deg at {_series(fs['payload_kg'], 1)} kg"),
         ("coupling (only joint 1's motors move)", "joints 2, 3 move",
-         ", ".join(f"joint {k + 1} {v:.2f} deg"
-                   for k, v in enumerate(cp["per_joint_max_change_deg"]))),
-        ("creep (holding 2.5 kg)", "cables lose tension, arm stays put", _creep(cr)),
+         ", ".join(f"joint {k} {v:.2f} deg"
+                   for k, v in enumerate(t["coupling"]["per_joint_max_change_deg"], 1))),
+        (f"creep (holding {cr['payload_kg']:g} kg for {cr['duration_s'] / 60:g} min)",
+         "cables lose tension, arm stays put",
+         f"{min(cr['tension_loss_n']):.0f} to {max(cr['tension_loss_n']):.0f} N lost per cable, "
+         f"sag {cr['sag_change_deg']:+.2f} deg"),
     ]  # fmt: skip
     lines = [
         "`fcra twin-report --out out/twin-report`:",
@@ -448,44 +445,8 @@ def _twin_report(results: Results) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _fmt_max(d: dict, key: str) -> str:
-    values = [v for k, v in _flat(d) if k.endswith(key)]
-    return _num(max(values), 3) if values else "n/a"
-
-
-def _flat(d: Any, prefix: str = "") -> list[tuple[str, float]]:
-    """Every number in a nested dict or list, with its dotted key."""
-    if isinstance(d, dict):
-        return [kv for k, v in d.items() for kv in _flat(v, f"{prefix}{k}.")]
-    if isinstance(d, list):
-        return [kv for v in d for kv in _flat(v, prefix)]
-    return [(prefix.rstrip("."), float(d))] if isinstance(d, int | float) else []
-
-
-def _holding(hold: dict) -> str:
-    rows = hold.values() if isinstance(hold, dict) else hold
-    settle = [r["settle_s"] for r in rows]
-    drift = [r["drift_deg_s"] for r in rows]
-    tension = [r["min_tension_n"] for r in rows]
-    return (
-        f"settles in {min(settle):.1f} to {max(settle):.1f} s, drift <= {max(drift):.3f} deg/s, "
-        f"min tension {min(tension):.0f} N"
-    )
-
-
-def _sweep(fs: dict) -> str:
-    return "; ".join(
-        " / ".join(f"{v:.2f}" for v in fs[key].values()) + f" deg at {' / '.join(fs[key])} {unit}"
-        for key, unit in (("pretension_n", "N"), ("payload_kg", "kg"))
-        if key in fs
-    )
-
-
-def _creep(cr: dict) -> str:
-    return (
-        f"{cr['tension_loss_n_min']:.0f} to {cr['tension_loss_n_max']:.0f} N lost per cable, "
-        f"sag {cr['sag_deg']:+.2f} deg"
-    )
+def _series(values: Sequence[float], digits: int = 2) -> str:
+    return " / ".join(f"{v:.{digits}f}" for v in values)
 
 
 BLOCKS: dict[str, Block] = {
@@ -497,7 +458,6 @@ BLOCKS: dict[str, Block] = {
     "rl": Block(("rl.json",), _rl),
     "soak": Block(("soak.json",), _soak),
     "calibration": Block(("calibrate.json",), _calibration),
-    "can": Block(("can.json",), _can),
     "twin-report": Block(("twin_report.json",), _twin_report),
     "performance": Block(tuple(dict.fromkeys(r.source for r in PERFORMANCE_ROWS)), _performance),
 }
