@@ -268,6 +268,38 @@ def _calibration(results: Results) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _can(results: Results) -> str:
+    """`bench_can.py`'s commissioning, safety and bit-exactness figures."""
+    c = results("can.json")
+    silent = c["pc_silence"]["last_pc_heartbeat_to_all_stopped_s"]
+    bits, dry, own = c["send_action_bit_exact"], c["dry_run"], c["own_stop"]
+    disabled = dry["states_after_disconnect"].count("SWITCH ON DISABLED")
+    held = own["stopped_drive_state_after_0_5_s"].count("QUICK STOP ACTIVE")
+    refused = c["refused_connect"]
+    lines = [
+        f"- connect with the real arm's timing (250 ms consumers), drives booting with heartbeat "
+        f"0: **{c['connect']['succeeded']} of {c['connect']['connects']}** (median "
+        f"{c['connect']['connect_s_median']:.2f} s);",
+        f"- PC silent: all drives stopped and holding in QUICK STOP ACTIVE "
+        f"{min(silent) * 1e3:.0f}-{max(silent) * 1e3:.0f} ms after the PC's last heartbeat "
+        f"({c['pc_silence']['trials']} trials);",
+        f"- dry run: {disabled} of {len(dry['states_after_disconnect'])} drives left in SWITCH ON "
+        f"DISABLED, {sum(dry['controlwords_received'])} controlwords received;",
+        f"- `send_action` equal to what the drives received in "
+        f"{bits['values'] - bits['mismatches']} of {bits['values']} values (rpm units, gears, "
+        "directions);",
+        f"- a drive's own stop (its quick-stop input opened and closed at once, the loop calling "
+        f"`send_action` on): latched {own['median_s'] * 1e3:.2f} ms after the input (median of "
+        f"{own['trials']}; max {own['max_s'] * 1e3:.1f} ms); after 0.5 s the drive still in "
+        f"QUICK STOP ACTIVE in {held} of {own['trials']} trials, "
+        f"{sum(own['enable_operation_received_after_input'])} enable operations received;",
+        f"- a connect refused by one drive: the {len(refused['others_states'])} others left in "
+        f"{', '.join(sorted(set(refused['others_states'])))}, heartbeat consumers "
+        f"{max(refused['others_heartbeat_consumer'])}.",
+    ]
+    return f"`python benchmarks/bench_can.py` ({_machine(c)}):\n\n" + "\n".join(lines) + "\n"
+
+
 @dataclass(frozen=True)
 class Row:
     """One line of the performance table."""
@@ -458,6 +490,7 @@ BLOCKS: dict[str, Block] = {
     "rl": Block(("rl.json",), _rl),
     "soak": Block(("soak.json",), _soak),
     "calibration": Block(("calibrate.json",), _calibration),
+    "can": Block(("can.json",), _can),
     "twin-report": Block(("twin_report.json",), _twin_report),
     "performance": Block(tuple(dict.fromkeys(r.source for r in PERFORMANCE_ROWS)), _performance),
 }
