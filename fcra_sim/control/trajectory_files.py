@@ -287,24 +287,58 @@ def waypoints_reference(
         path = _interpolate(t_rel, waypoints.points, grid)
     else:
         kin = kin or Kinematics(cfg)
-        beta = None
-        for i, p in enumerate(waypoints.points):  # each row first, to name it if it fails
-            try:
-                beta = kin.inverse(p, beta0=beta).joint_angles
-            except OutOfReachError as err:
-                raise TrajectoryError(
-                    f"{src}: row {i + 1}, t = {waypoints.t[i]:g} s, (x, y, z) = "
-                    f"({', '.join(f'{v * 1e3:g}' for v in p)}) mm: {err}"
-                ) from None
         targets = _interpolate(t_rel, waypoints.points, grid)
-        try:
-            path = kin.inverse_path(targets)
-        except OutOfReachError as err:
-            raise TrajectoryError(f"{src}: between two rows: {err}") from None
+        path = np.empty((len(targets), kin.n_joints))
+        beta = None
+        for k, p in enumerate(targets):  # as Kinematics.inverse_path, naming what fails
+            try:
+                beta = _solve(kin, p, beta)
+            except OutOfReachError as err:
+                raise _unreachable(waypoints, grid[k], p, kin, beta, err) from None
+            path[k] = beta
     lead = Reference.via_points(
         np.vstack([start, path[0]]), APPROACH_S, dt, dwell_time=APPROACH_HOLD_S
     )
     return Reference.path(np.vstack([lead.y, path[1:]]), dt)
+
+
+def _solve(kin: Kinematics, target: np.ndarray, beta: np.ndarray | None) -> np.ndarray:
+    """IK of ``target`` [3] (m) warm-started at ``beta``, else from the IK's own start (a warm
+    start far from the target can stall in a local minimum of the joint limits)."""
+    try:
+        return kin.inverse(target, beta0=beta).joint_angles
+    except OutOfReachError:
+        if beta is None:
+            raise
+        return kin.inverse(target).joint_angles
+
+
+def _unreachable(
+    waypoints: Waypoints,
+    t: float,
+    point: np.ndarray,
+    kin: Kinematics,
+    beta: np.ndarray | None,
+    err: OutOfReachError,
+) -> TrajectoryError:
+    """The error for a path point at ``t`` s after the start that the IK cannot reach: the
+    row the path heads to when that row itself is out of reach, else the time between rows."""
+    row = int(np.searchsorted(waypoints.t - waypoints.t[0], t - 1e-9))  # 0-based, heading to
+    try:
+        _solve(kin, waypoints.points[row], beta)
+    except OutOfReachError as row_err:
+        return TrajectoryError(
+            f"{waypoints.source}: row {row + 1}, t = {waypoints.t[row]:g} s, (x, y, z) = "
+            f"{_mm(waypoints.points[row])} mm: {row_err}"
+        )
+    return TrajectoryError(
+        f"{waypoints.source}: t = {waypoints.t[0] + t:g} s, between rows {row} and {row + 1}, "
+        f"(x, y, z) = {_mm(point)} mm: {err}"
+    )
+
+
+def _mm(p: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v * 1e3:g}" for v in p) + ")"
 
 
 def _interpolate(t: np.ndarray, points: np.ndarray, grid: np.ndarray) -> np.ndarray:
