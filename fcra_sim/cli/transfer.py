@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.control.tasks import TASKS
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,8 +33,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="PID gains tuned on the twin (`fcra tune-pid --arm-config`); without: DDMPC only",
     )  # fmt: skip
     p.add_argument(
-        "--tasks", nargs="+", default=["five", "es-ee"], help="tasks (default five es-ee)"
-    )
+        "--tasks", nargs="+", choices=TASKS, default=["five", "es-ee"], metavar="TASK",
+        help=f"tasks, of {', '.join(TASKS)} (default five es-ee)",
+    )  # fmt: skip
     p.add_argument(
         "--payloads", type=float, nargs="+", default=[0.0, 1.5], metavar="KG",
         help="payloads, kg (default 0 1.5)",
