@@ -127,12 +127,13 @@ def _table(columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
     ]
 
 
-def _no_machine_paths(text: str, source: str) -> str:
+def _no_machine_paths(text: str, sources: Sequence[str]) -> str:
     found = _MACHINE_PATH.search(text)
     if found:
+        files = ", ".join((RESULTS / s).as_posix() for s in sources)
         raise DocsError(
-            f"{RESULTS / source}: names the machine path {found.group(0)!r}; rerun the command "
-            "with its folders inside the repository (relative paths)"
+            f"{files}: names the machine path {found.group(0)!r}; rerun the command with its "
+            "folders inside the repository (relative paths)"
         )
     return text
 
@@ -143,7 +144,7 @@ def _campaign(source: str, goals: bool) -> Callable[[Results], str]:
 
     def render(results: Results) -> str:
         camp, summary, command = compare_report.campaign_from_report(results(source))
-        return _no_machine_paths(compare_report.markdown(camp, summary, command, goals), source)
+        return compare_report.markdown(camp, summary, command, goals)
 
     return render
 
@@ -175,7 +176,7 @@ def _published(source: str) -> Callable[[Results], str]:
             lines += _table(table["columns"], table["rows"])
         for note in doc.get("notes", ()):
             lines += ["", note]
-        return _no_machine_paths("\n".join(lines) + "\n", source)
+        return "\n".join(lines) + "\n"
 
     return render
 
@@ -534,7 +535,7 @@ def render_text(text: str, path: Path, results: Results, only: Sequence[str] = (
     for name, start, end in reversed(blocks_in(text, path)):
         if only and name not in only:
             continue
-        body = BLOCKS[name].render(results)
+        body = _no_machine_paths(BLOCKS[name].render(results), BLOCKS[name].sources)
         lines[start + 1 : end] = [body if body.endswith("\n") else body + "\n"]
     return "".join(lines)
 
