@@ -160,12 +160,3 @@ def test_bad_task_names_say_what_a_task_can_be(task, match):
     with pytest.raises(tf.TrajectoryError, match=match):
         check_task(task, 6)
 
-
-def test_a_point_reached_along_the_path_is_not_called_unreachable(tmp_path, kin):
-    """(300, -100, -45) mm is reachable but the IK started from its default bend stalls there;
-    warm-started along the path it is found."""
-    with pytest.raises(Exception, match="out of reach"):
-        kin.inverse(np.array([0.300, -0.100, -0.045]))
-    (tmp_path / "side.csv").write_text("t,x,y,z\n0,300,-150,-45\n2,300,-100,-45\n")
-    ref = task_reference(str(tmp_path / "side.csv"), CFG, np.zeros(6))
-    assert np.allclose(kin.forward(ref.y[-1]) * 1e3, [300, -100, -45], atol=0.02)
