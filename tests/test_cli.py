@@ -270,3 +270,16 @@ def test_compare_with_a_plugin_and_a_trajectory_resumes_and_reports(tmp_path):
                   "--controllers", "ddmpc-1kg", "--report-only")  # fmt: skip
     assert report.returncode == 0 and f"| {EXAMPLE_CONTROLLER} |" in report.stdout
     assert "(4 runs:" in report.stdout and "incomplete" not in report.stdout
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--controllers", "no_such_module:make"], "cannot import 'no_such_module'"),
+        (["--tasks", "five", "spiral"], "unknown task 'spiral'"),
+    ],
+)
+def test_demo_refuses_a_bad_plugin_or_task_before_collecting(tmp_path, capsys, argv, message):
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--quiet", *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "demo").exists()  # nothing collected
