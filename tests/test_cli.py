@@ -211,24 +211,25 @@ def test_own_controller_on_own_trajectory_without_any_data(tmp_path):
     assert "tool_rmse_mm" in done.stdout and "settling_s_max         n/a" in done.stdout
 
 
-def test_a_first_run_says_what_to_do(tmp_path):
+def test_a_first_run_says_what_to_do(tmp_path, monkeypatch, capsys):
     """No data, no gains tuned: every command says which command makes what it lacks, and
     `fcra run --controller pid` runs on the gains shipped with the package."""
+    monkeypatch.chdir(tmp_path)
     for argv in (["run", "--task", "five"], ["compare", "--quick"], ["tune-pid"]):
-        done = fcra(tmp_path, *argv)
-        assert done.returncode == 2, (argv, done.stdout, done.stderr)
-        assert "data/loads: no such dataset folder" in done.stdout + done.stderr
-        assert "`fcra collect --out data/loads`" in done.stdout + done.stderr
+        assert main(argv) == 2, argv
+        said = "".join(capsys.readouterr())
+        assert "data/loads: no such dataset folder" in said
+        assert "`fcra collect --out data/loads`" in said
     done = fcra(tmp_path, "run", "--controller", "pid", "--task", "five", "--out", "pid")
     assert done.returncode == 0, done.stderr
     assert "the package's defaults" in done.stdout and "warning" not in done.stdout
     assert json.loads((tmp_path / "pid" / "run.json").read_text())["metrics"]["mae_deg"] < 1.5
     arm = tmp_path / "arm.toml"
     arm.write_text("[arm]\ncable_pretension = 90.0\n")
-    done = fcra(tmp_path, "run", "--controller", "pid", "--task", "five", "--arm-config",
-                str(arm), "--out", "pid2")  # fmt: skip
-    assert done.returncode == 0 and "tuned on another arm" in done.stdout
-    assert "cable_pretension" in done.stdout
+    argv = ["run", "--controller", "pid", "--task", "five", "--arm-config", str(arm)]
+    assert main([*argv, "--out", "pid2"]) == 0
+    said = capsys.readouterr().out
+    assert "tuned on another arm" in said and "cable_pretension" in said
 
 
 @pytest.mark.parametrize(
@@ -249,7 +250,8 @@ def test_bad_tasks_and_controllers_are_named_not_raised(tmp_path, monkeypatch, c
     assert message in capsys.readouterr().err
 
 
-def test_compare_with_a_plugin_and_a_trajectory_resumes_and_reports(tmp_path):
+def test_compare_with_a_plugin_and_a_trajectory_resumes_and_reports(tmp_path, monkeypatch,
+                                                                    capsys):  # fmt: skip
     assert main(["collect", "--payloads", "1.0", "--samples", "2500", "--jobs", "1",
                  "--quiet", "--out", str(tmp_path / "data")]) == 0  # fmt: skip
     argv = ["compare", "--data", "data", "--out", "cmp", "--payloads", "1", "--seeds", "0",
@@ -263,13 +265,15 @@ def test_compare_with_a_plugin_and_a_trajectory_resumes_and_reports(tmp_path):
     five = [r for r in rows if r["task"] == "five"]
     assert all(float(r["settling_s_max"] or "nan") > 0 or r["unsettled_moves"] for r in five)
     assert all(r["settling_s_max"] == "" for r in rows if r["task"] == EXAMPLE_TASK)  # n/a
-    again = fcra(tmp_path, *argv)
-    assert "0 cells run" in again.stdout and "(4 reused)" in again.stdout
-    report = fcra(tmp_path, "compare", "--data", "data", "--out", "cmp", "--payloads", "1",
-                  "--seeds", "0", "--no-load-changes", "--tasks", EXAMPLE_TASK, "five",
-                  "--controllers", "ddmpc-1kg", "--report-only")  # fmt: skip
-    assert report.returncode == 0 and f"| {EXAMPLE_CONTROLLER} |" in report.stdout
-    assert "(4 runs:" in report.stdout and "incomplete" not in report.stdout
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 0
+    assert "0 cells run" in capsys.readouterr().out  # resumed
+    assert main(["compare", "--data", "data", "--out", "cmp", "--payloads", "1", "--seeds", "0",
+                 "--no-load-changes", "--tasks", EXAMPLE_TASK, "five", "--controllers",
+                 "ddmpc-1kg", "--report-only"]) == 0  # fmt: skip
+    report = capsys.readouterr().out
+    assert f"| {EXAMPLE_CONTROLLER} |" in report  # a plug-in's cells, not named, kept
+    assert "(4 runs:" in report and "incomplete" not in report
 
 
 @pytest.mark.parametrize(

@@ -367,7 +367,10 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
             for n in camp.controllers
         ]
     )
-    fig, ax = plt.subplots(figsize=(1.6 + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers)))
+    label_in = 0.07 * max(len(n) for n in camp.controllers)  # room for the longest name
+    fig, ax = plt.subplots(
+        figsize=(1.6 + label_in + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers))
+    )
     finite = mae[np.isfinite(mae)]
     norm = LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()) if finite.size else None
     cmap = plt.get_cmap("viridis_r").with_extremes(bad="lightgrey")
