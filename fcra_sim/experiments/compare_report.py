@@ -367,7 +367,7 @@ def plot_heatmap(camp: Campaign, summary: dict, path: Path) -> Path:
             for n in camp.controllers
         ]
     )
-    label_in = 0.07 * max(len(n) for n in camp.controllers)  # room for the longest name
+    label_in = 0.07 * max((len(n) for n in camp.controllers), default=0)  # the longest name
     fig, ax = plt.subplots(
         figsize=(1.6 + label_in + 0.75 * len(loads), 0.9 + 0.42 * len(camp.controllers))
     )
