@@ -50,7 +50,7 @@ def run(argv: list[str], log: list[dict]) -> float:
     return wall
 
 
-def twin_file(choice: str, work: Path, jobs: int, log: list[dict]) -> Path:
+def twin_file(choice: str, work: Path, args: argparse.Namespace, log: list[dict]) -> Path:
     """The arm file of the twin: calibrated on the recordings, the stand-in's truth, or given."""
     if choice == "truth":
         from fcra_sim.identification.standin import truth
@@ -58,8 +58,14 @@ def twin_file(choice: str, work: Path, jobs: int, log: list[dict]) -> Path:
         return truth().config.to_toml(work / "truth.toml", comment="the stand-in's true values")
     if choice == "calibrate":
         out = work / "calibrate"
-        run(["calibrate", str(work / "rec"), "--jobs", str(jobs), "--quiet", "--out", str(out)],
-            log)  # fmt: skip
+        command = ["calibrate", str(work / "rec"), "--iterations", str(args.cal_iterations),
+                   "--jobs", str(args.jobs), "--quiet", "--out", str(out)]  # fmt: skip
+        if args.cal_samples is not None:
+            command[2:2] = ["--samples", str(args.cal_samples)]
+        if (out / "arm.toml").exists():  # calibrated by the same command before
+            log.append({"command": "fcra " + shlex.join(command), "reused": True})
+        else:
+            run(command, log)
         return out / "arm.toml"
     return Path(choice)
 
@@ -72,6 +78,8 @@ def main() -> None:
     parser.add_argument(
         "--margin", type=float, default=1.25, help="PID tuning gain margin (tune-pid's default)"
     )
+    parser.add_argument("--cal-samples", type=int, default=None, help="calibrate --samples")
+    parser.add_argument("--cal-iterations", type=int, default=12, help="calibrate --iterations")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--work", type=Path, default=ROOT / "out/bench_transfer")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/transfer.json")
@@ -82,7 +90,7 @@ def main() -> None:
     if not rec.is_dir():
         run(["collect", "--arm", ARM, "--payloads", *PAYLOADS, "--samples", str(args.samples),
              "--quiet", "--out", str(rec)], log)  # fmt: skip
-    twin = twin_file(args.twin, work, args.jobs, log)
+    twin = twin_file(args.twin, work, args, log)
     pid = work / f"pid_{twin.stem}_margin{args.margin:g}.json"
     tune = ["tune-pid", "--data", str(rec), "--arm-config", str(twin), "--payloads", *PAYLOADS,
             "--evaluations", str(args.evaluations), "--margin", f"{args.margin:g}",
