@@ -356,16 +356,16 @@ def running(hw: HwConfig, time: SimulatedTime, drives: DriveRack) -> CanArm:
 
 DRIVE_EVENTS = {
     "quick-stop input": (lambda d: (d.quick_stop_input(True), d.quick_stop_input(False)),
-                         "QUICK STOP ACTIVE", "left OPERATION ENABLED: it is in QUICK STOP "
-                         "ACTIVE (statusword 0x0217)"),
-    "switched on": (lambda d: d.drop_to("SWITCHED ON"), "SWITCHED ON",
-                    "left OPERATION ENABLED: it is in SWITCHED ON (statusword 0x0233)"),
-    "disabled": (lambda d: d.drop_to("SWITCH ON DISABLED"), "SWITCH ON DISABLED",
-                 "left OPERATION ENABLED: it is in SWITCH ON DISABLED (statusword 0x0250)"),
-    "fault": (lambda d: d.fault(0x2310), "FAULT", "code 0x2310 (Current)"),
+                         "QUICK STOP ACTIVE", 0x0217, "left OPERATION ENABLED"),
+    "switched on": (lambda d: d.drop_to("SWITCHED ON"), "SWITCHED ON", 0x0233,
+                    "left OPERATION ENABLED"),
+    "disabled": (lambda d: d.drop_to("SWITCH ON DISABLED"), "SWITCH ON DISABLED", 0x0250,
+                 "left OPERATION ENABLED"),
+    "fault": (lambda d: d.fault(0x2310), "FAULT", 0x0218, "code 0x2310 (Current)"),
 }  # fmt: skip
 """A drive leaving OPERATION ENABLED by itself: the event (the quick-stop input pressed and
-released at once), the state the drive must keep, what the arm's error says."""
+released at once), the state the drive must keep and its statusword, what the fault says
+first (a fault's EMCY comes before its statusword)."""
 
 
 @pytest.mark.parametrize("event", DRIVE_EVENTS)
@@ -376,7 +376,7 @@ def test_a_drive_that_stops_on_its_own_stays_stopped(eds, event, stopped, phase)
     moment it arrives (the simulated clock stands still meanwhile); from then on no drive
     receives a controlword until the disconnect's quick stop, so the drive keeps the state
     it chose, and every other drive is at target 0, holding."""
-    inject, keeps, says = DRIVE_EVENTS[event]
+    inject, keeps, status, says = DRIVE_EVENTS[event]
     hw = real_arm_config(eds)
     time = SimulatedTime()
     with rack(hw, time) as drives:
@@ -388,9 +388,13 @@ def test_a_drive_that_stops_on_its_own_stays_stopped(eds, event, stopped, phase)
         name = f"drive node {stopped} (motor {DRIVE_IDS.index(stopped)})"
         assert name in arm.fault and says in arm.fault
         for _ in range(10):  # the loop carries on for 10 periods: every call is refused
-            with pytest.raises(ArmError, match="CanArm stopped: .*" + re.escape(says)):
+            with pytest.raises(ArmError, match="CanArm stopped: .*" + re.escape(says)) as info:
                 arm.send_action(U_RUN)
             time.sleep(arm.dt)
+        assert (
+            f"{name} left OPERATION ENABLED: it is in {keeps} (statusword 0x{status:04X})"
+            in str(info.value)
+        )
         others = [d for i, d in drives.drives.items() if i != stopped]
         for drive in others:  # the zeros of the trip are on their way (wall clock)
             wait_for(lambda d=drive: d.received[-1][1] == 0)

@@ -193,7 +193,7 @@ class SyncCycle:
         a loop may pause while the motors stand still; while they move it may not."""
         with self.tx_lock:
             if self.fault is not None:
-                raise ArmError(f"CanArm stopped: {self.fault}")
+                raise self.stopped()
             now = self._clock()
             if not self._armed and now > self._last_sync + self.dt:
                 self._last_sync = now
@@ -233,7 +233,7 @@ class SyncCycle:
                 f"(limit {limit}): the last command came {late * 1000:.1f} ms after its SYNC "
                 f"slot (period {period * 1000:.0f} ms)"
             )
-            raise ArmError(f"CanArm stopped: {self.fault}")
+            raise self.stopped()
 
     def sync_and_wait(self, timeout: float | None = None) -> None:
         """Send SYNC, wait for every synchronous TPDO of it (``bus.sync_timeout`` when
@@ -245,7 +245,7 @@ class SyncCycle:
             with self.tx_lock:
                 if self.fault is not None:  # stopped meanwhile: no more periods
                     self._answering = False
-                    raise ArmError(f"CanArm stopped: {self.fault}")
+                    raise self.stopped()
                 self.network.sync.transmit()
             complete = self._sample.wait_for(lambda: not self._pending, timeout)
             self._answering = False
@@ -258,7 +258,7 @@ class SyncCycle:
                 f"{self.sdo.name(node)} TPDO{index - 0x1800 + 1}" for node, index in missing
             )
             self.trip(f"SYNC {self._syncs} not answered within {timeout * 1000:.0f} ms by {names}")
-            raise ArmError(f"CanArm stopped: {self.fault}")
+            raise self.stopped()
 
     def _observation(self, k: int) -> Observation:
         self.motor_velocities = self._raw_velocity / self.velocity_units
@@ -272,7 +272,7 @@ class SyncCycle:
         """Stop on an encoder-board status bit, a drive not enabled, an angle out of range;
         raise if the arm was stopped meanwhile (by the watchdog or an EMCY)."""
         if self.fault is not None:
-            raise ArmError(f"CanArm stopped: {self.fault}")
+            raise self.stopped()
         problems = []
         status = int(self._raw_status[0])
         if status:
@@ -297,9 +297,22 @@ class SyncCycle:
                             f"beyond its limit {self._motor_limit[i]} rad")  # fmt: skip
         if problems:
             self.trip("; ".join(problems))
-            raise ArmError(f"CanArm stopped: {self.fault}")
+            raise self.stopped()
 
     # -- the stop -----------------------------------------------------------------------
+    def stopped(self) -> ArmError:
+        """The error of every period after a stop: the latched fault, then each enabled
+        drive whose latest statusword shows another state, as it is now (a drive whose
+        EMCY stopped the arm, say, in FAULT), unless the fault already says so."""
+        now = [
+            self.left_enabled(node_id, status)
+            for node_id, status in list(self.statusword.items())
+            if self.enabled and od.state_of(status) != od.OPERATION_ENABLED
+        ]
+        # [:-1]: the fault may say more inside the parenthesis (the error code)
+        new = [s for s in now if s[:-1] not in self.fault]
+        return ArmError("; ".join([f"CanArm stopped: {self.fault}", *new]))
+
     def trip(self, reason: str) -> None:
         """Latch the first fault and command zero to every drive now (any thread)."""
         with self.tx_lock:
