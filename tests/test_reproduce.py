@@ -9,11 +9,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from PIL import Image
+from rrd_readback import read_scalars
 
 from fcra_sim import ArmConfig, SimArm
 from fcra_sim.control.task_space import reached_positions, repeatability
 from fcra_sim.control.tasks import FIVE_POINTS, repeatability_reference, task_reference
-from fcra_sim.experiments.report import markdown_table
+from fcra_sim.experiments.report import SECTIONS, markdown_table
 from fcra_sim.experiments.reproduce import EXPERIMENTS, Scale, reproduce
 from fcra_sim.twin.kinematics import Kinematics
 
@@ -36,22 +38,46 @@ def run(tmp_path_factory):
     return out, json.loads((out / "results.json").read_text())
 
 
-def test_files_and_keys(run) -> None:
+def _joint_errors_deg(path) -> tuple[np.ndarray, np.ndarray]:
+    """Steps [T] and |y - y_ref| [T, 6] (deg) of a recording, read back from the .rrd."""
+    err = []
+    for j in range(1, 7):
+        steps, y = read_scalars(path, f"/joints/beta_{j}/y")
+        _, y_ref = read_scalars(path, f"/joints/beta_{j}/y_ref")
+        err.append(np.rad2deg(np.abs(y[:, 0] - y_ref[:, 0])))
+    return steps, np.stack(err, axis=1)
+
+
+def test_report_figures_and_recordings_hold_the_results(run) -> None:
     out, res = run
     assert set(EXPERIMENTS) <= set(res)
     report = (out / "REPORT.md").read_text()
-    for name in ("dsa_table", "solve_time", "sweep", "repeatability", "tracking", "letters"):
-        assert (out / f"{name}.png").stat().st_size > 1000
-    for name in (
-        "repeatability",
-        "tracking_ddmpc",
-        "tracking_pid_grid",
-        "letters",
-        "sweep",
-        "dsa_probe",
-    ):
-        assert (out / f"{name}.rrd").stat().st_size > 1000
-    assert "Table III" in report and "| **Average** |" in report
+    for _, table, figure, _ in SECTIONS:  # every table as written, with its figure
+        assert (out / f"{table}.md").read_text() in report
+        if figure:
+            assert f"]({figure})" in report
+            with Image.open(out / figure) as image:
+                assert image.format == "PNG" and min(image.size) >= 300
+                assert np.asarray(image.convert("L")).std() > 10  # drawn, not blank
+    tr = res["tracking_deg"]
+    average = [f"**{tr[n]['mean']:.3f}**" for n in ("pid", "pid_grid", "ddmpc")]
+    assert f"| **Average** | {' | '.join(average)} |" in report
+    for name in ("ddmpc", "pid_grid"):  # the tracking runs: 5 targets x 200 steps
+        steps, err = _joint_errors_deg(out / f"tracking_{name}.rrd")
+        np.testing.assert_array_equal(steps, np.arange(1000))
+        # the recording holds the reading before each command (steps 0..999), the table the
+        # reading after it (1..1000): one step apart, their means agree to 1 %
+        assert err.mean() == pytest.approx(tr[name]["mean"], rel=0.01)
+    steps, _ = _joint_errors_deg(out / "repeatability.rrd")
+    assert len(steps) == res["repeatability_mm"]["cycles"] * 5 * 200
+    _, scores = read_scalars(out / "dsa_probe.rrd", "/dsa/scores")
+    _, choice = read_scalars(out / "dsa_probe.rrd", "/dsa/choice")
+    assert scores.shape[1] == 6
+    np.testing.assert_array_equal(choice[:, 0], scores.argmin(axis=1))
+    assert int(scores.mean(axis=0).argmin()) == res["probe"]["selected"]  # the probe's pick
+    for name in ("tracking_pid", "letters", "sweep"):
+        steps, err = _joint_errors_deg(out / f"{name}.rrd")
+        assert len(steps) > 500 and np.isfinite(err).all()
 
 
 def test_dsa_table(run) -> None:
