@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rrd_readback import read_scalars
 from without_torch import run_without_torch
 
 from fcra_sim import cli, datasets
@@ -85,7 +86,9 @@ def test_run_ddmpc_on_collected_data(tmp_path, controller):
     report = json.loads((out / "run.json").read_text())
     assert report["metrics"]["failed_solves"] == 0
     assert report["metrics"]["final_error_deg"] < 1.0
-    assert rrd.stat().st_size > 0
+    steps, y = read_scalars(rrd, "/joints/beta_1/y")  # the run, step by step
+    np.testing.assert_array_equal(steps, np.arange(report["steps"]))
+    assert np.isfinite(y).all()
     if controller == "ddmpc":
         assert report["selected_load_kg"] == 1.0
 
@@ -176,7 +179,7 @@ def test_run_repeatability_reports_table_iii_from_the_encoders(tmp_path, capsys)
     # each of 6 joints, up to 0.4 m from the tip: about 0.1 mm rms)
     gap = np.linalg.norm(np.array(enc["reached_mm"]) - np.array(true["reached_mm"]), axis=2)
     assert np.sqrt(np.mean(gap**2)) < 0.25 and gap.max() < 0.5
-    assert (out / "repeatability.png").stat().st_size > 0
+    assert (out / "repeatability.png").read_bytes().startswith(b"\x89PNG")
     assert "forward kinematics of the joint encoders" in capsys.readouterr().out
 
 
