@@ -414,14 +414,26 @@ def threads_per_worker(workers: int) -> int:
     return max(1, available_cpus() // workers)
 
 
+BLAS_VARIABLES: tuple[str, ...] = ("OPENBLAS_NUM_THREADS", "BLIS_NUM_THREADS")
+"""Environment variables numpy's and scipy's BLAS read when they are loaded (not torch's)."""
 THREAD_VARIABLES: tuple[str, ...] = (
+    *BLAS_VARIABLES,
     "OMP_NUM_THREADS",
-    "OPENBLAS_NUM_THREADS",
     "MKL_NUM_THREADS",
-    "BLIS_NUM_THREADS",
     "NUMBA_NUM_THREADS",
 )
 """Environment variables the BLAS, OpenMP and numba runtimes read when they are loaded."""
+
+
+def limit_blas_threads(threads: int) -> None:
+    """Limit this process's BLAS pools (numpy's, scipy's) to ``threads`` for the rest of its
+    life: those loaded already (threadpoolctl) and those loaded later
+    (:data:`BLAS_VARIABLES`). OpenMP (torch's intra-op threads) is left as it is."""
+    if threads < 1:
+        raise ParallelError(f"threads must be >= 1, got {threads}")
+    for var in BLAS_VARIABLES:
+        os.environ[var] = str(threads)
+    threadpool_limits(limits=threads, user_api="blas")
 
 
 def limit_threads(threads: int) -> None:

@@ -52,3 +52,33 @@ def test_selector_and_factor_builds_run_on_one_blas_thread(qr_threads) -> None:
     H = np.vstack([block_hankel(u, 6), block_hankel(y, 6)])
     np.testing.assert_allclose(R.T @ R, H @ H.T, rtol=1e-9, atol=1e-6)
     assert selector.n_datasets == 2
+
+
+COMMAND = """
+import json
+import scipy.linalg
+from threadpoolctl import threadpool_info
+import fcra_sim.cli.run as command
+from fcra_sim.cli import main
+
+def report(args):
+    print(json.dumps([p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]))
+
+command.run = report
+main(["run"])
+"""
+
+
+@pytest.mark.skipif(available_cpus() < 2, reason="one core: every pool has one thread")
+def test_a_command_runs_its_own_blas_on_one_thread() -> None:
+    """``fcra run`` (its own process: the loop, small matrices) sees numpy's and scipy's BLAS
+    on one thread, not one per core."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", COMMAND], capture_output=True, text=True, timeout=120, check=True
+    )
+    threads = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(threads) >= 2 and set(threads) == {1}  # numpy's and scipy's OpenBLAS

@@ -42,5 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fcra_sim.parallel import limit_blas_threads
+
     args = build_parser().parse_args(argv)
+    # A command's own process runs small matrices and the 50 Hz loop: numpy's and scipy's
+    # BLAS on one thread there, so no idle helper thread spins against the loop or a busy
+    # core (benchmarks/bench_threads.py). Pools' workers set their own share of the cores.
+    limit_blas_threads(1)
     return int(args.func(args) or 0)
