@@ -1,8 +1,14 @@
 """BLAS threads: the factorisations that build predictors and selectors run on
 ``FACTOR_THREADS`` (one) BLAS thread whatever the process's pools hold, and give the same
-numbers; the limits end with the build."""
+numbers; the limits end with the build. A command's own process runs numpy's and scipy's BLAS
+on one thread."""
 
 from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -11,7 +17,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from controllers import DataSelector
 from controllers.hankel import FACTOR_THREADS, block_hankel, hankel_r_factor
-from fcra_sim.parallel import available_cpus
+from fcra_sim.parallel import THREAD_VARIABLES, available_cpus
 
 
 def _blas_threads() -> int:
@@ -73,12 +79,10 @@ main(["run"])
 def test_a_command_runs_its_own_blas_on_one_thread() -> None:
     """``fcra run`` (its own process: the loop, small matrices) sees numpy's and scipy's BLAS
     on one thread, not one per core."""
-    import json
-    import subprocess
-    import sys
-
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}  # as a shell's
     out = subprocess.run(
-        [sys.executable, "-c", COMMAND], capture_output=True, text=True, timeout=120, check=True
-    )
+        [sys.executable, "-c", COMMAND], env=env, capture_output=True, text=True, timeout=120,
+        check=True,
+    )  # fmt: skip
     threads = json.loads(out.stdout.strip().splitlines()[-1])
     assert len(threads) >= 2 and set(threads) == {1}  # numpy's and scipy's OpenBLAS
