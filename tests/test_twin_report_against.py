@@ -61,6 +61,10 @@ def test_frequency_response_of_an_integrator():
     assert np.abs(fr["gain_db"][band] - expected[:, None]).max() < 1.0  # windows leak a little
     slope = np.polyfit(np.log10(f), fr["gain_db"][band], 1)[0]
     np.testing.assert_allclose(slope, -20.0, atol=0.5)  # dB per decade: an integrator
+    # an integrator lags by 90 deg, plus the half period of the discrete sum
+    expected_phase = -90.0 - 180.0 * f * DT
+    assert np.abs(fr["phase_deg"][band] - expected_phase[:, None]).max() < 5.0
+    assert np.isnan(fr["phase_deg"][0]).all()  # no phase at DC
     assert fr["coherence"][band].min() > 0.9  # below 1 only by the segments' edges
 
 

@@ -129,7 +129,10 @@ def frequency_response(
     return {
         "freq_hz": f,
         "gain_db": 20 * np.log10(np.abs(h)),
-        "phase_deg": np.rad2deg(np.unwrap(np.angle(h), axis=0)),
+        # unwrapped from the first bin above DC (the phase at DC is not defined)
+        "phase_deg": np.vstack(
+            [np.full((1, h.shape[1]), np.nan), np.rad2deg(np.unwrap(np.angle(h[1:]), axis=0))]
+        ),
         "coherence": coh,
     }
 
