@@ -165,3 +165,24 @@ def test_every_command_that_runs_the_twin_takes_an_arm_file():
     lacking = [name for name in TWIN_COMMANDS
                if "--arm-config" not in commands[name]._option_string_actions]  # fmt: skip
     assert lacking == []
+
+
+def test_tuning_tries_gentler_gains_when_the_whole_grid_fails(monkeypatch):
+    """An arm whose delay makes every point of the coarse grid ring (here: a grid of one
+    unstable point, kp 200 /s at 50 Hz) is tuned on the gentle grid instead of failing."""
+    from fcra_sim.datasets.collection import collect_dataset
+    from fcra_sim.datasets.excitation import make_excitation
+    from fcra_sim.experiments import pid_tuning
+
+    with SimArm(payload=1.0, seed=2) as arm:
+        meta = {"arm_config": arm.cfg.to_dict()}
+        rng = np.random.default_rng(2)
+        ds = collect_dataset(arm, make_excitation("prbs"), 2500, payload=1.0, rng=rng, meta=meta)
+    monkeypatch.setattr(pid_tuning, "GRID", ((200.0, 0.5, 0.01),))
+    with pytest.raises(pid_tuning.TuningError):
+        pid_tuning.tune_pid(ds, max_evaluations=1, margin=1.0)
+    result = pid_tuning.tune_pid(ds, max_evaluations=1 + len(pid_tuning.GENTLE_GRID), margin=1.0)
+    g = result.gains
+    chosen = [float(np.mean(g.kp)), float(np.mean(g.ki / g.kp)), float(np.mean(g.kd))]
+    assert any(np.allclose(chosen, point) for point in pid_tuning.GENTLE_GRID)
+    assert result.score_deg < 2.0  # a working PID on the twin, deg

@@ -11,8 +11,9 @@ A strawman PID makes every comparison worthless, so its gains are searched, not 
    is the *worst* mean absolute tracking error over those runs, in degrees
    (``RunResult.metrics()["mae_deg"]``); a run that fails :func:`check_run` scores
    :data:`FAILED`.
-3. A coarse log-spaced grid over (kp, ki/kp, kd), then Nelder-Mead in log-gains from its
-   best point.
+3. A coarse log-spaced grid over (kp, ki/kp, kd) (and, when none of it passes, a gentler
+   one of lower integral ratios, :data:`GENTLE_GRID`), then Nelder-Mead in log-gains from
+   its best point.
 4. Before anything is returned, the best gains are *validated*: they and the same gains times
    ``margin`` (a gain margin: the loop must stay stable when the plant's gain grows by that
    factor, e.g. with a heavier load or stiffer cables) must pass :func:`check_run` at every
@@ -85,6 +86,10 @@ JOINT_STOP = 0.97
 """Fraction of the joint range that counts as hitting the stop."""
 GRID = tuple(itertools.product([2.0, 6.0, 18.0], [0.5, 2.0], [0.01, 0.1]))
 """The coarse grid: (kp [1/s], ki / kp [1/s], kd [-])."""
+GENTLE_GRID = tuple(itertools.product([1.0, 3.0, 6.0], [0.125, 0.25], [0.01, 0.1]))
+"""Tried next when no point of :data:`GRID` passes and the budget allows: lower integral
+ratios, for an arm whose command delay makes the grid's integral ring (an arm with one more
+control period of delay than the twin: every point of GRID fails there)."""
 
 
 class TuningError(RuntimeError):
@@ -327,7 +332,8 @@ def tune_pid(
     Args:
         dataset: gives the joint-to-motor map (unless ``joint_to_motor``) and the arm.
         cfg: the arm; the dataset's when None.
-        max_evaluations: candidates scored (the 12-point grid, then Nelder-Mead).
+        max_evaluations: candidates scored (the 12-point grid, the gentle grid when none of
+            it passes, then Nelder-Mead).
         seed: noise seed of the runs when ``seeds`` is None.
         payloads: tuning payloads, kg (default: the dataset's).
         seeds: noise seeds (each route adds its index).
@@ -368,6 +374,12 @@ def tune_pid(
     grid_jobs = [j for lg in starts for j in _jobs(np.exp(lg), M, cfg, payloads, seeds)]
     grid_scores = record(starts, mapper(trial, grid_jobs))  # the grid runs all at once
     budget = max_evaluations - len(starts)
+    if budget > 0 and min(grid_scores) >= FAILED:
+        gentle = [np.log([kp, kp * ratio, kd]) for kp, ratio, kd in GENTLE_GRID][:budget]
+        gentle_jobs = [j for lg in gentle for j in _jobs(np.exp(lg), M, cfg, payloads, seeds)]
+        grid_scores += record(gentle, mapper(trial, gentle_jobs))
+        starts += gentle
+        budget -= len(gentle)
     if budget > 0:
         best = starts[int(np.argmin(grid_scores))]
         minimize(
