@@ -40,6 +40,19 @@ def synthetic_run(T: int, seed: int = 0) -> dict[str, np.ndarray]:
     )
 
 
+def log_synthetic_step(rec: Recorder, run: dict[str, np.ndarray], k: int, **given) -> None:
+    """``rec.log_step`` of step ``k`` of :func:`synthetic_run` with every field; ``given``
+    replaces fields (None leaves one out)."""
+    fields = {
+        "u_ref": run["u_ref"][k],
+        "solve_time": run["solve_time"][k],
+        "scores": run["scores"][k],
+        "choice": int(run["choice"][k]),
+        "body_positions": run["links"][k],
+    }
+    rec.log_step(run["t"][k], run["y"][k], run["y_ref"][k], run["u"][k], **(fields | given))
+
+
 def test_logged_values_read_back(tmp_path):
     T = 23  # flush_every=10 -> blocks of 10, 10, 3: values must join up across blocks
     run = synthetic_run(T)
@@ -52,16 +65,12 @@ def test_logged_values_read_back(tmp_path):
         dataset_names=[f"{0.5 * j} kg" for j in range(M)],
     ) as rec:
         for k in range(T):
-            rec.log_step(
-                run["t"][k],
-                run["y"][k],
-                run["y_ref"][k],
-                run["u"][k],
+            log_synthetic_step(
+                rec,
+                run,
+                k,
                 u_ref=run["u_ref"][k] if k % 2 == 0 else None,  # only on even steps
-                solve_time=run["solve_time"][k],
                 scores=run["scores"][k] if k % 5 == 0 else None,  # re-selection every 5 steps
-                choice=int(run["choice"][k]),
-                body_positions=run["links"][k],
             )
         assert rec.n_steps == T
     assert path.stat().st_size > 0
@@ -130,17 +139,7 @@ def test_log_step_only_buffers_until_flush_every(tmp_path):
 
         rec._rec.send_columns = counting
         for k in range(T):
-            rec.log_step(
-                run["t"][k],
-                run["y"][k],
-                run["y_ref"][k],
-                run["u"][k],
-                u_ref=run["u_ref"][k],
-                solve_time=run["solve_time"][k],
-                scores=run["scores"][k],
-                choice=int(run["choice"][k]),
-                body_positions=run["links"][k],
-            )
+            log_synthetic_step(rec, run, k)
     at = sorted({n for n, _ in sent})
     assert at == [block, 2 * block, T]  # the two full blocks, then the rest on close
     per_block = [sorted(e for n, e in sent if n == m) for m in at]
