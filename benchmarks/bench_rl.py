@@ -42,7 +42,7 @@ thread. On this machine one gradient step costs about 14 ms of CPU (torch's per-
 overhead, nearly independent of batch and width at this size) against under 1 ms for an
 ``FCRA-v2`` step (``--part speed``), so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
 TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg after 20k and
-3.4 deg after 45k (10 goals; see ``FCRAEnvV2``).
+3.4 deg after 45k (10 goals; see ``fcra_sim.twin.env_parts.JointTargets``).
 
 PPO hyper-parameters (``--algo ppo``; ``PPO_KWARGS``; not tuned on ``FCRA-v2``): 8
 environments in one process (``DummyVecEnv``) behind ``VecNormalize`` (observations and
@@ -123,7 +123,7 @@ def held_out_episodes(n: int, variant: str) -> list[dict]:
     prange = VARIANTS[variant]
     episodes = []
     for i in range(n):
-        goal = rng.uniform(-base.goal_range, base.goal_range, base.arm.n_joints)
+        goal = rng.uniform(-base.task.goal_range, base.task.goal_range, base.arm.n_joints)
         payload = FIXED_PAYLOAD if prange is None else float(rng.uniform(*prange))
         episodes.append({"seed": EVAL_SEED + i, "goal": goal, "payload": payload})
     env.close()
@@ -281,7 +281,7 @@ def baselines(variant: str, n_goals: int, data: list) -> dict:
                     selecting[index] = selecting_mpc(data, arm.u_max, arm.dt, initial_index=index)
                 policy = selecting[index]
             start = arm.get_observation().joint_angles
-            steps = env.spec.max_episode_steps * env.unwrapped.action_repeat  # periods
+            steps = env.spec.max_episode_steps * env.unwrapped.control.action_repeat  # periods
             ref = Reference.via_points(
                 np.stack([start, episode["goal"]]), 2.0, arm.dt, total_time=steps * arm.dt
             )
@@ -308,14 +308,14 @@ def step_cost(repeats: int = 41, steps: int = 200) -> dict:
     speed (up to 2x between runs here) cancels; ``*_over_arm_range`` is its interquartile
     range over the repeats.
     """
-    from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1, FCRAEnvV2
+    from fcra_sim.twin.env import FCRAEnv
 
     rng = np.random.default_rng(0)
     times: dict[str, list[float]] = {}
     envs = (
-        ("v2", FCRAEnvV2(payload=1.0), 0.3),
-        ("v1", FCRAEnvV1(payload=1.0), 0.3),
-        ("v0", FCRAEnv(payload=1.0), 0.1),
+        ("v2", FCRAEnv("FCRA-v2", payload=1.0), 0.3),
+        ("v1", FCRAEnv("FCRA-v1", payload=1.0), 0.3),
+        ("v0", FCRAEnv("FCRA-v0", payload=1.0), 0.1),
     )
     med: dict[str, float | list[float]] = {}
     for name, env, low in envs:

@@ -39,8 +39,6 @@ _LAZY = {
     "CanArm": ("fcra_sim.hardware.can_arm", "CanArm"),
     "MLPArm": ("fcra_sim.twin.mlp_arm", "MLPArm"),
     "FCRAEnv": ("fcra_sim.twin.env", "FCRAEnv"),
-    "FCRAEnvV1": ("fcra_sim.twin.env", "FCRAEnvV1"),
-    "FCRAEnvV2": ("fcra_sim.twin.env", "FCRAEnvV2"),
 }
 _SUBMODULES = {
     "arm",
@@ -72,13 +70,11 @@ def __getattr__(name: str) -> Any:
     return value
 
 
-if "FCRA-v0" not in gymnasium.registry:
-    gymnasium.register(id="FCRA-v0", entry_point="fcra_sim.twin.env:FCRAEnv", max_episode_steps=500)
-if "FCRA-v1" not in gymnasium.registry:
-    gymnasium.register(
-        id="FCRA-v1", entry_point="fcra_sim.twin.env:FCRAEnvV1", max_episode_steps=250
-    )
-if "FCRA-v2" not in gymnasium.registry:
-    gymnasium.register(
-        id="FCRA-v2", entry_point="fcra_sim.twin.env:FCRAEnvV2", max_episode_steps=50
-    )
+for _env_id, _steps in (("FCRA-v0", 500), ("FCRA-v1", 250), ("FCRA-v2", 50)):
+    if _env_id not in gymnasium.registry:  # one class; the id picks its parts (env_parts)
+        gymnasium.register(
+            id=_env_id,
+            entry_point="fcra_sim.twin.env:FCRAEnv",
+            kwargs={"version": _env_id},
+            max_episode_steps=_steps,
+        )

@@ -11,10 +11,20 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fcra_sim  # noqa: F401  (registers FCRA-v0, FCRA-v1 and FCRA-v2)
 from fcra_sim import ArmConfig
-from fcra_sim.twin.env import FCRAEnv, FCRAEnvV1, FCRAEnvV2
+from fcra_sim.twin.env import FCRAEnv
+from fcra_sim.twin.env_parts import (
+    VERSIONS,
+    EnvVersion,
+    MotorGoalObservation,
+    MotorVelocities,
+    ShapedReward,
+    Task,
+)
 from fcra_sim.twin.model import motor_joint_map
 
 
@@ -86,11 +96,11 @@ def test_reward_terms_and_goal_termination(env):
     goal = env.arm.true_joint_angles()  # the settled home pose itself
     env.reset(seed=0, options={"goal": goal})
     zero = np.zeros(9, dtype=np.float32)
-    for k in range(1, env.hold_steps + 1):
+    for k in range(1, env.task.hold_steps + 1):
         _, reward, terminated, truncated, info = env.step(zero)
         assert reward == pytest.approx(-info["tracking_error"])
         assert info["tracking_error"] < np.deg2rad(0.1)
-        assert terminated == (k == env.hold_steps)
+        assert terminated == (k == env.task.hold_steps)
     assert info["is_success"] and not truncated
     # the action term: -action_weight * mean(a^2)
     env.reset(seed=0)
@@ -280,7 +290,7 @@ def test_stable_baselines3_ppo_updates_its_policy_on_the_env():
 # -- FCRA-v1 --------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def env_v1():
-    env = FCRAEnvV1()
+    env = FCRAEnv("FCRA-v1")
     yield env
     env.close()
 
@@ -331,7 +341,7 @@ def test_v1_reward_terms_add_up(env_v1):
         a[0] = 1.7  # outside the box: clipped
         _, reward, terminated, truncated, info = env.step(a)
         clipped = np.clip(a.astype(float), -1, 1)
-        assert reward == pytest.approx(sum(info[k] for k in FCRAEnvV1.REWARD_TERMS))
+        assert reward == pytest.approx(sum(info[k] for k in ShapedReward.TERMS))
         error = info["true_joint_angles"] - env.goal
         assert info["reward_tracking"] == pytest.approx(-np.linalg.norm(error))
         change = clipped - previous
@@ -353,9 +363,9 @@ def test_v1_limit_term_grows_without_ending_the_episode(env_v1):
         assert not terminated
         limits.append(info["reward_limit"])
     beta = info["true_joint_angles"]
-    start = env.cfg.joint_range - env.limit_band
+    start = env.cfg.joint_range - env.reward.limit_band
     assert start < beta[0] < env.cfg.joint_range
-    over = np.maximum(np.abs(beta) - start, 0.0) / env.limit_band
+    over = np.maximum(np.abs(beta) - start, 0.0) / env.reward.limit_band
     assert info["reward_limit"] == pytest.approx(-np.sum(over**2))
     assert limits[0] == 0.0 and -1.0 < limits[-1] < 0.0
 
@@ -378,10 +388,10 @@ def test_v1_task_is_solvable_by_a_linear_policy(payload):
     env.close()
 
 
-def assert_seeded_rollouts_equal(cls: type, steps: int, seed: int) -> None:
-    """Two fresh ``cls`` envs (payload drawn from 0-2.5 kg) give the same observations and
-    rewards on the same random actions from ``reset(seed=seed)``."""
-    a, b = cls(payload_range=(0.0, 2.5)), cls(payload_range=(0.0, 2.5))
+def assert_seeded_rollouts_equal(version: str, steps: int, seed: int) -> None:
+    """Two fresh ``version`` envs (payload drawn from 0-2.5 kg) give the same observations
+    and rewards on the same random actions from ``reset(seed=seed)``."""
+    a, b = (FCRAEnv(version, payload_range=(0.0, 2.5)) for _ in range(2))
     actions = np.random.default_rng(seed).uniform(-1, 1, (steps, 6)).astype(np.float32)
     obs_a, rew_a = rollout(a, actions, seed=seed)
     obs_b, rew_b = rollout(b, actions, seed=seed)
@@ -394,29 +404,29 @@ def assert_seeded_rollouts_equal(cls: type, steps: int, seed: int) -> None:
 
 
 def test_v1_seeding_reproducible_and_payload_range():
-    assert_seeded_rollouts_equal(FCRAEnvV1, steps=30, seed=7)
+    assert_seeded_rollouts_equal("FCRA-v1", steps=30, seed=7)
     with pytest.raises(ValueError, match="joint_speed"):
-        FCRAEnvV1(joint_speed=0.0)
+        FCRAEnv("FCRA-v1", joint_speed=0.0)
     with pytest.raises(ValueError, match="limit_band"):
-        FCRAEnvV1(limit_band=1.0)
+        FCRAEnv("FCRA-v1", limit_band=1.0)
 
 
 # -- FCRA-v2 --------------------------------------------------------------------------------
 def test_v2_checker_passes_and_spaces():
     env = gymnasium.make("FCRA-v2", payload_range=(0.0, 2.5))
     check_env(env.unwrapped, skip_render_check=True)
-    assert env.spec.max_episode_steps == 50 and env.unwrapped.action_repeat == 5
+    assert env.spec.max_episode_steps == 50 and env.unwrapped.control.action_repeat == 5
     assert env.action_space.shape == (6,) and env.observation_space.shape == (33,)
     assert env.metadata["render_fps"] == 10
     env.close()
     with pytest.raises(ValueError, match="action_repeat"):
-        FCRAEnvV2(action_repeat=0)
+        FCRAEnv("FCRA-v2", action_repeat=0)
 
 
 def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
     """One v2 step replays five v1 steps on the same target: the same observation, and
     the terms are the means (tracking, limit) or sums (smoothness, diverged) of v1's."""
-    v1, v2 = FCRAEnvV1(payload=1.0), FCRAEnvV2(payload=1.0)
+    v1, v2 = FCRAEnv("FCRA-v1", payload=1.0), FCRAEnv("FCRA-v2", payload=1.0)
     v1.reset(seed=4)
     v2.reset(seed=4)
     rng = np.random.default_rng(4)
@@ -425,7 +435,7 @@ def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
         terms = []
         for _ in range(5):
             obs1, _, _, _, info1 = v1.step(a)
-            terms.append([info1[k] for k in FCRAEnvV1.REWARD_TERMS])
+            terms.append([info1[k] for k in ShapedReward.TERMS])
         obs2, reward, terminated, truncated, info2 = v2.step(a)
         np.testing.assert_array_equal(obs2, obs1)
         tracking, smoothness, limit, diverged = np.array(terms).T
@@ -433,7 +443,7 @@ def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
         assert info2["reward_smoothness"] == pytest.approx(smoothness.sum())
         assert info2["reward_limit"] == pytest.approx(limit.mean())
         assert info2["reward_diverged"] == 0.0 == diverged.sum()
-        assert reward == pytest.approx(sum(info2[k] for k in FCRAEnvV2.REWARD_TERMS))
+        assert reward == pytest.approx(sum(info2[k] for k in ShapedReward.TERMS))
         assert info2["time"] == pytest.approx(info1["time"])
         assert not (terminated or truncated)
     v1.close()
@@ -441,7 +451,7 @@ def test_v2_step_is_five_v1_periods_and_reward_terms_add_up():
 
 
 def test_v2_seeding_reproducible_and_linear_policy_solves_it():
-    assert_seeded_rollouts_equal(FCRAEnvV2, steps=10, seed=9)
+    assert_seeded_rollouts_equal("FCRA-v2", steps=10, seed=9)
     env = gymnasium.make("FCRA-v2", payload=2.5)
     obs, _ = env.reset(seed=0)
     done = False
@@ -452,3 +462,53 @@ def test_v2_seeding_reproducible_and_linear_policy_solves_it():
     assert truncated and info["time"] == pytest.approx(5.0, abs=0.03)
     assert info["is_success"] and info["max_joint_error"] < np.deg2rad(1.0)
     env.close()
+
+
+# -- the versions as compositions of parts ---------------------------------------------------
+def test_each_id_is_the_one_class_with_its_versions_parts():
+    changed = {"FCRA-v0": ("reward", "action_weight", 0.02)}
+    changed |= dict.fromkeys(["FCRA-v1", "FCRA-v2"], ("control", "joint_speed", 0.4))
+    for env_id, version in VERSIONS.items():
+        part, name, value = changed[env_id]
+        env = gymnasium.make(env_id, **{name: value})
+        base = env.unwrapped
+        assert type(base) is FCRAEnv and base.version.name == env_id
+        assert getattr(getattr(base.version, part), name) == value
+        for part in ("task", "control", "observation", "reward"):
+            template, bound = getattr(version, part), getattr(base.version, part)
+            assert type(bound) is type(template) and bound is not template, (env_id, part)
+        env.close()
+    # the settings went to the env's copies of the parts, not to the templates
+    assert VERSIONS["FCRA-v1"].control.joint_speed == 0.5
+    assert VERSIONS["FCRA-v0"].reward.action_weight == 0.01
+    with pytest.raises(TypeError, match=r"FCRA-v1 has no setting action_weight; .*joint_speed"):
+        FCRAEnv("FCRA-v1", action_weight=0.1)
+    with pytest.raises(ValueError, match="version must be one of"):
+        FCRAEnv("FCRA-v3")
+
+
+@settings(max_examples=4, deadline=None)
+@given(repeat=st.integers(2, 4), amplitude=st.floats(0.05, 0.5))
+def test_motor_velocities_held_for_several_periods_compose(repeat: int, amplitude: float):
+    """Motor velocities held ``repeat`` periods, paid by FCRA-v1's reward (a composition no
+    id registers), move the twin as ``repeat`` FCRA-v0 steps of that action."""
+    custom = EnvVersion(
+        "custom", Task(), MotorVelocities(action_repeat=repeat), MotorGoalObservation(),
+        ShapedReward(),
+    )  # fmt: skip
+    composed, v0 = FCRAEnv(custom, payload=1.0), FCRAEnv(payload=1.0)
+    assert composed.action_space.shape == (9,) and composed.observation_space.shape == (21,)
+    assert composed.metadata["render_fps"] == round(50 / repeat)
+    composed.reset(seed=3)
+    v0.reset(seed=3)
+    a = np.random.default_rng(repeat).uniform(-amplitude, amplitude, 9).astype(np.float32)
+    for _ in range(repeat):
+        obs0, *_, info0 = v0.step(a)
+    obs, reward, *_, info = composed.step(a)
+    assert info["time"] == info0["time"] == pytest.approx(repeat * 0.02)
+    np.testing.assert_array_equal(info["true_joint_angles"], info0["true_joint_angles"])
+    np.testing.assert_array_equal(obs, obs0)
+    assert reward == sum(info[k] for k in ShapedReward.TERMS)
+    assert info["reward_smoothness"] == pytest.approx(-0.01 * np.mean(a.astype(float) ** 2))
+    composed.close()
+    v0.close()
