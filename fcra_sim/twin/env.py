@@ -253,8 +253,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         simulation diverges). Only the last period's observation is built (the intermediate
         ones would be discarded)."""
         a = self._clipped_action(action)
-        change = a - self._prev_action
-        self._prev_action = a
+        previous_action, self._prev_action = self._prev_action, a
         setpoint = self.control.setpoint(a)
         tracking = limit = 0.0
         periods = 0
@@ -291,7 +290,7 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if diverged:  # the period that diverged counts with the last valid state's error
             tracking += distance
             periods += 1
-        totals = StepTotals(tracking, limit, hit_limit, periods, ran, diverged, a, change)
+        totals = StepTotals(tracking, limit, hit_limit, periods, ran, diverged, a, previous_action)
         rewards = self.reward.terms(totals)
         reached = self._held >= self.task.hold_steps
         terminated = (

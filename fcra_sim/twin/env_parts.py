@@ -318,8 +318,8 @@ class StepTotals(NamedTuple):
     diverged: bool
     action: np.ndarray
     """[m] the clipped normalized action."""
-    change: np.ndarray
-    """[m] its change from the previous step's."""
+    previous_action: np.ndarray
+    """[m] the previous step's (zero after a reset)."""
 
 
 @dataclass
@@ -416,7 +416,8 @@ class ShapedReward:
 
     def terms(self, step: StepTotals) -> dict[str, float]:
         """The reward terms of a ``step``."""
-        change_sq = math.hypot(*step.change.tolist()) ** 2 if step.ran else 0.0
+        change = step.action - step.previous_action
+        change_sq = math.hypot(*change.tolist()) ** 2 if step.ran else 0.0
         return {
             "reward_tracking": -self.tracking_weight * step.tracking / step.periods,
             "reward_smoothness": -self.smoothness_weight * change_sq / step.action.size,
