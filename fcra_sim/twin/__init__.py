@@ -4,5 +4,5 @@ Layer 1: imports only the package root (:mod:`fcra_sim.arm`, :mod:`fcra_sim.conf
 ``controllers``. ``model`` builds the MJCF, ``sim_arm`` is the twin as an
 :class:`~fcra_sim.arm.Arm`, ``kinematics`` the end-effector and cable maps, ``stress`` bounded
 commands that try to break it, ``mlp_arm`` an Arm from a learned forward model, ``env`` the
-Gymnasium environments over the twin.
+Gymnasium environment over the twin, whose versions ``env_parts`` composes.
 """
