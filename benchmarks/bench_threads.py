@@ -11,7 +11,8 @@ data selector, the task on the twin) once on an idle machine and once while
 medians and their ratio (goal: busy within 1.5x of idle; before the BLAS thread limits the
 selector's QR took 24-33 s instead of about 3 s). ``--tree DIR`` times the same command on
 another source tree (e.g. ``git archive`` of an older commit) for a before/after in the same
-session. Writes ``benchmarks/results/threads.json``.
+session (``--tree-repeats`` times: a slow tree's busy run can take minutes). Writes
+``benchmarks/results/threads.json`` after each tree.
 
 Other engineers share the machine, so "idle" means "nothing of this benchmark running";
 the load average at the start is recorded beside the times.
@@ -81,26 +82,36 @@ def main() -> None:
     parser.add_argument("--task", default="es-ee")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--tree", type=Path, default=None, help="also time this source tree")
+    parser.add_argument("--tree-repeats", type=int, default=1, help="repeats of --tree")
     args = parser.parse_args()
     load = os.getloadavg()[0]
-    trees = {"this tree": ROOT, **({"--tree": args.tree.resolve()} if args.tree else {})}
-    runs = {}
-    for label, tree in trees.items():
-        runs[label] = measure(tree, args.data.resolve(), args.task, args.repeats) | {
-            "tree": str(tree)
+    trees = {"this tree": (ROOT, args.repeats)}
+    if args.tree:
+        trees["--tree"] = (args.tree.resolve(), args.tree_repeats)
+    runs: dict[str, dict] = {}
+    for label, (tree, repeats) in trees.items():
+        runs[label] = measure(tree, args.data.resolve(), args.task, repeats) | {
+            "tree": str(tree),
+            "repeats": repeats,
+            "load_average_1min_after": round(os.getloadavg()[0], 2),
         }
         r = runs[label]
         print(
             f"{label}: idle {r['idle_s_median']:.1f} s, busy {r['busy_s_median']:.1f} s "
-            f"(median of {args.repeats}), ratio {r['ratio']:.2f} (goal <= {GOAL_RATIO})"
+            f"(median of {repeats}), ratio {r['ratio']:.2f} (goal <= {GOAL_RATIO})",
+            flush=True,
         )
+        write(args, load, runs)
+
+
+def write(args: argparse.Namespace, load: float, runs: dict[str, dict]) -> None:
+    """The results so far, to :data:`RESULTS`."""
     result = {
         "benchmark": "bench_threads",
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {"cpus": available_cpus(), "platform": platform.platform()},
         "load_average_1min_at_start": round(load, 2),
         "command": f"fcra run --controller ddmpc --task {args.task} --data {args.data}",
-        "repeats": args.repeats,
         "busy_processes": max(1, available_cpus() - 1),
         "runs": runs,
         "goal_ratio": GOAL_RATIO,
