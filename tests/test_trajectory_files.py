@@ -132,11 +132,18 @@ def test_unreachable_point_and_joint_beyond_range_name_row_and_value(tmp_path):
 
 
 def test_shapes_have_their_size_period_and_centre(kin):
-    wp = tf.shape_waypoints("circle:radius=30,period=4,cycles=2,cy=10", DT)
+    wp = tf.shape_waypoints("circle:radius=30,period=4,cycles=2,cy=10,ramp=0", DT)
     centre = np.array([375.0, 10.0, -25.0]) * 1e-3
     assert wp.duration == pytest.approx(8.0)
     assert np.allclose(np.linalg.norm(wp.points - centre, axis=1), 0.030)
     assert np.allclose(wp.points[round(4.0 / DT)], wp.points[0])  # one period later
+    ramped = tf.shape_waypoints("circle:radius=30,period=4,cycles=2,cy=10,ramp=1.5", DT)
+    speed = np.linalg.norm(np.diff(ramped.points, axis=0), axis=1) / DT  # m/s
+    assert ramped.duration == pytest.approx(9.5)  # the two ramps lose half their time each
+    assert speed[0] < 1e-3 and speed[-1] < 1e-3  # from rest to rest
+    assert speed.max() == pytest.approx(2 * np.pi * 0.030 / 4, rel=1e-3)
+    assert np.abs(np.diff(speed)).max() < 3 * 2 * np.pi * 0.030 / 4 / 1.5 * DT  # smooth
+    assert np.allclose(ramped.points[-1], ramped.points[0])  # two whole turns
     line = tf.shape_waypoints("line:length=60,period=4", DT)
     assert np.ptp(line.points[:, 1]) == pytest.approx(0.060) and np.ptp(line.points[:, 2]) == 0
     eight = tf.shape_waypoints("figure8", DT)
@@ -159,4 +166,3 @@ def test_shapes_have_their_size_period_and_centre(kin):
 def test_bad_task_names_say_what_a_task_can_be(task, match):
     with pytest.raises(tf.TrajectoryError, match=match):
         check_task(task, 6)
-

@@ -17,8 +17,10 @@ aside, with a unit in brackets ignored (``x [mm]``); ``time`` is ``t``, ``beta1`
 
 Shapes (:func:`shape_waypoints`), in the plane facing the arm (y-z) around
 :data:`SHAPE_CENTRE_MM`: ``circle:radius=40,period=8``, ``line:length=80,period=4`` (along y,
-there and back), ``figure8:width=80,height=40,period=10``; every shape also takes ``cycles``
-and the centre ``cx``, ``cy``, ``cz`` (mm).
+there and back), ``figure8:width=80,height=40,period=10``; every shape also takes ``cycles``,
+the centre ``cx``, ``cy``, ``cz`` (mm) and ``ramp`` (s, default :data:`SHAPE_RAMP_S`): the
+shape's speed rises smoothly from rest over the first ``ramp`` seconds and falls back to rest
+over the last, so it starts and ends still (``ramp=0``: at speed throughout).
 
 :func:`waypoints_reference` turns waypoints into the loop's :class:`~fcra_sim.reference.Reference`:
 an approach from the arm's current pose to the first waypoint (a quintic of
@@ -56,7 +58,11 @@ SHAPES = {
     "line": {"length": 80.0, "period": 4.0},
     "figure8": {"width": 80.0, "height": 40.0, "period": 10.0},
 }
-"""The shapes and their parameters' defaults (mm, s); each also takes cycles, cx, cy, cz."""
+"""The shapes and their parameters' defaults (mm, s); each also takes cycles, cx, cy, cz and
+ramp."""
+SHAPE_RAMP_S = 1.0
+"""Default speed ramp at a shape's start and end, s (each ramp covers half its time's travel,
+so a shape of ``cycles * period`` at speed takes ``ramp`` longer)."""
 
 
 class TrajectoryError(ValueError):
@@ -224,7 +230,7 @@ def parse_shape(spec: str) -> tuple[str, dict[str, float]]:
     if name not in SHAPES:
         raise TrajectoryError(f"unknown shape {name!r}; shapes: {', '.join(SHAPES)}")
     cx, cy, cz = SHAPE_CENTRE_MM
-    params = {**SHAPES[name], "cycles": 1.0, "cx": cx, "cy": cy, "cz": cz}
+    params = {**SHAPES[name], "cycles": 1.0, "cx": cx, "cy": cy, "cz": cz, "ramp": SHAPE_RAMP_S}
     for item in filter(None, (s.strip() for s in text.split(","))):
         key, eq, value = item.partition("=")
         if not eq or key.strip() not in params:
@@ -235,18 +241,20 @@ def parse_shape(spec: str) -> tuple[str, dict[str, float]]:
             params[key.strip()] = float(value)
         except ValueError:
             raise TrajectoryError(f"{spec}: {key.strip()} = {value!r} is not a number") from None
-        if key.strip() not in ("cx", "cy", "cz") and not params[key.strip()] > 0:
+        if key.strip() == "ramp" and params["ramp"] < 0:
+            raise TrajectoryError(f"{spec}: ramp = {value} must be >= 0")
+        if key.strip() not in ("cx", "cy", "cz", "ramp") and not params[key.strip()] > 0:
             raise TrajectoryError(f"{spec}: {key.strip()} = {value} must be > 0")
     return name, params
 
 
 def shape_waypoints(spec: str, dt: float) -> Waypoints:
-    """A shape (see the module docstring) sampled every ``dt`` s, in task space (m), starting
-    on the shape at its speed."""
+    """A shape (see the module docstring) sampled every ``dt`` s, in task space (m)."""
     name, p = parse_shape(spec)
-    duration = p["cycles"] * p["period"]
+    ramp = min(p["ramp"], p["cycles"] * p["period"])
+    duration = p["cycles"] * p["period"] + ramp
     t = np.arange(round(duration / dt) + 1) * dt
-    phase = 2 * np.pi * t / p["period"]
+    phase = 2 * np.pi / p["period"] * _ramped_time(t, ramp, duration)
     if name == "circle":
         dy, dz = p["radius"] * np.sin(phase), -p["radius"] * np.cos(phase)
     elif name == "line":
@@ -256,6 +264,19 @@ def shape_waypoints(spec: str, dt: float) -> Waypoints:
     centre = np.array([p["cx"], p["cy"], p["cz"]])
     points = (centre + np.column_stack([np.zeros_like(t), dy, dz])) * 1e-3
     return Waypoints(t, points, "task", spec)
+
+
+def _ramped_time(t: np.ndarray, ramp: float, duration: float) -> np.ndarray:
+    """Time at full speed covered by ``t`` [K] s when the speed rises as the smoothstep
+    ``3x^2 - 2x^3`` over the first ``ramp`` s and falls over the last (``duration``)."""
+    if ramp <= 0:
+        return t
+    x_in = np.clip(t / ramp, 0.0, 1.0)
+    x_out = np.clip((duration - t) / ramp, 0.0, 1.0)
+    covered_in = ramp * (x_in**3 - x_in**4 / 2)  # integral of the smoothstep, s
+    lost_out = ramp * (0.5 - x_out + x_out**3 - x_out**4 / 2)  # behind full speed, s
+    full = np.clip(t - ramp, 0.0, None)
+    return np.where(t < ramp, covered_in, ramp / 2 + full - lost_out)
 
 
 def waypoints_reference(
