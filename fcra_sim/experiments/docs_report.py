@@ -249,21 +249,29 @@ def _soak(results: Results) -> str:
 
 
 def _calibration(results: Results) -> str:
+    """`bench_calibrate.py` on the stand-in arm: held-out replay error of the default, fitted
+    and true-parameter twins, the delay, drive gains, encoder offsets and the physics."""
     c = results("calibrate.json")
+    rmse, delay = c["holdout_rmse_deg"], c["delay_steps"]
     lines = [
-        f"`python benchmarks/bench_calibrate.py --samples {c['samples_per_dataset']} --jobs "
-        f"{c['jobs']}`: {c['datasets']} payloads x {c['samples_per_dataset']} samples of a twin "
-        "whose parameters were changed (seeded, not told to the fit). Held-out replay RMSE "
-        f"**{c['holdout_rmse_deg']['default']:.3f} -> {c['holdout_rmse_deg']['fitted']:.3f} deg** "
-        f"({c['holdout_rmse_deg']['cut']:.0f}x; goal >= 5x); {c['replays']} replays in "
+        f"`python benchmarks/bench_calibrate.py --samples {c['samples_per_payload']} --jobs "
+        f"{c['jobs']}`: the stand-in arm (`{c['arm']}`), {len(c['payloads'])} payloads x "
+        f"{c['samples_per_payload']} samples fitted, a {c['holdout_samples_per_payload']}-sample "
+        f"recording per payload held out. Held-out replay RMSE: default twin "
+        f"{rmse['default']:.3f} deg, calibrated **{rmse['fitted']:.4f} deg**, the twin of the "
+        f"stand-in's true values {rmse['true_parameters']:.4f} deg (x{c['fitted_over_true']:.2f} "
+        f"of the best a fit can do, goal 1.5; x{c['default_over_fitted']:.1f} below the default, "
+        f"goal 5). Delay {delay['fitted']} steps (true {delay['true']}); drive gains within "
+        f"{c['drive_gain']['max_abs_error_pct']:.3f} % (goal 2 %); joint-encoder offsets within "
+        f"{c['joint_offset_deg']['max_abs_error_deg']:.4f} deg; {c['replays']} replays in "
         f"{c['calibrate_s']:.0f} s on {c['jobs']} processes, plus {c['collect_s']:.0f} s to "
-        "collect the data.",
+        "record.",
         "",
         *_table(
             ("parameter", "default", "true", "fitted", "error %", "standard error %"),
             ((f"`{p['parameter']}`", f"{p['start']:.4g}", f"{p['true']:.4g}",
               f"{p['fitted']:.4g}", f"{p['error_pct']:+.2f}", f"{p['std_pct']:.3f}")
-             for p in c["parameters"]),
+             for p in c["physics"]),
         ),
     ]  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -415,9 +423,10 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
         "python benchmarks/bench_rl.py --part speed", "rl.json"),
     Row("`gymnasium.make_vec(\"FCRA-v2\")`, random actions", "-", _vec_row,
         "python benchmarks/bench_rl.py --part speed", "rl.json"),
-    Row("calibration of a changed twin, 6 payloads", "RMSE cut >= 5x, < 10 min",
-        lambda c: f"**{c['holdout_rmse_deg']['cut']:.0f}x**, worst parameter error "
-        f"{max(abs(p['error_pct']) for p in c['parameters']):.2f} %, {c['calibrate_s']:.0f} s",
+    Row("calibration on the stand-in arm, a recording per payload held out",
+        "held-out RMSE <= 1.5x the true parameters', >= 5x below the default's; <= 10 min",
+        lambda c: f"**x{c['fitted_over_true']:.2f}** of the true parameters', "
+        f"x{c['default_over_fitted']:.1f} below the default's; {c['calibrate_s']:.0f} s",
         "python benchmarks/bench_calibrate.py --samples 6000 --jobs 2", "calibrate.json"),
     Row("CAN commissioning against independent CiA 402 drives", "every connect",
         lambda c: f"{c['connect']['succeeded']} of {c['connect']['connects']} connects; PC "
@@ -535,7 +544,15 @@ def render_text(text: str, path: Path, results: Results, only: Sequence[str] = (
     for name, start, end in reversed(blocks_in(text, path)):
         if only and name not in only:
             continue
-        body = _no_machine_paths(BLOCKS[name].render(results), BLOCKS[name].sources)
+        block = BLOCKS[name]
+        try:
+            body = _no_machine_paths(block.render(results), block.sources)
+        except (KeyError, IndexError, TypeError) as err:
+            files = ", ".join((RESULTS / f).as_posix() for f in block.sources)
+            raise DocsError(
+                f"{path}: block {name!r} cannot be rendered from {files}: "
+                f"{type(err).__name__} {err} (did the file's format change?)"
+            ) from None
         lines[start + 1 : end] = [body if body.endswith("\n") else body + "\n"]
     return "".join(lines)
 
