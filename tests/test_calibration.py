@@ -95,6 +95,21 @@ def test_calibration_recovers_gains_delay_and_offsets_of_the_stand_in(drives_onl
     assert np.sqrt(np.mean((np.array(readings) - ds.y) ** 2)) < 3 * truth.joint_noise
 
 
+def test_a_delay_alone_is_found_to_the_physics_step():
+    """Two control periods and three steps of delay, nothing else fitted: the grid search
+    of replays lands on it exactly, and the held-out tail says it is the same replay."""
+    arm_cfg = ArmConfig(latency_steps=23)
+    recs = [Recording("late", record(SimArm(arm_cfg, payload=1.0, seed=0), 1.0, 400, 0))]
+    cal = calibrate(
+        recs, parameters=(), fit_gains=False, parallel={"workers": 1}, show_progress=False
+    )
+    assert cal.fitted.latency_steps == 23 and cal.fitted.drive_gain == 1.0
+    assert min(cal.delay_costs, key=cal.delay_costs.get) == 23
+    assert "NOT an independent recording" in cal.split_rule
+    before, after = cal.holdout_rmse_deg
+    assert after < before / 5
+
+
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(delay=st.integers(0, 30), gain=st.floats(0.9, 1.1))
 def test_delay_estimate_from_impulse_responses_is_within_the_grid(delay: int, gain: float):

@@ -409,8 +409,7 @@ def calibrate(
     lower = np.r_[x_start[:n_phys] - math.log(BOUND), x_start[n_phys:] - math.log(GAIN_BOUND)]
     upper = np.r_[x_start[:n_phys] + math.log(BOUND), x_start[n_phys:] + math.log(GAIN_BOUND)]
     steps = np.r_[np.full(n_phys, DIFF_STEP), np.full(start.n_motors, GAIN_STEP)]
-    if not fit_gains:
-        lower[n_phys:], upper[n_phys:] = x_start[n_phys:] - 1e-12, x_start[n_phys:] + 1e-12
+    free = np.r_[np.ones(n_phys, dtype=bool), np.full(start.n_motors, fit_gains)]
 
     def config(x: np.ndarray, delay: int, offset: np.ndarray | None = None) -> ArmConfig:
         values = np.exp(x)
@@ -440,39 +439,54 @@ def calibrate(
                 partial(config, x), delay_est, short, replays, recordings, stride, True
             )
 
-    # 2. gains and physics by least squares, the delay searched again around the fit
-    solve = _Solver(config, fitted_segments, replays, recordings, stride, steps, upper)
+    # 2. gains and physics by least squares on the free log-parameters z = x[free], the
+    # delay searched again around the fit
+    fixed = x.copy()
+
+    def expand(z: np.ndarray) -> np.ndarray:
+        full = fixed.copy()
+        full[free] = z
+        return full
+
+    def config_free(z: np.ndarray, delay: int, offset: np.ndarray | None = None) -> ArmConfig:
+        return config(expand(z), delay, offset)
+
+    solve = _Solver(
+        config_free, fitted_segments, replays, recordings, stride, steps[free], upper[free]
+    )
+    z = x[free]
     for attempt in range(2):
-        result = least_squares(
-            solve.residuals,
-            x,
-            jac=solve.jacobian,
-            args=(delay,),
-            bounds=(lower, upper),
-            method="trf",
-            x_scale=1.0,
-            ftol=TOLERANCE,
-            xtol=TOLERANCE,
-            max_nfev=max_iterations if attempt == 0 else max(2, max_iterations // 2),
-        )
-        x = result.x
+        if z.size:
+            z = least_squares(
+                solve.residuals,
+                z,
+                jac=solve.jacobian,
+                args=(delay,),
+                bounds=(lower[free], upper[free]),
+                method="trf",
+                x_scale=1.0,
+                ftol=TOLERANCE,
+                xtol=TOLERANCE,
+                max_nfev=max_iterations if attempt == 0 else max(2, max_iterations // 2),
+            ).x
         if not fit_delay:
             break
         new_delay, delay_costs = _grid(
-            partial(config, x), delay, fitted_segments, replays, recordings, stride, False
+            partial(config_free, z), delay, fitted_segments, replays, recordings, stride, False
         )
         if new_delay == delay:
             break
         delay = new_delay
+    x = expand(z)
 
     # 3. offsets, noise, uncertainty, held-out errors
-    best = solve.residuals_of(x, delay)
+    best = solve.residuals_of(z, delay)
     fitted = config(x, delay, np.clip(best.offset, -0.2, 0.2))
     fitted = fitted.replace(joint_encoder_noise=_noise(best.joints, start))
-    jac = solve.jacobian(x, delay)
-    free = upper - lower > 1e-9
     cov = np.zeros((len(x), len(x)))
-    cov[np.ix_(free, free)] = uncertainty.hac_covariance(jac[:, free], best.vector, best.rows)
+    if z.size:
+        jac = solve.jacobian(z, delay)
+        cov[np.ix_(free, free)] = uncertainty.hac_covariance(jac, best.vector, best.rows)
     log_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     corr = uncertainty.correlation(cov)
     at_bound = [
@@ -530,7 +544,16 @@ def calibrate(
 class _Solver:
     """The residual function and its parallel forward-difference Jacobian, cached by point."""
 
-    def __init__(self, config, segments, replays, recordings, stride, steps, upper):
+    def __init__(
+        self,
+        config: Callable[[np.ndarray, int], ArmConfig],
+        segments: Sequence[Segment],
+        replays: Replayer,
+        recordings: Sequence[Recording],
+        stride: int,
+        steps: np.ndarray,
+        upper: np.ndarray,
+    ):
         self.config, self.segments, self.replays = config, segments, replays
         self.recordings, self.stride, self.steps, self.upper = recordings, stride, steps, upper
         self.cache: dict[bytes, Residuals] = {}
