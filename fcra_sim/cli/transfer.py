@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.control.tasks import TASKS
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -33,8 +32,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="PID gains tuned on the twin (`fcra tune-pid --arm-config`); without: DDMPC only",
     )  # fmt: skip
     p.add_argument(
-        "--tasks", nargs="+", choices=TASKS, default=["five", "es-ee"], metavar="TASK",
-        help=f"tasks, of {', '.join(TASKS)} (default five es-ee)",
+        "--tasks", nargs="+", default=["five", "es-ee"], metavar="TASK",
+        help="standard tasks: es-ee, five, letters, repeatability (default five es-ee)",
     )  # fmt: skip
     p.add_argument(
         "--payloads", type=float, nargs="+", default=[0.0, 1.5], metavar="KG",
@@ -56,10 +55,16 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim import storage
     from fcra_sim.config import ArmConfig
     from fcra_sim.control.policies import load_pid
+    from fcra_sim.control.tasks import TASKS
     from fcra_sim.datasets import dataset as datasets
     from fcra_sim.identification.transfer import CONTROLLERS, markdown, transfer
     from fcra_sim.parallel import ParallelError, backend_options
 
+    unknown = [t for t in args.tasks if t not in TASKS]
+    if unknown:
+        print(f"fcra transfer: error: unknown --tasks {unknown}; choose from {TASKS}",
+              file=sys.stderr)  # fmt: skip
+        return 2
     if len(args.seeds) < 3:
         print(f"fcra transfer: error: give at least 3 --seeds, got {args.seeds}", file=sys.stderr)
         return 2
