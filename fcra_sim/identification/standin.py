@@ -139,7 +139,7 @@ def truth(spec: StandInSpec | None = None) -> StandInTruth:
         config=physics.replace(
             drive_gain=tuple(gain),
             latency_steps=delay,
-            motor_backlash=spec.backlash,
+            motor_backlash=2 * spec.backlash,  # ArmConfig holds the full play
             joint_encoder_offset=tuple(offset),
             joint_encoder_noise=noise,
         ),
