@@ -331,3 +331,41 @@ def test_an_undervoltage_stops_the_arm(tmp_path):
         assert [states[m] for m in others] == ["OPERATION ENABLED"] * 8
         np.testing.assert_array_equal(twin.target_velocities(), np.zeros(9))
         assert_recording_kept(arm, records, tmp_path)
+
+
+def stall_once(twin: TwinOnBus, index: int, seconds: float) -> None:
+    """The board's SDO server answers the first write of ``index`` ``seconds`` late, as when
+    a full garbage collection of the twin's process (0.1 s of CPU) runs on a loaded machine:
+    it holds the receive thread that answers every SDO of the twin."""
+    board = twin.encoder_board
+    written = board.written
+    stalled = []
+
+    def slow(i: int, subindex: int, value: int | bytes) -> None:
+        if i == index and not stalled:
+            stalled.append(i)
+            time.sleep(seconds)
+        written(i, subindex, value)
+
+    board.written = slow
+
+
+@pytest.mark.parametrize("sdo_timeout", [0.3, None], ids=["canopen-default", "twin-config"])
+def test_an_sdo_answer_stalled_half_a_second(sdo_timeout):
+    hw = bench_config()
+    if sdo_timeout is not None:
+        hw = dataclasses.replace(hw, bus=dataclasses.replace(hw.bus, sdo_timeout=sdo_timeout))
+    with TwinOnBus(hw, seed=0) as twin:
+        stall_once(twin, 0x1801, 0.5)  # the board's TPDO2, configured last at connect
+        arm = CanArm(hw)
+        if sdo_timeout is None:  # the twin config's 1 s covers it
+            with arm:
+                assert all(n.sdo.RESPONSE_TIMEOUT == 1.0 for n in (*arm.drives, arm.board))
+                arm.send_action(U)
+            return
+        with pytest.raises(
+            ArmError,
+            match=r"joint-encoder board \(node 10\) does not answer SDO \(the configuration of "
+            r"TPDO2 .* within bus.sdo_timeout = 0.3 s\)",
+        ):
+            arm.connect()

@@ -206,6 +206,7 @@ class CanArm(Arm):
             joints.node_id, od.object_dictionary(joints.eds, joints.node_id)
         )
         for node in (*self.drives, self.board):
+            node.sdo.RESPONSE_TIMEOUT = bus.sdo_timeout
             network.add_node(node)
         try:
             network.bus = open_bus(bus)

@@ -40,6 +40,9 @@ class BusConfig:
         bitrate: bit/s.
         period: SYNC period = control period, s (0.02 s: 50 Hz).
         sync_timeout: every TPDO answering a SYNC must arrive within this, s.
+        sdo_timeout: every SDO response (connect, disconnect) must arrive within this, s
+            (canopen's 0.3 s by default; longer where master and nodes share a loaded,
+            not real-time machine, as the twin on the bus does).
         options: more python-can keyword arguments of the interface (e.g. ``port`` of
             udp_multicast).
     """
@@ -49,6 +52,7 @@ class BusConfig:
     bitrate: int = 1_000_000
     period: float = 0.02
     sync_timeout: float = 0.015
+    sdo_timeout: float = 0.3
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -386,7 +390,8 @@ def _check(cfg: HwConfig, err: _Errors) -> None:
     b, h, d, j = cfg.bus, cfg.heartbeat, cfg.drives, cfg.joint_encoders
     for where, value in (
         ("bus.bitrate", b.bitrate), ("bus.period", b.period),
-        ("bus.sync_timeout", b.sync_timeout), ("heartbeat.pc_producer_time", h.pc_producer_time),
+        ("bus.sync_timeout", b.sync_timeout), ("bus.sdo_timeout", b.sdo_timeout),
+        ("heartbeat.pc_producer_time", h.pc_producer_time),
         ("heartbeat.drive_consumer_time", h.drive_consumer_time),
         ("heartbeat.node_producer_time", h.node_producer_time),
         ("heartbeat.pc_consumer_time", h.pc_consumer_time),

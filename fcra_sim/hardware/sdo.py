@@ -42,7 +42,8 @@ class SdoAccess:
         if isinstance(e, SdoAbortedError):
             return ArmError(f"CanArm: {self.name(node_id)} refused {action}: {od.abort_meaning(e)}")
         return ArmError(
-            f"CanArm: {self.name(node_id)} does not answer SDO ({action}: {e}); check "
+            f"CanArm: {self.name(node_id)} does not answer SDO ({action}: {e} within "
+            f"bus.sdo_timeout = {self.hw.bus.sdo_timeout} s); check "
             f"power, wiring, node id and bitrate ({self.hw.source})"
         )
 
