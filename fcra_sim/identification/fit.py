@@ -122,6 +122,8 @@ class Calibration:
         undetermined: names with a standard error over 25 %.
         structure: the residual's structure (:class:`~.uncertainty.Structure`).
         delay_costs: ``{steps: cost}`` of the last delay grid search.
+        converged: whether the last least-squares solve met its tolerance (False: it
+            stopped at ``max_iterations``; the standard errors assume a converged fit).
         fit_rmse_deg, holdout_rmse_deg: (start, fitted) joint RMS replay error, deg (the
             held-out one None when nothing is held out).
         holdout_per_joint_deg: ``{payload: {"start": [2n], "fitted": [2n]}}``, deg.
@@ -141,6 +143,7 @@ class Calibration:
     undetermined: list[str]
     structure: list[uncertainty.Structure]
     delay_costs: dict[int, float]
+    converged: bool
     fit_rmse_deg: tuple[float, float]
     holdout_rmse_deg: tuple[float | None, float | None]
     holdout_per_joint_deg: dict[float, dict[str, list[float]]]
@@ -205,7 +208,15 @@ class Calibration:
 
     def warnings(self) -> list[str]:
         """Plain sentences on what not to trust."""
-        out = [f"{p} ended at its bound: the fit wanted it further" for p in self.at_bound]
+        out = (
+            []
+            if self.converged
+            else [
+                "the solver stopped at its iteration limit before converging: the parameters and "
+                "their standard errors may not be final (raise --iterations)"
+            ]
+        )
+        out += [f"{p} ended at its bound: the fit wanted it further" for p in self.at_bound]
         out += [
             f"{c['a']} and {c['b']} cannot be told apart (correlation {c['correlation']:+.3f})"
             for c in self.correlated
@@ -229,6 +240,7 @@ class Calibration:
             "undetermined": self.undetermined,
             "residual_structure": [s.__dict__ for s in self.structure],
             "warnings": self.warnings(),
+            "converged": self.converged,
             "delay_grid_cost": {str(k): v for k, v in sorted(self.delay_costs.items())},
             "fit_rmse_deg": {"start": self.fit_rmse_deg[0], "fitted": self.fit_rmse_deg[1]},
             "holdout_rmse_deg": {
@@ -455,9 +467,10 @@ def calibrate(
         config_free, fitted_segments, replays, recordings, stride, steps[free], upper[free]
     )
     z = x[free]
+    converged = True
     for attempt in range(2):
         if z.size:
-            z = least_squares(
+            result = least_squares(
                 solve.residuals,
                 z,
                 jac=solve.jacobian,
@@ -468,7 +481,8 @@ def calibrate(
                 ftol=TOLERANCE,
                 xtol=TOLERANCE,
                 max_nfev=max_iterations if attempt == 0 else max(2, max_iterations // 2),
-            ).x
+            )
+            z, converged = result.x, result.status > 0  # status 0: stopped at max_nfev
         if not fit_delay:
             break
         new_delay, delay_costs = _grid(
@@ -528,6 +542,7 @@ def calibrate(
         undetermined=undetermined,
         structure=structure,
         delay_costs=delay_costs,
+        converged=converged,
         fit_rmse_deg=fit_rmse,
         holdout_rmse_deg=(held["pooled"][0], held["pooled"][1]),
         holdout_per_joint_deg={
