@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.ddmpc import DDMPC
+from controllers.ddmpc import DDMPC, DDMPCSettings
 from controllers.deepc import DeePC
 from controllers.selection import (
     CRITERIA,
@@ -312,11 +312,11 @@ def print_twin(r: dict) -> None:
 # ---------------------------------------------------------------- main
 def build(datasets: list[Dataset], soft: bool, criterion: str, paper: bool):
     plants = [arm_like_plant(p) for p in range(len(datasets))]
+    settings = DDMPCSettings(eq12=paper, weights=WEIGHTS).box(U_MAX)
     return SelectingController(
         datasets,
         n_ini=N_INI,
         horizon=HORIZON,
-        paper=paper,
         criterion=criterion,
         window=WINDOW,
         vote_steps=25,
@@ -324,10 +324,7 @@ def build(datasets: list[Dataset], soft: bool, criterion: str, paper: bool):
         slack_weight=slack_weight_for_noise(NOISE, datasets[0][0].shape[0], WINDOW),
         inverse_models=[p.inverse_model for p in plants],
         dt=DT,
-        weights=WEIGHTS,
-        u_min=-U_MAX,
-        u_max=U_MAX,
-        **(SOFT if soft else {}),
+        settings=settings.replace(**SOFT) if soft else settings,
     )
 
 
@@ -461,9 +458,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     # 5. pooled "all data" G against the DSA's G on plant 2.
-    pooled = DDMPC(
-        datasets, n_ini=N_INI, horizon=HORIZON, paper=args.paper, u_min=-U_MAX, u_max=U_MAX
-    )
+    pooled_settings = DDMPCSettings.paper() if args.paper else DDMPCSettings()
+    pooled = DDMPC(datasets, n_ini=N_INI, horizon=HORIZON, settings=pooled_settings.box(U_MAX))
     r_pool = closed_loop(plant, single_step(pooled, plant), steps, pooled.n_past)
     r_dsa = out["controller_step"]["input_box_only"]
     out["pooled_vs_dsa"] = {
@@ -498,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # 4. the same QP in CVXPY, and DeePC with K as variables, against ours (all eq. 12's form).
     u2, y2 = datasets[2]
-    mpc = DDMPC(u2, y2, N_INI, HORIZON, paper=True, u_min=-U_MAX, u_max=U_MAX)
+    mpc = DDMPC(u2, y2, N_INI, HORIZON, settings=DDMPCSettings.paper().box(U_MAX))
     u_ini, y_ini = datasets[2][0][:N_INI], datasets[2][1][:N_INI]
     y_ref = reference(10, 3)[1 : 1 + HORIZON]
     ours = median_time(lambda: mpc.solve(u_ini, y_ini, y_ref), 500)

@@ -14,6 +14,7 @@ _LAZY = {
     "block_hankel": ("controllers.hankel", "block_hankel"),
     "check_persistently_exciting": ("controllers.hankel", "check_persistently_exciting"),
     "DDMPC": ("controllers.ddmpc", "DDMPC"),
+    "DDMPCSettings": ("controllers.ddmpc_settings", "DDMPCSettings"),
     "MPCResult": ("controllers.ddmpc", "MPCResult"),
     "MPCWeights": ("controllers.weights", "MPCWeights"),
     "DeePC": ("controllers.deepc", "DeePC"),

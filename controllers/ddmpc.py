@@ -12,7 +12,7 @@ where ``R_Z``, ``R_Yf`` are ``R``'s columns of ``[U_p; Y_p; U_f]`` and ``Y_f``. 
 pseudo-inverse of the ``[*, N]`` matrix nor ``K`` is ever formed, and the cost is one QR of
 ``[N, L(m+c)]`` (blockwise) plus an SVD of a ``[L(m+c), (m+c) n_ini + m l]`` matrix.
 
-Velocity form (``paper=False``, the default): the same predictor fitted on the pairs
+Velocity form (``DDMPCSettings.eq12 = False``, the default): the same predictor fitted on the pairs
 ``(u_t, dy_t)`` with ``dy_t = y_t - y_{t-1}`` (the change of the output over each input's
 step) predicts the changes, and the outputs are their running sum from the last measurement::
 
@@ -27,9 +27,9 @@ outputs are exactly ``y_0`` whatever the data, so the MPC at rest is in equilibr
 between the data and the plant, leave no steady-state error. Eq. (12) fits the output *level*
 too; on data whose level-dependent part no linear map explains (gravity sag under a payload)
 its free response drifts, the MPC holds a command against a drift that does not happen, and
-an offset stays (see ``tests/test_ddmpc.py``). ``paper=True`` is eq. (12) as written.
+an offset stays (see ``tests/test_ddmpc.py``). ``eq12 = True`` is eq. (12) as written.
 
-Noisy data (``regularization``):
+Noisy data (``DDMPCSettings.regularization``):
 
 * ``None``: exact pseudo-inverse, singular values below ``s_max * max(rows, columns) * eps``
   (numpy's rank tolerance) are dropped;
@@ -66,10 +66,12 @@ OSQP sees whitened inputs ``v`` with ``u = T v`` and ``T^T H_u T = I`` (``H_u`` 
 Hessian): the Hessian becomes the identity and ADMM converges in a handful of iterations even
 with badly scaled weights (Q = 1e4 against R = 70).
 
-Weights are an :class:`~controllers.weights.MPCWeights` in SI units. The default is the
-paper's numbers (stated with the joint angles in degrees) converted to radians for eq. (12)
-(``paper=True``), and :meth:`~controllers.weights.MPCWeights.velocity_form` (the same with R
-a fifth) for the velocity form.
+Every setting (form, weights, bounds, regularization, slack, OSQP) is one validated
+:class:`~controllers.ddmpc_settings.DDMPCSettings`. Weights are an
+:class:`~controllers.weights.MPCWeights` in SI units: the default is
+:meth:`~controllers.weights.MPCWeights.velocity_form` (the paper's numbers with R a fifth) for
+the velocity form, and :meth:`DDMPCSettings.paper` is eq. (12) with the paper's numbers
+(stated with the joint angles in degrees) converted to radians.
 
 Units follow the data: for the FCRA, u are motor velocities [rad/s] and y joint angles [rad].
 The pairs ``(u_t, y_t)`` are used as given: the predicted ``y_1`` is whatever output the data
@@ -85,6 +87,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings, Regularization, checked
 from controllers.hankel import check_persistently_exciting, hankel_r_factor
 from controllers.mpc_base import (
     DEFAULT_OSQP,
@@ -98,11 +101,15 @@ from controllers.mpc_base import (
     terminal_selector,
     window_rows,
 )
-from controllers.weights import MPCWeights
 
-__all__ = ["BOX_ONLY_OSQP", "DDMPC", "MPCResult", "model_segments", "predictor_from_factor"]
-
-Regularization = tuple[str, float] | None
+__all__ = [
+    "BOX_ONLY_OSQP",
+    "DDMPC",
+    "DDMPCSettings",
+    "MPCResult",
+    "model_segments",
+    "predictor_from_factor",
+]
 
 BOX_ONLY_OSQP = DEFAULT_OSQP | {"scaling": 0, "alpha": 1.0, "check_termination": 1}
 """OSQP settings of a DDMPC with the input box only (no soft output bounds), whose whitened QP
@@ -117,12 +124,12 @@ Hessian) Ruiz equilibration is needed, and :data:`DEFAULT_OSQP` is used."""
 
 
 def model_segments(
-    pairs: Sequence[tuple[np.ndarray, np.ndarray]], paper: bool
+    pairs: Sequence[tuple[np.ndarray, np.ndarray]], eq12: bool
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The data the predictor is fitted on: the pairs ``(u, y)`` as given (``paper``), or
+    """The data the predictor is fitted on: the pairs ``(u, y)`` as given (``eq12``), or
     ``(u[1:], y[1:] - y[:-1])`` (the velocity form: each input with the output's change over
     that step)."""
-    if paper:
+    if eq12:
         return list(pairs)
     return [(u[1:], np.diff(y, axis=0)) for u, y in pairs]
 
@@ -191,25 +198,12 @@ class DDMPC(HankelMPCBase):
         y_data: outputs [N, c] (joint angles, rad) sampled with ``u_data``.
         n_ini: past samples that fix the initial condition.
         horizon: prediction horizon l.
-        paper: True: the paper's predictor on ``(u, y)`` (eq. 12); False (default): the
-            velocity form on ``(u, dy)`` (offset-free; see the module docstring). The past
-            window is ``n_past`` = ``n_ini`` samples (paper) or ``n_ini + 1``.
-        weights: the weights of eq. (14) in SI units; None is :meth:`MPCWeights.paper`
-            (the paper's numbers with the outputs read in degrees, converted to rad) with
-            ``paper``, else :meth:`MPCWeights.velocity_form`.
-        Q, R, S, F, P: single terms replacing those of ``weights`` (scalar, vector =
-            diagonal, or matrix; SI); None keeps ``weights``' term.
-        u_min, u_max: hard input box [m] or scalar (None = unbounded).
-        y_min, y_max: soft output box [c] or scalar.
-        dy_min, dy_max: soft bounds on ``y_k - y_{k-1}`` per step [c] or scalar.
-        regularization: None, ("rank", k) or ("ridge", lam); see the module docstring.
-        n_states: if given (h), the data must be PE of order ``n_ini + horizon + h``
-            (Willems' lemma); otherwise of order ``n_ini + horizon``.
-        slack_weight: quadratic slack penalty [1/unit(y)^2]; default ``1e3 * lambda_max(Q)``
-            (see the module docstring; larger weights cost OSQP iterations).
-        slack_tol: a slack above this [unit(y)] counts as active.
-        osqp_settings: overrides of the OSQP settings (defaults: :data:`BOX_ONLY_OSQP` with the
-            input box only, :data:`~controllers.mpc_base.DEFAULT_OSQP` with soft bounds).
+        settings: the form, weights, bounds, regularization, slack and OSQP settings
+            (:class:`~controllers.ddmpc_settings.DDMPCSettings`; the default is the velocity
+            form, :meth:`DDMPCSettings.paper` the paper's eq. 12). The past window is
+            ``n_past`` = ``n_ini`` samples (eq. 12) or ``n_ini + 1`` (velocity form).
+            The OSQP defaults are :data:`BOX_ONLY_OSQP` with the input box only,
+            :data:`~controllers.mpc_base.DEFAULT_OSQP` with soft bounds.
     """
 
     def __init__(
@@ -219,19 +213,17 @@ class DDMPC(HankelMPCBase):
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        paper: bool = False,
-        regularization: Regularization = None,
-        n_states: int | None = None,
-        **options,
+        settings: DDMPCSettings = DEFAULT_SETTINGS,
     ) -> None:
-        segs = model_segments(segments(u_data, y_data), paper)
+        settings = checked(settings)
+        segs = model_segments(segments(u_data, y_data), settings.eq12)
         L = n_ini + horizon
         factor = hankel_r_factor(segs, L)
         m, c = segs[0][0].shape[1], segs[0][1].shape[1]
         n_columns = sum(u.shape[0] - L + 1 for u, _ in segs)
-        _check_excitation(segs, factor[:, : L * m], L, n_columns, n_states)
-        G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
-        self._setup(G, m, c, n_ini, horizon, paper=paper, **options)
+        _check_excitation(segs, factor[:, : L * m], L, n_columns, settings.n_states)
+        G = predictor_from_factor(factor, m, c, n_ini, horizon, settings.regularization, n_columns)
+        self._setup(G, m, c, n_ini, horizon, settings)
 
     @classmethod
     def from_factor(
@@ -243,22 +235,20 @@ class DDMPC(HankelMPCBase):
         horizon: int = 6,
         *,
         n_columns: int,
-        regularization: Regularization = None,
-        paper: bool = False,
-        **options,
+        settings: DDMPCSettings = DEFAULT_SETTINGS,
     ) -> DDMPC:
         """A DDMPC from a Gram factor of depth ``n_ini + horizon`` (shared with a selector).
 
         ``factor`` comes from :func:`controllers.hankel.hankel_r_factor` on
-        :func:`model_segments` of the data (``(u, y)`` with ``paper``, ``(u, dy)``
+        :func:`model_segments` of the data (``(u, y)`` with ``settings.eq12``, ``(u, dy)``
         otherwise), ``n_columns`` is the number of Hankel columns behind it; the data must be
-        PE of order ``n_ini + horizon``. ``options`` are the constructor's keywords from
-        ``weights`` to ``osqp_settings``.
+        PE of order ``n_ini + horizon`` (``settings.n_states`` is not used).
         """
         L = n_ini + horizon
         _check_factor_excitation(factor[:, : L * m], L, n_columns)
+        regularization = checked(settings).regularization
         G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
-        return cls.from_predictor(G, m, c, n_ini, horizon, paper=paper, **options)
+        return cls.from_predictor(G, m, c, n_ini, horizon, settings=settings)
 
     @classmethod
     def from_predictor(
@@ -269,63 +259,48 @@ class DDMPC(HankelMPCBase):
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        paper: bool = False,
-        **options,
+        settings: DDMPCSettings = DEFAULT_SETTINGS,
     ) -> DDMPC:
         """A DDMPC on a given predictor ``G`` [horizon*c, (m+c) n_ini + m horizon] of the
-        model data (``y`` with ``paper``, ``dy`` otherwise; e.g. another DDMPC's ``G``).
-
-        ``options`` are the constructor's keywords from ``weights`` to ``osqp_settings``
-        (single terms ``Q`` .. ``P`` included).
-        """
+        model data (``y`` with ``settings.eq12``, ``dy`` otherwise; e.g. another DDMPC's
+        ``G``); ``settings.regularization`` and ``n_states`` are not used."""
         obj = cls.__new__(cls)
-        obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, paper=paper, **options)
+        obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, settings)
         return obj
 
     # ------------------------------------------------------------------ construction
     def _setup(
-        self,
-        G,
-        m,
-        c,
-        n_ini,
-        horizon,
-        *,
-        paper: bool,
-        y_min=None,
-        y_max=None,
-        dy_min=None,
-        dy_max=None,
-        slack_weight: float | None = None,
-        slack_tol: float = 1e-4,
-        osqp_settings: dict | None = None,
-        **base,
+        self, G: np.ndarray, m: int, c: int, n_ini: int, horizon: int, settings: DDMPCSettings
     ) -> None:
-        """The controller on the predictor ``G`` (the keywords: see the class; ``base``:
-        those of :meth:`HankelMPCBase._init_base`, ``weights`` .. ``u_max``)."""
-        if base.get("weights") is None:
-            base["weights"] = MPCWeights.paper() if paper else MPCWeights.velocity_form()
-        self._init_base(m, c, n_ini, horizon, **base)
+        """The controller on the predictor ``G`` with ``settings``."""
+        self.settings = checked(settings)
+        eq12 = settings.eq12
+        self._init_base(
+            m,
+            c,
+            n_ini,
+            horizon,
+            weights=settings.weights,
+            u_min=settings.u_min,
+            u_max=settings.u_max,
+        )
         l = horizon
         n_model = (m + c) * n_ini
         if G.shape != (l * c, n_model + m * l):
             raise ValueError(f"G must be [{l * c}, {n_model + m * l}], got {G.shape}")
         if not np.all(np.isfinite(G)):
             raise ValueError("G contains NaN or inf")
-        self.paper = bool(paper)
-        self.n_past = n_ini if paper else n_ini + 1
+        self.n_past = n_ini if eq12 else n_ini + 1
         self.G = G
         # y = G1 w + G2 u with w = [u_ini (n_ini m); y_past (n_y c)], the last n_y outputs.
-        self._n_y = n_ini if paper else n_ini + 1
-        G1, G2 = (G[:, :n_model], G[:, n_model:]) if paper else _velocity(G, m, c, n_ini, l)
+        self._n_y = n_ini if eq12 else n_ini + 1
+        G1, G2 = (G[:, :n_model], G[:, n_model:]) if eq12 else _velocity(G, m, c, n_ini, l)
         n_w, n_u = G1.shape[1], m * l
         self._G1, self._G2 = G1, G2
-        self.y_min, self.y_max = bound_pair(y_min, y_max, c, "y")
-        self.dy_min, self.dy_max = bound_pair(dy_min, dy_max, c, "dy")
-        self.slack_tol = float(slack_tol)
-        slack_weight = 1e3 * self.q_max if slack_weight is None else float(slack_weight)
-        if not slack_weight > 0:
-            raise ValueError(f"slack_weight must be > 0, got {slack_weight}")
+        self.y_min, self.y_max = bound_pair(settings.y_min, settings.y_max, c, "y")
+        self.dy_min, self.dy_max = bound_pair(settings.dy_min, settings.dy_max, c, "dy")
+        self.slack_tol = settings.slack_tol
+        slack_weight = 1e3 * self.q_max if settings.slack_weight is None else settings.slack_weight
 
         eye_l = np.eye(l)
         Qb, Rb, Pb, Fb = (np.kron(eye_l, W) for W in (self.Q, self.R, self.P, self.F))
@@ -400,7 +375,7 @@ class DDMPC(HankelMPCBase):
         self._l = np.r_[np.tile(self.u_min, l), np.zeros(n_e)]
         self._u = np.r_[np.tile(self.u_max, l), np.zeros(n_e)]
         defaults = DEFAULT_OSQP if n_e else BOX_ONLY_OSQP
-        self._setup_solver(P_qp, A_qp, defaults | (osqp_settings or {}), fixed_bounds=n_e == 0)
+        self._setup_solver(P_qp, A_qp, defaults | dict(settings.osqp), fixed_bounds=n_e == 0)
 
     # ------------------------------------------------------------------ online
     def _past(self, u_past, y_past) -> np.ndarray:
@@ -421,7 +396,7 @@ class DDMPC(HankelMPCBase):
 
     def past_vector(self, u_past: np.ndarray, y_past: np.ndarray) -> np.ndarray:
         """``w`` [n_w] of ``y = G1 w + G2 u`` (see :attr:`prediction_matrices`): the last
-        ``n_ini`` inputs and the last ``n_past`` (paper: ``n_ini``) outputs, flattened."""
+        ``n_ini`` inputs and the last ``n_past`` (eq. 12: ``n_ini``) outputs, flattened."""
         w = self._window(u_past, y_past, np.empty(self._G1.shape[1]))
         check_finite(u_past=w[: self.n_ini * self.m], y_past=w[self.n_ini * self.m :])
         return w

@@ -31,6 +31,7 @@ import numpy as np
 import scipy.linalg
 
 from controllers.ddmpc import DDMPC, MPCResult, model_segments
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings, checked
 from controllers.hankel import hankel_r_factor, on_factor_threads
 
 __all__ = [
@@ -270,12 +271,11 @@ class SelectingController:
     The data's factors are built once per dataset: the Gram factor of the DDMPC's data at
     depth ``n_ini + horizon`` gives its predictor, which the ``"prediction"`` criterion uses
     as is; the eq. (15) criteria need the factor of ``(u, y)`` at depth ``window``, which is
-    the DDMPC's own when ``paper`` and ``window == n_ini + horizon``.
+    the DDMPC's own when ``settings.eq12`` and ``window == n_ini + horizon``.
 
     Args:
         datasets: M pairs ``(u [N_j, m], y [N_j, c])`` (paired as the DDMPC expects).
         n_ini, horizon: DDMPC horizons.
-        paper: the DDMPCs' formulation (see :class:`~controllers.ddmpc.DDMPC`).
         criterion: one of :data:`CRITERIA`.
         window: eq. (15) window L (``"k_norm"``, ``"objective"``).
         vote_steps: scoring calls summed per choice.
@@ -285,10 +285,11 @@ class SelectingController:
             them and ``dt``, ``u_ref`` defaults to the finite difference of the motor angles
             along the reference (a feed-forward velocity), clipped to the input box.
         dt: control period [s], needed with ``inverse_models``.
-        regularization: DDMPC predictor regularization (see :mod:`controllers.ddmpc`).
         initial_index: dataset used before the first choice.
         switch_margin: hysteresis of the vote (see :class:`Vote`).
-        **mpc_options: DDMPC keywords (weights, bounds, slack and OSQP settings).
+        settings: every DDMPC's settings (:class:`~controllers.ddmpc_settings.DDMPCSettings`:
+            form, weights, bounds, regularization, slack and OSQP settings;
+            ``settings.n_states`` is not used).
     """
 
     def __init__(
@@ -297,7 +298,6 @@ class SelectingController:
         *,
         n_ini: int = 2,
         horizon: int = 6,
-        paper: bool = False,
         criterion: str = "prediction",
         window: int = 8,
         vote_steps: int = 1,
@@ -305,13 +305,13 @@ class SelectingController:
         slack_weight: float = 1e4,
         inverse_models: Sequence[InverseModel] | None = None,
         dt: float | None = None,
-        regularization=None,
         initial_index: int = 0,
         switch_margin: float = 0.0,
-        **mpc_options,
+        settings: DDMPCSettings = DEFAULT_SETTINGS,
     ) -> None:
         if criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+        settings = checked(settings)
         if reselect_every is not None and not (
             isinstance(reselect_every, int) and reselect_every >= 1
         ):
@@ -334,7 +334,9 @@ class SelectingController:
         sel_factors = []
         for j, (u, y) in enumerate(datasets):
             try:
-                (seg,) = model_segments([(np.asarray(u, float), np.asarray(y, float))], paper)
+                (seg,) = model_segments(
+                    [(np.asarray(u, float), np.asarray(y, float))], settings.eq12
+                )
                 factor = hankel_r_factor([seg], L)
                 mpc = DDMPC.from_factor(
                     factor,
@@ -343,13 +345,11 @@ class SelectingController:
                     n_ini,
                     horizon,
                     n_columns=seg[0].shape[0] - L + 1,
-                    regularization=regularization,
-                    paper=paper,
-                    **mpc_options,
+                    settings=settings,
                 )
                 self.mpcs.append(mpc)
                 if criterion != "prediction":
-                    shared = paper and window == L
+                    shared = settings.eq12 and window == L
                     sel_factors.append(factor if shared else hankel_r_factor([(u, y)], window))
             except ValueError as err:
                 raise ValueError(f"dataset {j}: {err}") from None

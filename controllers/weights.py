@@ -52,8 +52,12 @@ def _check_psd(arr: np.ndarray, name: str) -> None:
         raise ValueError(f"weight {name} contains NaN or inf")
     if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
         raise ValueError(f"weight {name} must be symmetric")
-    if np.linalg.eigvalsh(arr).min() < -1e-10 * max(1.0, np.abs(arr).max()):
-        raise ValueError(f"weight {name} must be positive semidefinite")
+    lowest = np.linalg.eigvalsh(arr).min()
+    if lowest < -1e-10 * max(1.0, np.abs(arr).max()):
+        raise ValueError(
+            f"weight {name} must be positive semidefinite, got {arr.tolist()} "
+            f"(smallest eigenvalue {lowest:.3g})"
+        )
 
 
 def _frozen(value, name: str) -> float | np.ndarray:

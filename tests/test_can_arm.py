@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from arm_contract import ArmContract
 
-from controllers import DDMPC, MPCWeights
+from controllers import DDMPC, DDMPCSettings, MPCWeights
 from fcra_sim import ArmConfig, ArmError, SimArm
 from fcra_sim.datasets.collection import collect_dataset
 from fcra_sim.datasets.excitation import make_excitation
@@ -192,7 +192,8 @@ def ddmpc() -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
             sim, make_excitation("prbs"), 1500, payload=1.0, rng=np.random.default_rng(0)
         )
     weights = MPCWeights(Q=1e4, R=0.01, S=0.01, F=0.01, P=0.1)
-    mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, weights=weights, u_min=-200, u_max=200)
+    settings = DDMPCSettings(weights=weights, u_min=-200, u_max=200)
+    mpc = DDMPC(ds.u[:-1], ds.y[1:], n_ini=2, horizon=6, settings=settings)
     return lambda u_past, y_past: mpc.solve(u_past, y_past, TARGET).command
 
 

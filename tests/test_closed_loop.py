@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers import MPCWeights
+from controllers import DDMPCSettings, MPCWeights
 from controllers.trajectory import quintic_via
 from fcra_sim import ArmConfig, SimArm
 from fcra_sim.control import policies as pol
@@ -124,8 +124,11 @@ def test_without_feedforward_the_papers_r_weight_holds_the_arm_back(data_0kg):
     velocity form's default R (a fifth) holds it back less."""
     goal = Kinematics(CFG).inverse(E_S).joint_angles
     mae = {}
-    for name, weights in (("paper", MPCWeights.paper()), ("default", None)):
-        mpc = pol.make_mpc(*pol.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX, weights=weights)
+    for name, settings in (
+        ("paper", DDMPCSettings(weights=MPCWeights.paper())),
+        ("default", DDMPCSettings()),
+    ):
+        mpc = pol.make_mpc(*pol.io_pairs(data_0kg.u, data_0kg.y), u_max=U_MAX, settings=settings)
         with SimArm(CFG, payload=0.0, seed=3) as arm:
             ref = move(arm.get_observation().joint_angles, goal, 3.0, 4.0, 0.02)
             mae[name] = run(arm, pol.MPCPolicy(mpc, arm.dt, arm.u_max), ref).metrics()["mae_deg"]
@@ -201,7 +204,7 @@ def test_feedforward_inverse_drops_the_tension_part_of_the_fit():
         u=np.zeros((500, 9)), y=beta, motor_angles=theta, time=np.arange(500) * 0.02,
         payload=1.0, dt=0.02, meta={"arm_config": cfg.to_dict()},
     )  # fmt: skip
-    paper = pol.feedforward_inverse(ds, paper=True)
+    paper = pol.feedforward_inverse(ds, tension_free=False)
     np.testing.assert_allclose(paper.coef[:-1], (J + tension).T, atol=1e-8)
     default = pol.feedforward_inverse(ds)
     np.testing.assert_allclose(default.coef[:-1], J.T, atol=1e-8)

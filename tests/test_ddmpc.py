@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from lti import LTI, TERMS, integrating_lti, random_lti
 
-from controllers.ddmpc import DDMPC, MPCResult
+from controllers.ddmpc import DDMPC, DDMPCSettings, MPCResult
 from controllers.hankel import min_samples
 from controllers.weights import MPCWeights
 
@@ -23,13 +23,27 @@ FINE = {"eps_abs": 1e-8, "eps_rel": 1e-8}
 UNIT = MPCWeights(Q=1e4, R=70.0, S=0.01, F=0.01, P=0.1)
 
 
+def _settings(eq12: bool, weights: MPCWeights = UNIT, **fields) -> DDMPCSettings:
+    """Settings whose weights are ``weights`` with the single terms ``Q`` .. ``P`` among
+    ``fields`` replaced."""
+    terms = {k: fields.pop(k) for k in "QRSFP" if k in fields}
+    return DDMPCSettings(eq12=eq12, weights=weights.replace(**terms), **fields)
+
+
+def _form(paper: bool, **fields) -> DDMPCSettings:
+    """The preset of a form with ``fields`` changed: the paper's or the default."""
+    return DDMPCSettings.paper(**fields) if paper else DDMPCSettings(**fields)
+
+
 def _paper(*args, **kwargs) -> DDMPC:
-    """The paper's formulation (eq. 12 on (u, y)): the tests of its predictor, QP and bounds."""
-    return DDMPC(*args, paper=True, **({"weights": UNIT} | kwargs))
+    """The paper's formulation (eq. 12 on (u, y)) with the weights ``UNIT``: the tests of its
+    predictor, QP and bounds. ``kwargs``: DDMPC's data arguments and settings' fields."""
+    data = {k: kwargs.pop(k) for k in ("y_data", "n_ini", "horizon") if k in kwargs}
+    return DDMPC(*args, **data, settings=_settings(True, **kwargs))
 
 
 def _paper_from(G: np.ndarray, *args, **kwargs) -> DDMPC:
-    return DDMPC.from_predictor(G, *args, paper=True, **({"weights": UNIT} | kwargs))
+    return DDMPC.from_predictor(G, *args, settings=_settings(True, **kwargs))
 
 
 def _data(system: LTI, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,7 +70,7 @@ def test_predict_matches_true_response(h, m, c, direct, n_ini, horizon, paper) -
     system = random_lti(h, m, c, seed=h * 10 + m, direct=direct)
     n_ini += int(direct and not paper and n_ini * c < h + m)
     n = 3 * min_samples(m, n_ini + horizon, h)
-    mpc = DDMPC(*_data(system, n, 0), n_ini=n_ini, horizon=horizon, n_states=h, paper=paper)
+    mpc = DDMPC(*_data(system, n, 0), n_ini, horizon, settings=_form(paper, n_states=h))
     assert mpc.n_past == (n_ini if paper else n_ini + 1)
     for seed in range(3):
         u_ini, y_ini, u_f, y_f = _window(system, mpc.n_past, horizon, 100 + seed)
@@ -105,7 +119,7 @@ def test_regularization_options() -> None:
     assert norms[0] > norms[1] > norms[2]
     with pytest.raises(ValueError, match="integer 1 <= k <= 24"):
         _paper(*data, n_ini=n_ini, horizon=horizon, regularization=("rank", 100))
-    with pytest.raises(ValueError, match="lam > 0"):
+    with pytest.raises(ValueError, match=r"regularization \(.ridge., lam\) must be > 0, got 0.0"):
         _paper(*data, n_ini=n_ini, horizon=horizon, regularization=("ridge", 0.0))
     with pytest.raises(ValueError, match="must be None"):
         _paper(*data, n_ini=n_ini, horizon=horizon, regularization=("lasso", 1.0))
@@ -153,7 +167,7 @@ def test_unconstrained_optimum_matches_closed_form() -> None:
         S=2.0,
         F=[0.5, 1.0, 2.0],
         P=0.3,
-        osqp_settings=TIGHT,
+        osqp=TIGHT,
     )
     u_ini, y_ini, _, _ = _window(system, n_ini, horizon, 1)
     y_tar = rng.standard_normal((horizon, 2))
@@ -170,7 +184,7 @@ def test_unconstrained_optimum_matches_closed_form() -> None:
 
 def test_held_references_equal_repeated_rows() -> None:
     system = random_lti(3, 2, 2, seed=2)
-    mpc = _paper(*_data(system, 200, 0), n_ini=3, horizon=4, osqp_settings=TIGHT)
+    mpc = _paper(*_data(system, 200, 0), n_ini=3, horizon=4, osqp=TIGHT)
     u_ini, y_ini, _, _ = _window(system, 3, 4, 1)
     a = mpc.solve(u_ini, y_ini, np.array([0.3, -0.2]), u_ref=np.array([0.1, 0.0]))
     b = mpc.solve(
@@ -238,7 +252,7 @@ def test_soft_bound_gives_by_the_documented_fraction(Q: float, R: float) -> None
         "u_min": -5,
         "u_max": 5,
         "y_max": 1.0,
-        "osqp_settings": FINE,
+        "osqp": FINE,
     }
     excess = []
     for factor in (1e3, 1e4):
@@ -285,16 +299,8 @@ def _closed_loop(system: LTI, mpc: DDMPC, y_ref: np.ndarray, steps: int, u_ref=N
 @pytest.mark.parametrize("paper", [True, False])
 def test_closed_loop_integrating_plant_zero_steady_state_error(paper: bool) -> None:
     system = integrating_lti(5, 2, 2, seed=0)
-    mpc = DDMPC(
-        *_data(system, 400, 1),
-        paper=paper,
-        n_ini=5,
-        horizon=6,
-        **TERMS,
-        u_min=-2.0,
-        u_max=2.0,
-        osqp_settings=FINE,
-    )
+    settings = _settings(paper, MPCWeights(**TERMS), u_min=-2.0, u_max=2.0, osqp=FINE)
+    mpc = DDMPC(*_data(system, 400, 1), n_ini=5, horizon=6, settings=settings)
     y_ref = np.array([1.5, -0.7])
     y_end, results = _closed_loop(system, mpc, y_ref, 150)
     assert all(r.ok for r in results)
@@ -309,14 +315,8 @@ def test_closed_loop_stable_plant_with_input_reference(paper: bool) -> None:
     system = random_lti(4, 2, 2, seed=13)
     y_ref = np.array([0.5, -0.3])
     u_ss = np.linalg.solve(system.dc_gain(), y_ref)  # what an inverse model supplies
-    mpc = DDMPC(
-        *_data(system, 300, 2),
-        paper=paper,
-        n_ini=4,
-        horizon=6,
-        **TERMS,
-        osqp_settings=FINE,
-    )
+    settings = _settings(paper, MPCWeights(**TERMS), osqp=FINE)
+    mpc = DDMPC(*_data(system, 300, 2), n_ini=4, horizon=6, settings=settings)
     y_end, _ = _closed_loop(system, mpc, y_ref, 150, u_ref=u_ss)
     np.testing.assert_allclose(y_end, y_ref, atol=1e-6)
 
@@ -332,7 +332,7 @@ def test_solver_failure_gives_safe_command() -> None:
         u_max=[1.0, 1.0],
         y_min=-0.1,
         y_max=0.1,
-        osqp_settings={"max_iter": 1},
+        osqp={"max_iter": 1},
     )
     u_ini, y_ini, _, _ = _window(_SYS, 4, 5, 3)
     res = mpc.solve(u_ini, y_ini, np.array([3.0, 3.0]))
@@ -363,7 +363,8 @@ def test_non_exciting_data_rejected() -> None:
         ({"Q": np.ones(3)}, r"weight Q as a vector must have 2 entries"),
         ({"R": -np.eye(2)}, "weight R must be positive semidefinite"),
         ({"F": np.array([[1.0, 2.0], [0.0, 1.0]])}, "weight F must be symmetric"),
-        ({"u_min": 1.0, "u_max": 0.0}, r"u_min > u_max at channel 0"),
+        ({"u_min": 1.0, "u_max": 0.0}, r"DDMPCSettings.u_min > u_max at channel 0: 1.0 > 0.0"),
+        ({"u_min": [0.0, 2.0], "u_max": 1.0}, r"u_min > u_max at channel 1: 2.0 > 1.0"),
         ({"y_max": np.ones(3)}, r"y_max must be a scalar or \[2\]"),
     ],
 )
@@ -449,14 +450,13 @@ def test_velocity_form_is_offset_free_where_the_paper_form_is_not() -> None:
     data = _data(_leaky(true, 0.97), 400, 1)
     plant = LTI(true.A, 1.3 * true.B, true.C, true.D)
     y_ref, offset = np.array([1.5, -0.7]), np.array([0.2, 0.1])
-    opts = {"n_ini": 5, "horizon": 6, **TERMS}
-    opts |= {"u_min": -2.0, "u_max": 2.0, "osqp_settings": FINE}
-    paper = DDMPC(*data, paper=True, **opts)
+    opts = {"weights": MPCWeights(**TERMS), "u_min": -2.0, "u_max": 2.0, "osqp": FINE}
+    paper = DDMPC(*data, 5, 6, settings=DDMPCSettings(eq12=True, **opts))
     y_paper, _ = _closed_loop(plant, paper, y_ref, 300, y_offset=offset)
     expected = _rest_fixed_point(paper, y_ref)
     np.testing.assert_allclose(y_paper, expected, atol=1e-5)
     assert np.abs(expected - y_ref).max() > 0.05  # a real offset, known beforehand
-    velocity = DDMPC(*data, **opts)
+    velocity = DDMPC(*data, 5, 6, settings=DDMPCSettings(**opts))
     y_velocity, results = _closed_loop(plant, velocity, y_ref, 600, y_offset=offset)
     assert all(r.ok for r in results)
     np.testing.assert_allclose(y_velocity, y_ref, atol=1e-6)
@@ -473,7 +473,7 @@ def test_velocity_predictor_at_rest_holds_the_last_output() -> None:
     y0 = np.array([0.4, -1.2])
     rest = velocity.predict(np.zeros((4, 2)), np.tile(y0, (4, 1)), np.zeros((5, 2)))
     np.testing.assert_allclose(rest, np.tile(y0, (5, 1)), rtol=0, atol=1e-12)
-    paper = DDMPC(u, y, n_ini=3, horizon=5, paper=True)
+    paper = DDMPC(u, y, n_ini=3, horizon=5, settings=DDMPCSettings.paper())
     drift = paper.predict(np.zeros((3, 2)), np.tile(y0, (3, 1)), np.zeros((5, 2))) - y0
     assert np.abs(drift).max() > 1e-2
     # round trip of the model-data predictor
@@ -501,15 +501,15 @@ def test_weights_paper_in_si_and_validated() -> None:
         MPCWeights(Q=[1.0, 2.0, 3.0], R=1.0, S=0.0, F=0.0, P=0.0).matrices(3, 2)
     with pytest.raises(ValueError, match=r"unknown weight\(s\) \['T'\]"):
         w.replace(T=1.0)
-    # The default of eq. (12) is the paper's numbers in SI, that of the velocity form the
-    # same with R a fifth.
+    # The paper preset (eq. 12) has the paper's numbers in SI, the default (the velocity form)
+    # the same with R a fifth.
     fast = MPCWeights.velocity_form()
     assert (fast.Q, fast.R, fast.S, fast.F, fast.P) == pytest.approx((w.Q, w.R / 5, w.S, w.F, w.P))
     system = integrating_lti(4, 2, 2, seed=1)
     data = _data(system, 200, 0)
     for paper, R in ((True, 70.0), (False, 14.0)):
-        mpc = DDMPC(*data, n_ini=2, horizon=3, paper=paper)
+        mpc = DDMPC(*data, n_ini=2, horizon=3, settings=_form(paper))
         np.testing.assert_allclose(mpc.Q, 1e4 * deg2 * np.eye(2))
         np.testing.assert_allclose(mpc.R, R * np.eye(2))
-    explicit = DDMPC(*data, n_ini=2, horizon=3, weights=MPCWeights.paper())
+    explicit = DDMPC(*data, 2, 3, settings=DDMPCSettings(weights=MPCWeights.paper()))
     np.testing.assert_allclose(explicit.R, 70.0 * np.eye(2))

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from lti import integrating_lti
 
-from controllers.ddmpc import DDMPC
+from controllers.ddmpc import DDMPC, DDMPCSettings
 from controllers.deepc import DeePC
+from controllers.weights import MPCWeights
 
 TIGHT = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 100000}
 WEIGHTS = {"Q": 10.0, "R": 0.5, "S": 1.0, "F": 0.1, "P": 0.1, "u_min": -1.5, "u_max": 1.5}
@@ -23,7 +24,10 @@ def pair():
     u_run = rng.standard_normal((40, 3))
     y_run, _ = system.simulate(u_run)
     kw = {"n_ini": N_INI, "horizon": HORIZON} | WEIGHTS
-    ddmpc = DDMPC(u, y, paper=True, osqp_settings=TIGHT, **kw)  # DeePC is eq. (12)'s form
+    terms = {k: WEIGHTS[k] for k in "QRSFP"}
+    box = {"u_min": WEIGHTS["u_min"], "u_max": WEIGHTS["u_max"]}
+    settings = DDMPCSettings(eq12=True, weights=MPCWeights(**terms), osqp=TIGHT, **box)
+    ddmpc = DDMPC(u, y, N_INI, HORIZON, settings=settings)  # DeePC is eq. (12)'s form
     deepc = DeePC(u, y, lam_k=1e-12, lam_sigma=1e7, osqp_settings=TIGHT, **kw)
     return ddmpc, deepc, u_run, y_run, rng
 

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from lti import LTI, TERMS, integrating_lti
 
+from controllers.ddmpc_settings import DDMPCSettings
 from controllers.hankel import block_hankel
 from controllers.selection import (
     CRITERIA,
@@ -17,6 +18,7 @@ from controllers.selection import (
     Vote,
     slack_weight_for_noise,
 )
+from controllers.weights import MPCWeights
 
 NOISE = 1e-3  # rad: output noise on data and windows (noise-free Hankel matrices are
 # rank-deficient, and the slack then absorbs mismatches in their null directions unseen).
@@ -149,7 +151,9 @@ def _run(ctl: SelectingController, plants: list[LTI], switch_at: int, steps: int
     return np.array(chosen)
 
 
-def _controller(reselect_every: int | None, criterion: str = "k_norm", **kwargs):
+def _controller(
+    reselect_every: int | None, criterion: str = "k_norm", osqp: dict | None = None, **kwargs
+):
     rng = np.random.default_rng(4)
     datasets = [_record(_family(p), 1000, rng) for p in range(4)]
     return SelectingController(
@@ -159,9 +163,7 @@ def _controller(reselect_every: int | None, criterion: str = "k_norm", **kwargs)
         window=12,
         criterion=criterion,
         reselect_every=reselect_every,
-        **TERMS,
-        u_min=-2.0,
-        u_max=2.0,
+        settings=DDMPCSettings(weights=MPCWeights(**TERMS), u_min=-2.0, u_max=2.0, osqp=osqp or {}),
         **kwargs,
     )
 
@@ -204,7 +206,8 @@ def test_prediction_scores_are_each_predictors_error_on_the_last_horizon(paper: 
     prediction from the window ``horizon`` steps ago, fed the inputs applied since."""
     rng = np.random.default_rng(3)
     datasets = [_record(_family(p), 400, rng) for p in (0, 2)]
-    ctl = SelectingController(datasets, n_ini=3, horizon=4, paper=paper)
+    settings = DDMPCSettings.paper() if paper else DDMPCSettings()
+    ctl = SelectingController(datasets, n_ini=3, horizon=4, settings=settings)
     u, y = _record(_family(1), ctl.n_past, rng)
     l = ctl.mpc.horizon
     expected = [np.sum((mpc.predict(u[:-l], y[:-l], u[-l:]) - y[-l:]) ** 2) for mpc in ctl.mpcs]
@@ -233,7 +236,7 @@ def test_inverse_model_gives_feedforward_velocity() -> None:
     dt = 0.02
     models = [(lambda q, k=k: q @ M.T * (1 + 0.1 * k)) for k in range(4)]
     tight = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000}
-    ctl = _controller(1, inverse_models=models, dt=dt, osqp_settings=tight)
+    ctl = _controller(1, inverse_models=models, dt=dt, osqp=tight)
     rng = np.random.default_rng(8)
     u_hist, y_hist = _record(_family(2), ctl.n_past, rng)
     y_ref = np.linspace([0.0, 0.0], [0.5, -0.2], 6)

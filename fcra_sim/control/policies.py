@@ -14,16 +14,18 @@ DDMPC is built on the pairs ``(u[t], y[t + 1])``, the output *after* each input
 prediction ``y_1..y_l`` is the outputs after ``u_1..u_l``.
 
 Weights. :class:`controllers.MPCWeights` holds them; the paper's numbers are stated with the
-joint angles in degrees, and :meth:`~controllers.MPCWeights.paper` (every MPC's default)
-converts them to SI, so a DDMPC on the datasets' radians is right as built.
+joint angles in degrees, and :meth:`~controllers.MPCWeights.paper` (the weights of
+:meth:`~controllers.DDMPCSettings.paper`) converts them to SI, so a DDMPC on the datasets'
+radians is right as built.
 
 The R term tracks ``u_tar``: the inverse model maps the joint reference over the horizon to
 motor angles, and ``u_tar`` is their finite difference along the reference (a feed-forward
 velocity, zero once the reference is still). It is not a feedback on the measured motor
 angles: with hysteresis and payload sag the inverse model's angles are off by degrees, and
 pulling the motors toward them would fight the Q term and leave a steady-state error.
-Outside ``paper`` the inverse model's motor angles are projected onto the motions that move
-joints (:func:`feedforward_inverse`): a fit on loaded data also learns how the cables'
+Outside the paper's method (:meth:`controllers.DDMPCSettings.paper`, eq. 12) the inverse
+model's motor angles are projected onto the motions that move joints
+(:func:`feedforward_inverse`): a fit on loaded data also learns how the cables'
 tension changes with the pose, and fed forward that part retensions the cables along the
 path. With it every dataset's DDMPC tracks within about 20 % of the best at every payload;
 without it the matching-load data never tracked best above 0.5 kg.
@@ -40,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from controllers.deepc import DeePC
 from controllers.mlp import load_models
 from controllers.pid import PID, GainSchedule, PIDGains
@@ -207,23 +210,23 @@ def _projector_of(dataset: Dataset) -> np.ndarray:
 
 
 def feedforward_inverse(
-    datasets: Dataset | Sequence[Dataset], paper: bool = False
+    datasets: Dataset | Sequence[Dataset], tension_free: bool = True
 ) -> LinearInverse:
     """The affine inverse model of the feed-forward ``u_tar``, fitted on ``datasets`` (pooled).
 
-    With ``paper`` it is the least-squares fit as is. Otherwise its motor angles are
-    projected onto the motions that move joints (:func:`tension_free_projector`, the arm of
-    the first dataset's ``arm_config``, the default arm without one): under a payload the
-    cables' tension changes with the pose (gravity sag), the fit learns that part too, and
-    fed forward it retensions the cables along the path, which the feedback must then undo.
-    On the twin (``fcra compare``) this cuts the error of the matching-load data's DDMPC at
-    heavy payloads; every dataset's DDMPC then tracks within about 20 % of the best.
+    Without ``tension_free`` (the paper's) it is the least-squares fit as is. With it its motor
+    angles are projected onto the motions that move joints (:func:`tension_free_projector`, the
+    arm of the first dataset's ``arm_config``, the default arm without one): under a payload the
+    cables' tension changes with the pose (gravity sag), the fit learns that part too, and fed
+    forward it retensions the cables along the path, which the feedback must then undo. On the
+    twin (``fcra compare``) this cuts the error of the matching-load data's DDMPC at heavy
+    payloads; every dataset's DDMPC then tracks within about 20 % of the best.
     """
     used = [datasets] if isinstance(datasets, Dataset) else list(datasets)
     fit = LinearInverse.fit(
         np.vstack([d.y for d in used]), np.vstack([d.motor_angles for d in used])
     )
-    if paper:
+    if not tension_free:
         return fit
     return LinearInverse(fit.coef @ _projector_of(used[0]))
 
@@ -235,17 +238,16 @@ def make_mpc(
     n_ini: int = 2,
     horizon: int = 6,
     y_limit: float | None = None,
-    paper: bool = False,
-    **options,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
 ) -> DDMPC:
-    """A DDMPC with its default weights in SI (:class:`controllers.DDMPC`: the paper's with
-    ``paper``, :meth:`~controllers.MPCWeights.velocity_form` otherwise), the motor box and
-    (optionally) a soft joint box of +-``y_limit`` rad; ``paper`` picks eq. (12) as written
-    over the offset-free velocity form. ``options`` are further DDMPC keywords."""
-    kwargs = {"u_min": -u_max, "u_max": u_max}
+    """A DDMPC with ``settings`` (:class:`controllers.DDMPCSettings`; the default is the
+    offset-free velocity form, :meth:`~controllers.DDMPCSettings.paper` eq. 12 as written)
+    and on top of them the motor box ``+-u_max`` and (optionally) a soft joint box of
+    +-``y_limit`` rad."""
+    settings = settings.box(u_max)
     if y_limit is not None:
-        kwargs |= {"y_min": -y_limit, "y_max": y_limit}
-    return DDMPC(u, y, n_ini=n_ini, horizon=horizon, paper=paper, **(kwargs | options))
+        settings = settings.replace(y_min=-y_limit, y_max=y_limit)
+    return DDMPC(u, y, n_ini=n_ini, horizon=horizon, settings=settings)
 
 
 # -- PID gains files
@@ -329,21 +331,21 @@ def scheduled_pid_policy(path: Path, arm: Arm) -> ScheduledPIDPolicy:
 
 # -- from datasets
 def inverse_models(
-    datasets: list[Dataset], models_dir: Path | None = None, paper: bool = False
+    datasets: list[Dataset], models_dir: Path | None = None, tension_free: bool = True
 ) -> list:
     """One inverse model per dataset for the feed-forward: the trained MLPs of
     ``models_dir`` (``fcra train``), or :func:`feedforward_inverse` of each dataset when no
-    folder is given. Without ``paper`` the MLPs' motor angles are projected onto the
+    folder is given. With ``tension_free`` the MLPs' motor angles are projected onto the
     motions that move joints too (:func:`tension_free_projector`)."""
     if models_dir is None:
-        return [feedforward_inverse(d, paper) for d in datasets]
+        return [feedforward_inverse(d, tension_free) for d in datasets]
     models = load_models(models_dir, "inverse")
     if len(models) != len(datasets):
         raise ValueError(
             f"{models_dir}: {len(models)} inverse models for {len(datasets)} datasets; "
             "train them with `fcra train --data <the datasets> --out <folder>`"
         )
-    if paper:
+    if not tension_free:
         return models
     projector = _projector_of(datasets[0])
     return [Projected(model, projector) for model in models]
@@ -380,7 +382,7 @@ def selecting_mpc(
     vote_steps: int = 25,
     switch_margin: float = 0.3,
     window: int = 16,
-    paper: bool = False,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
 ) -> MPCPolicy:
     """DDMPC with online data selection: one G and one inverse model per dataset (paper
     Fig. 2), the dataset chosen during the task from the closed-loop samples.
@@ -400,8 +402,9 @@ def selecting_mpc(
         criterion: ``"prediction"`` (each dataset's ``horizon``-step prediction error on the
             recent closed loop), ``"objective"`` (the eq. (15) objective value) or
             ``"k_norm"`` (eq. (15) as written, ``||K_j||``); see
-            :data:`controllers.selection.CRITERIA`. None: ``"k_norm"`` with ``paper``,
-            else ``"prediction"`` (the best tracking of the three on the twin).
+            :data:`controllers.selection.CRITERIA`. None: ``"k_norm"`` with
+            ``settings.eq12``, else ``"prediction"`` (the best tracking of the three on the
+            twin).
         vote_steps: scorings summed per choice (25 = 0.5 s at 50 Hz).
         switch_margin: hysteresis of a switch (see :class:`controllers.selection.Vote`):
             0.3, a switch needs a voted prediction error 30 % below the current one's. With
@@ -410,27 +413,27 @@ def selecting_mpc(
             (after a 0 -> 2 kg pick-up 0.1 switched to a slower-recovering dataset and missed
             the 2 s recovery on one seed of three; ``fcra compare``).
         window: eq. (15) window for ``"objective"`` / ``"k_norm"``.
-        paper: the paper's method: DDMPC on eq. (12) (``(u, y)``) instead of the offset-free
-            velocity form, and eq. (15)'s ``||K_j||`` as the default criterion.
+        settings: the DDMPCs' settings (the motor box ``+-u_max`` is set on top);
+            :meth:`~controllers.DDMPCSettings.paper` is the paper's method: DDMPC on eq. (12)
+            (``(u, y)``) instead of the offset-free velocity form, the inverse models' fit as
+            is (not tension-free) and eq. (15)'s ``||K_j||`` as the default criterion.
     """
     if criterion is None:
-        criterion = "k_norm" if paper else "prediction"
+        criterion = "k_norm" if settings.eq12 else "prediction"
     used = [limit(d, samples) for d in datasets]
     controller = SelectingController(
         [io_pairs(d.u, d.y) for d in used],
         n_ini=n_ini,
         horizon=horizon,
-        paper=paper,
         criterion=criterion,
         window=window,
         vote_steps=vote_steps,
         switch_margin=switch_margin,
         reselect_every=reselect_every,
-        inverse_models=inverse_models(used, models_dir, paper),
+        inverse_models=inverse_models(used, models_dir, tension_free=not settings.eq12),
         dt=dt,
         initial_index=initial_index,
-        u_min=-u_max,
-        u_max=u_max,
+        settings=settings.box(u_max),
     )
     return MPCPolicy(controller, dt, u_max)
 
@@ -443,16 +446,13 @@ def single_mpc(
     n_ini: int = 2,
     horizon: int = 6,
     *,
-    paper: bool = False,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
 ) -> MPCPolicy:
-    """DDMPC on one dataset, with :func:`feedforward_inverse` of that dataset for u_tar.
-
-    Args as :func:`selecting_mpc`; ``paper`` picks eq. (12) as written over the velocity
-    form.
-    """
+    """DDMPC on one dataset, with :func:`feedforward_inverse` of that dataset for u_tar
+    (tension-free unless ``settings.eq12``). Args as :func:`selecting_mpc`."""
     d = limit(dataset, samples)
-    mpc = make_mpc(*io_pairs(d.u, d.y), u_max, n_ini, horizon, paper=paper)
-    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(d, paper))
+    mpc = make_mpc(*io_pairs(d.u, d.y), u_max, n_ini, horizon, settings=settings)
+    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(d, not settings.eq12))
 
 
 def pooled_mpc(
@@ -463,13 +463,14 @@ def pooled_mpc(
     n_ini: int = 2,
     horizon: int = 6,
     *,
-    paper: bool = False,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
 ) -> MPCPolicy:
     """DDMPC on one G from every dataset pooled (the paper's "all data" case); the inverse
     model is :func:`feedforward_inverse` of all data. Args as :func:`single_mpc`."""
     used = [limit(d, samples) for d in datasets]
-    mpc = make_mpc([io_pairs(d.u, d.y) for d in used], None, u_max, n_ini, horizon, paper=paper)
-    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, paper))
+    pairs = [io_pairs(d.u, d.y) for d in used]
+    mpc = make_mpc(pairs, None, u_max, n_ini, horizon, settings=settings)
+    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, not settings.eq12))
 
 
 def pid_policy(gains_file: Path, dt: float, u_max: np.ndarray) -> PIDPolicy:

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from fcra_sim import provenance, storage
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
@@ -115,7 +116,8 @@ class Spec:
             (:func:`fcra_sim.control.plugins.resolve`).
         samples: samples per dataset the controllers use (None: all).
         n_ini, horizon: DDMPC past window and horizon.
-        paper: the paper's DDMPC formulation (eq. 12) instead of the builders' default.
+        paper: the paper's DDMPC (:meth:`controllers.DDMPCSettings.paper`: eq. 12, its weights,
+            its feed-forward) instead of the builders' default.
         criterion: the online selection's criterion (None: the builder's default).
         nominal_payload: the load the nominal PID is tuned at, kg.
         range_payloads: the loads the range PID takes its worst case over, kg.
@@ -239,7 +241,7 @@ def _build_mpc(name: str, shared: Shared) -> Policy:
         "samples": spec.samples,
         "n_ini": spec.n_ini,
         "horizon": spec.horizon,
-        "paper": spec.paper,
+        "settings": DDMPCSettings.paper() if spec.paper else DEFAULT_SETTINGS,
     }
     if name == "ddmpc-online":
         criterion = {} if spec.criterion is None else {"criterion": spec.criterion}

@@ -21,6 +21,7 @@ import itertools
 import numpy as np
 
 from controllers.ddmpc import DDMPC
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from controllers.weights import MPCWeights
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
@@ -164,15 +165,15 @@ def predictor_fit(
         u, y = io_pairs(d.u, d.y)
         split = round(len(u) * (1 - holdout))
         row: dict = {"payload_kg": d.payload, "rms_mdeg": {}}
-        for form, paper in (("paper", True), ("velocity", False)):
-            mpc = DDMPC(u[:split], y[:split], n_ini, horizon, paper=paper)
+        for form, settings in (("paper", DDMPCSettings.paper()), ("velocity", DDMPCSettings())):
+            mpc = DDMPC(u[:split], y[:split], n_ini, horizon, settings=settings)
             n = mpc.n_past
             errs = [
                 mpc.predict(u[t - n : t], y[t - n : t], u[t : t + horizon]) - y[t : t + horizon]
                 for t in range(split + n, len(u) - horizon + 1)
             ]
             row["rms_mdeg"][form] = float(np.degrees(np.sqrt(np.mean(np.square(errs)))) * 1e3)
-            if paper:
+            if settings.eq12:
                 rng = np.random.default_rng(0)
                 still = y[rng.choice(split, rest_points, replace=False)]
                 zero_u, zero_f = np.zeros((n, u.shape[1])), np.zeros((horizon, u.shape[1]))
@@ -187,12 +188,13 @@ def tracking_by_dataset(
     payload: float,
     task: str = "five",
     n_ini: int = 2,
-    paper: bool = False,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
     seed: int = 5,
     cfg: ArmConfig | None = None,
 ) -> list[dict]:
     """DDMPC on each single dataset tracking ``task`` on the twin at ``payload``: which data
-    track best (the oracle an online selection is measured against).
+    track best (the oracle an online selection is measured against), with ``settings``
+    (:meth:`~controllers.DDMPCSettings.paper`: the paper's method).
 
     Returns one dict per dataset: ``data_kg`` and the run's
     :meth:`~fcra_sim.loop.RunResult.metrics`.
@@ -202,7 +204,7 @@ def tracking_by_dataset(
     for d in datasets:
         result = episode(
             SimArm(cfg, payload=payload, seed=seed),
-            lambda arm, d=d: single_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, paper=paper),
+            lambda arm, d=d: single_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings),
             lambda start: task_reference(task, cfg, start),
         )
         out.append({"data_kg": d.payload, **result.metrics()})
@@ -219,7 +221,7 @@ def feedforward_ablation(
     """What the feed-forward and the R weight do to each dataset's DDMPC at ``payload``.
 
     For every dataset, the velocity-form DDMPC on it alone tracks ``task`` four ways: the
-    inverse model's least-squares fit as is (``paper`` feed-forward) or tension-free
+    inverse model's least-squares fit as is (the paper's feed-forward) or tension-free
     (:func:`~fcra_sim.control.policies.feedforward_inverse`, the default), each with the
     paper's weights (R = 70) and with :meth:`~controllers.weights.MPCWeights.velocity_form`
     (R = 14, the default).
@@ -230,13 +232,15 @@ def feedforward_ablation(
     cfg = cfg or ArmConfig()
     out = []
     for d in datasets:
-        for raw, weights in itertools.product(
-            (True, False), (MPCWeights.paper(), MPCWeights.velocity_form())
+        for tension_free, weights in itertools.product(
+            (False, True), (MPCWeights.paper(), MPCWeights.velocity_form())
         ):
 
-            def policy(arm: SimArm, d=d, raw=raw, weights=weights) -> MPCPolicy:
-                mpc = make_mpc(*io_pairs(d.u, d.y), arm.u_max, weights=weights)
-                return MPCPolicy(mpc, arm.dt, arm.u_max, feedforward_inverse(d, paper=raw))
+            def policy(arm: SimArm, d=d, tension_free=tension_free, weights=weights) -> MPCPolicy:
+                settings = DDMPCSettings(weights=weights)
+                mpc = make_mpc(*io_pairs(d.u, d.y), arm.u_max, settings=settings)
+                inverse = feedforward_inverse(d, tension_free)
+                return MPCPolicy(mpc, arm.dt, arm.u_max, inverse)
 
             result = episode(
                 SimArm(cfg, payload=payload, seed=seed),
@@ -246,7 +250,7 @@ def feedforward_ablation(
             out.append(
                 {
                     "data_kg": d.payload,
-                    "feedforward": "fit" if raw else "tension-free",
+                    "feedforward": "tension-free" if tension_free else "fit",
                     "R": float(weights.R),
                     **result.metrics(),
                 }

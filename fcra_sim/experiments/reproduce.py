@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from controllers.deepc import DeePC
 from fcra_sim.config import ArmConfig
 from fcra_sim.control import probe
@@ -158,19 +159,21 @@ def closed_loop(ctx: Context, name: str, make_policy, make_reference) -> RunResu
     )
 
 
-def dsa_policy(ctx: Context, samples: int | None = None, paper: bool = False):
+def dsa_policy(
+    ctx: Context, samples: int | None = None, settings: DDMPCSettings = DEFAULT_SETTINGS
+):
     """arm -> the DDMPC with DSA as shipped, starting on the probe's pick and selecting
-    online (the first ``samples`` of each dataset; all when None); with ``paper`` the
-    paper's DDMPC (eq. 12, its weights, the inverse model as fitted) on the probe's pick for
-    the whole run, as the paper uses the DSA."""
+    online (the first ``samples`` of each dataset; all when None); with
+    :meth:`DDMPCSettings.paper` the paper's DDMPC (eq. 12, its weights, the inverse model as
+    fitted) on the probe's pick for the whole run, as the paper uses the DSA."""
     return lambda arm: selecting_mpc(
         ctx.data,
         arm.u_max,
         arm.dt,
         samples=samples,
         initial_index=ctx.index,
-        reselect_every=None if paper else 1,
-        paper=paper,
+        reselect_every=None if settings.eq12 else 1,
+        settings=settings,
     )
 
 
@@ -297,14 +300,15 @@ def sweep(ctx: Context) -> dict:
 
 def repeatability(ctx: Context) -> dict:
     """Table III: P1..P5 visited ``cycles`` times on IK targets with the paper's DDMPC
-    (``dsa_policy(paper=True)``: the test compares the twin with the paper's arm, so it runs
-    the paper's controller), positions from the forward kinematics of the measured joint
-    angles as in the paper; ``"end_effector"``: the same run's statistics from the twin's end
-    effector; ``"shipped"``: the run with the DDMPC as shipped (the statistics of
-    :func:`~fcra_sim.control.task_space.repeatability` without the reached positions)."""
+    (``dsa_policy`` with :meth:`DDMPCSettings.paper`: the test compares the twin with the
+    paper's arm, so it runs the paper's controller), positions from the forward kinematics of
+    the measured joint angles as in the paper; ``"end_effector"``: the same run's statistics
+    from the twin's end effector; ``"shipped"``: the run with the DDMPC as shipped (the
+    statistics of :func:`~fcra_sim.control.task_space.repeatability` without the reached
+    positions)."""
     kin = Kinematics(ctx.cfg)
 
-    def reached(name: str, paper: bool) -> dict:
+    def reached(name: str, settings: DDMPCSettings) -> dict:
         ends: list[np.ndarray] = []
 
         def reference(start):
@@ -312,17 +316,17 @@ def repeatability(ctx: Context) -> dict:
             ends.append(idx)
             return ref
 
-        res = closed_loop(ctx, name, dsa_policy(ctx, paper=paper), reference)
+        res = closed_loop(ctx, name, dsa_policy(ctx, settings=settings), reference)
         return ts.reached_positions(res, ends[0], ctx.cfg)  # each [cycles, 5, 3]
 
     def summary(table: dict) -> dict:
         return {k: table[k] for k in ("points", "average", "per_cycle_mm")}
 
-    paper = reached("repeatability", paper=True)
+    paper = reached("repeatability", DDMPCSettings.paper())
     table = ts.repeatability(paper["encoders"])
     table["end_effector"] = summary(ts.repeatability(paper["end_effector"]))
     table["shipped"] = summary(
-        ts.repeatability(reached("repeatability_shipped", paper=False)["encoders"])
+        ts.repeatability(reached("repeatability_shipped", DEFAULT_SETTINGS)["encoders"])
     )
     ts.plot_repeatability(paper["encoders"], ctx.out / "repeatability.png")
     report.repeatability(ctx.out, table)
