@@ -1,4 +1,7 @@
-"""`fcra bench`: run the speed and memory benchmarks in benchmarks/ (results as JSON there)."""
+"""`fcra bench`: run the benchmarks (twin step, controller step, DSA, MLP, collection).
+
+The speed and memory benchmarks in benchmarks/, their results as JSON there.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,8 @@ import argparse
 import subprocess
 import sys
 from pathlib import Path
+
+from fcra_sim.cli import add_command
 
 BENCHMARKS = {
     "twin": "bench_twin.py",
@@ -17,16 +22,13 @@ BENCH_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "bench", help="run the benchmarks (twin step, controller step, DSA, MLP, collection)"
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "names",
         nargs="*",
         metavar="NAME",
         help=f"which ({', '.join(BENCHMARKS)}; default all)",
     )
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,10 +1,22 @@
-"""`fcra calibrate`: fit the twin to recordings of an arm by replay; write a TOML arm file."""
+"""`fcra calibrate`: fit the twin to recordings of an arm; write a TOML arm file.
+
+Replay the recorded motor commands of each recording (the `fcra collect` format, from any arm)
+on the twin and fit it so its joint and motor angles match the recorded ones: the command delay
+(physics steps), a drive gain per motor, the chosen physics, the joint-encoder offsets and noise
+(scipy least_squares on parallel replays). Held out: --holdout-files whole; without them the
+last recording of each payload with several, else the middle payload's recording, else the last
+--holdout of each recording (said to be the same continuous replay). Reports the held-out error
+per joint and payload, HAC standard errors, parameters at a bound or that the data cannot tell
+apart, and structure left in the residual. Writes arm.toml (use it with --arm-config on any
+command), calibration.json and calibration.png.
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument
 from fcra_sim.parallel import add_backend_arguments
 
@@ -12,20 +24,7 @@ from fcra_sim.parallel import add_backend_arguments
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE
 
-    p = subparsers.add_parser(
-        "calibrate",
-        help="fit the twin to recordings of an arm; write a TOML arm file",
-        description="Replay the recorded motor commands of each recording (the `fcra collect` "
-        "format, from any arm) on the twin and fit it so its joint and motor angles match the "
-        "recorded ones: the command delay (physics steps), a drive gain per motor, the chosen "
-        "physics, the joint-encoder offsets and noise (scipy least_squares on parallel "
-        "replays). Held out: --holdout-files whole; without them the last recording of each "
-        "payload with several, else the middle payload's recording, else the last --holdout "
-        "of each recording (said to be the same continuous replay). Reports the held-out "
-        "error per joint and payload, HAC standard errors, parameters at a bound or that "
-        "the data cannot tell apart, and structure left in the residual. Writes arm.toml (use "
-        "it with --arm-config on any command), calibration.json and calibration.png.",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "data", type=Path, nargs="+", metavar="PATH", help="dataset files or folders of them"
     )
@@ -56,7 +55,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out/calibrate"), help="output folder")
     add_arm_config_argument(p)
     add_backend_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,10 @@
-"""`fcra collect`: the paper's load-varied datasets on the twin (Sec. V-A), resumable."""
+"""`fcra collect`: collect excitation datasets on the twin, one file per payload.
+
+Excite the twin with motor-velocity signals (a range guard keeps the joints in range) and write
+one dataset per payload, load_<kg>kg.npz, plus collect.json. Rerunning the same command skips
+finished files. The format is described in data/README.md. These are the paper's load-varied
+datasets (Sec. V-A).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import argparse
 import sys
 
 from fcra_sim.arm import ArmError
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import (
     PAPER_PAYLOADS,
@@ -18,14 +25,7 @@ from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_opti
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "collect",
-        help="collect excitation datasets on the twin, one file per payload",
-        description="Excite the twin with motor-velocity signals (a range guard keeps the "
-        "joints in range) and write one dataset per payload, load_<kg>kg.npz, plus "
-        "collect.json. Rerunning the same command skips finished files. The format is "
-        "described in data/README.md.",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "--payloads", type=float, nargs="+", default=list(PAPER_PAYLOADS), metavar="KG",
         help="payloads, kg (default: the paper's 0 0.5 1 1.5 2 2.5)",
@@ -71,7 +71,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_backend_arguments(p)
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

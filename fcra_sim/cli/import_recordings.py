@@ -1,4 +1,11 @@
-"""`fcra import`: recordings from other stacks (CSV, Parquet) into the dataset format."""
+"""`fcra import`: import CSV/Parquet recordings of an arm as datasets.
+
+Turn tables recorded by another stack into datasets (data/README.md), one per file:
+OUT/<name>.npz. Columns: time [s], u_1..u_m [rad/s] (commands as sent), theta_1..theta_m [rad]
+(motor angles), y_1..y_c [rad] (joint angles), optional payload [kg]; a unit in brackets in a
+column's name is converted (time [ms], y_1 [deg], u_1 [rpm], ...). Every file is checked before
+any is written; each is written atomically. docs/identification.md states the format.
+"""
 
 from __future__ import annotations
 
@@ -6,20 +13,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "import",
-        help="import CSV/Parquet recordings of an arm as datasets",
-        description="Turn tables recorded by another stack into datasets (data/README.md), one "
-        "per file: OUT/<name>.npz. Columns: time [s], u_1..u_m [rad/s] (commands as sent), "
-        "theta_1..theta_m [rad] (motor angles), y_1..y_c [rad] (joint angles), optional "
-        "payload [kg]; a unit in brackets in a column's name is converted (time [ms], "
-        "y_1 [deg], u_1 [rpm], ...). Every file is checked before any is written; each is "
-        "written atomically. docs/identification.md states the format.",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("files", type=Path, nargs="+", metavar="FILE", help=".csv or .parquet files")
     p.add_argument("--out", type=Path, default=Path("data/imported"), help="dataset folder")
     p.add_argument(
@@ -36,7 +35,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--overwrite", action="store_true", help="replace datasets that exist")
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,10 +1,11 @@
-"""`fcra sim-can`: serve the twin as the arm's CANopen nodes to other processes.
+"""`fcra sim-can`: serve the twin as the arm's CANopen nodes (drives, joint-encoder board).
 
-The twin (:class:`~fcra_sim.hardware.TwinOnBus`) answers on the bus of a hardware config,
-as the real drives and joint-encoder board would, until Ctrl-C (or ``--duration``). Another
-process then runs the real-arm path against it, e.g. ``fcra run --arm can --config FILE``
-with the same file. python-can's ``virtual`` interface does not leave its process, so use
-``udp_multicast`` (any machine) or ``socketcan`` on a ``vcan`` device (Linux).
+Serve the MuJoCo twin on a CAN bus as the arm's CiA 402 drives and joint-encoder board, with the
+node ids, scaling and object dictionaries of a hardware config. Each SYNC advances the twin one
+control period. Ctrl-C (or --duration) stops. Another process then runs the real-arm path
+against it, e.g. `fcra run --arm can --config FILE` with the same file. python-can's `virtual`
+interface does not leave its process, so use `udp_multicast` (any machine) or `socketcan` on a
+`vcan` device (Linux).
 """
 
 from __future__ import annotations
@@ -14,17 +15,12 @@ import signal
 import sys
 import time
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "sim-can",
-        help="serve the twin as the arm's CANopen nodes (drives, joint-encoder board)",
-        description="Serve the MuJoCo twin on a CAN bus as the arm's CiA 402 drives and "
-        "joint-encoder board, with the node ids, scaling and object dictionaries of a "
-        "hardware config. Each SYNC advances the twin one control period. Ctrl-C stops.",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--config", default=None, metavar="FILE",
                    help="hardware config TOML (default: the shipped twin config)")  # fmt: skip
     p.add_argument("--interface", default=None,
@@ -39,7 +35,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="stop after this many seconds (default: until Ctrl-C)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no status line")
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

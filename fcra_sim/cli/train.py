@@ -1,9 +1,9 @@
-"""`fcra train`: the MLP forward and inverse models of every dataset (paper, Sec. IV-E).
+"""`fcra train`: train the MLP forward and inverse models of each dataset.
 
-For each dataset file in ``--data`` (one per payload) it trains a forward model (motor angles
--> joint angles) and an inverse model (joint angles -> motor angles) with the paper's
-settings, writes ``<dataset stem>_forward.npz`` and ``<dataset stem>_inverse.npz`` to
-``--out``, prints a table of train / validation / test RMSE per model (degrees for joint
+For each dataset file in ``--data`` (one per payload; paper, Sec. IV-E) it trains a forward
+model (motor angles -> joint angles) and an inverse model (joint angles -> motor angles) with
+the paper's settings, writes ``<dataset stem>_forward.npz`` and ``<dataset stem>_inverse.npz``
+to ``--out``, prints a table of train / validation / test RMSE per model (degrees for joint
 outputs, motor radians for motor outputs) and writes the same as ``train.json`` there. All
 models train together (stacked networks, see :mod:`fcra_sim.control.training`), each with a
 progress bar, on ``--device`` (default: cuda when torch sees a GPU, else cpu); on a CPU
@@ -22,15 +22,12 @@ from typing import Any
 from tqdm import tqdm
 
 from fcra_sim import storage
+from fcra_sim.cli import add_command
 from fcra_sim.datasets import dataset as datasets
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "train",
-        help="train the MLP forward and inverse models of each dataset",
-        description=__doc__.split("\n\n")[1],
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="dataset folder")
     p.add_argument("--out", type=Path, default=Path("models/mlp"), help="model folder")
     p.add_argument("--epochs", type=int, default=100, help="epochs per model (paper: 100)")
@@ -53,7 +50,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="torch device, e.g. cpu, cuda, cuda:1 (default: cuda when available, else cpu)",
     )
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,5 +1,11 @@
-"""`fcra transfer`: the same controllers on the (calibrated) twin and on an arm; how well the
-twin predicts the arm's closed-loop errors, cell by cell, and whether the ranking holds."""
+"""`fcra transfer`: run the same controllers on the twin and on an arm: predicted vs measured
+errors.
+
+Run DDMPC (built from the arm's recordings, --data) and the PID of --pid-gains (tuned on the
+twin: `fcra tune-pid --arm-config`) over tasks x payloads x seeds on the arm (--arm
+MODULE:FACTORY), on the twin of --arm-config and on the default twin; write OUT/transfer.json
+and OUT/transfer.md (docs/identification.md).
+"""
 
 from __future__ import annotations
 
@@ -7,20 +13,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fcra_sim.parallel import add_backend_arguments
 
-    p = subparsers.add_parser(
-        "transfer",
-        help="run the same controllers on the twin and on an arm: predicted vs measured errors",
-        description="Run DDMPC (built from the arm's recordings, --data) and the PID of "
-        "--pid-gains (tuned on the twin: `fcra tune-pid --arm-config`) over tasks x payloads "
-        "x seeds on the arm (--arm MODULE:FACTORY), on the twin of --arm-config and on the "
-        "default twin; write OUT/transfer.json and OUT/transfer.md (docs/identification.md).",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "--arm", required=True, metavar="MODULE:FACTORY",
         help="the arm: factory(payload, seed) -> fcra_sim.Arm (e.g. "
@@ -46,7 +46,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_arm_config_argument(p)
     add_backend_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

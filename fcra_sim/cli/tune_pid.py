@@ -1,13 +1,19 @@
-"""`fcra tune-pid`: search the PID baseline's gains on the twin (worst case over payloads and
-seeds, validated for stability) and save them; ``--schedule`` tunes a gain schedule."""
+"""`fcra tune-pid`: tune the PID baseline on the twin (worst case over payloads and seeds,
+stability-checked).
+
+The gains are searched on the twin, scored by the worst case over payloads and seeds and
+validated for stability, then saved; --schedule tunes a gain schedule.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from fcra_sim import storage
+from fcra_sim.cli import add_command
 
 if TYPE_CHECKING:
     from fcra_sim.config import ArmConfig
@@ -17,11 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fcra_sim.config import add_arm_config_argument
     from fcra_sim.parallel import add_backend_arguments
 
-    p = subparsers.add_parser(
-        "tune-pid",
-        help="tune the PID baseline on the twin (worst case over payloads and seeds, "
-        "stability-checked)",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
     p.add_argument(
         "--payload",
@@ -63,7 +65,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("models/pid_gains.json"), help="gains file")
     add_backend_arguments(p)
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {args.out}")
     history = [{"gains": h[0], "mae_deg": h[1]} for part in parts for h in part.history]
-    args.out.with_suffix(".history.json").write_text(json.dumps(history))
+    storage.write_json(args.out.with_suffix(".history.json"), history)
     return 0
 
 

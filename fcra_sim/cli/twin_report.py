@@ -1,18 +1,20 @@
-"""`fcra twin-report`: the twin's plausibility numbers (JSON) and plots (PNG)."""
+"""`fcra twin-report`: measure reach, holding, payload effect, hysteresis and coupling of the
+twin.
+
+The twin's plausibility numbers (JSON) and plots (PNG).
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "twin-report",
-        help="measure reach, holding, payload effect, hysteresis and coupling of the twin",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--out", type=Path, default=Path("out/twin-report"), help="output folder")
     p.add_argument("--segments", type=int, default=None, help="number of segments (default 3)")
     p.add_argument(
@@ -22,7 +24,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "frequency response; OUT/against.json and figures",
     )  # fmt: skip
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

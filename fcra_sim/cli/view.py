@@ -1,4 +1,7 @@
-"""`fcra view`: open the twin in MuJoCo's viewer, still or moving through a smooth excitation."""
+"""`fcra view`: open the twin in the MuJoCo viewer (needs a display).
+
+MuJoCo's viewer on the twin, still or moving through a smooth excitation.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +9,12 @@ import argparse
 import os
 import time
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("view", help="open the twin in the MuJoCo viewer (needs a display)")
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--segments", type=int, default=None, help="number of segments (default 3)")
     p.add_argument("--payload", type=float, default=0.0, help="payload, kg (default 0)")
     p.add_argument(
@@ -18,7 +22,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seconds", type=float, default=60.0, help="length of the motion, s")
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

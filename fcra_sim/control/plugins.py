@@ -22,11 +22,7 @@ parallel like the built-in one.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import importlib.metadata
-import importlib.util
-import os
-import re
 import sys
 import sysconfig
 from collections.abc import Callable
@@ -35,16 +31,18 @@ from pathlib import Path
 
 import numpy as np
 
+from fcra_sim import references
 from fcra_sim.arm import Arm
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.loop import Policy
+from fcra_sim.references import FILE_MODULE_PREFIX, BadReference, ReferenceKind
 
 ENTRY_POINT_GROUP = "fcra_sim.controllers"
 """The entry-point group where installed packages register controller factories."""
 
 
-class PluginError(ValueError):
+class PluginError(BadReference):
     """A controller reference that names nothing loadable (the message says what and why)."""
 
 
@@ -105,6 +103,14 @@ ControllerFactory = Callable[[ControllerContext], Policy]
 """``factory(ctx) -> Policy``: builds one controller for one episode's arm."""
 
 
+PLUGIN = ReferenceKind(
+    "controller", ENTRY_POINT_GROUP, PluginError,
+    forms="module:factory or file.py:factory",
+    unknown="not a built-in name, module:factory or file.py:factory",
+)  # fmt: skip
+"""How controller references resolve and how their errors read."""
+
+
 def is_reference(name: str) -> bool:
     """Whether ``name`` is a plug-in reference (``module:attr``, ``file.py:attr``, or an
     installed entry point) rather than a built-in controller's name."""
@@ -113,78 +119,16 @@ def is_reference(name: str) -> bool:
 
 def entry_points() -> dict[str, importlib.metadata.EntryPoint]:
     """The installed controller factories, by entry-point name."""
-    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return references.entry_points(ENTRY_POINT_GROUP)
 
 
 def resolve(reference: str) -> ControllerFactory:
-    """The factory a reference names (see the module docstring).
+    """The factory a reference names (the module docstring, :func:`fcra_sim.references.resolve`).
 
     Raises:
         PluginError: no such module, file, attribute or entry point, or not callable.
     """
-    installed = entry_points()
-    if ":" not in reference:
-        if reference in installed:
-            return _callable(installed[reference].load(), reference)
-        raise PluginError(
-            f"controller {reference!r}: not a built-in name, not module:factory or "
-            f"file.py:factory, and no installed entry point of group {ENTRY_POINT_GROUP!r} "
-            f"(installed: {sorted(installed) or 'none'})"
-        )
-    where, _, attr = reference.rpartition(":")
-    if not where or not attr:
-        raise PluginError(f"controller {reference!r}: expected module:factory or file.py:factory")
-    module = _load_file(where, reference) if where.endswith(".py") else _import(where, reference)
-    obj = module
-    for part in attr.split("."):
-        try:
-            obj = getattr(obj, part)
-        except AttributeError:
-            raise PluginError(
-                f"controller {reference!r}: {module.__name__} ({module.__file__}) has no "
-                f"attribute {attr!r}"
-            ) from None
-    return _callable(obj, reference)
-
-
-def _callable(obj: object, reference: str) -> ControllerFactory:
-    if not callable(obj):
-        raise PluginError(f"controller {reference!r}: {obj!r} is not callable")
-    return obj  # type: ignore[return-value]
-
-
-def _import(module: str, reference: str):
-    cwd = os.getcwd()
-    if cwd not in sys.path and "" not in sys.path:
-        sys.path.append(cwd)
-    try:
-        return importlib.import_module(module)
-    except ImportError as err:
-        raise PluginError(
-            f"controller {reference!r}: cannot import {module!r} ({err}); run from the folder "
-            "that holds it, install it, or name the file: path/to/file.py:factory"
-        ) from None
-
-
-def _load_file(file: str, reference: str):
-    path = Path(file).resolve()
-    if not path.is_file():
-        raise PluginError(f"controller {reference!r}: no such file {path}")
-    name = "fcra_plugin_" + re.sub(r"\W", "_", path.stem) + "_" + _digest(str(path).encode())[:8]
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # so its classes pickle by reference
-    try:
-        spec.loader.exec_module(module)
-    except Exception as err:
-        del sys.modules[name]
-        raise PluginError(
-            f"controller {reference!r}: {path} raised {type(err).__name__}: {err}"
-        ) from err
-    return module
+    return references.resolve(reference, PLUGIN)
 
 
 def reference_of(factory: ControllerFactory | str) -> str | None:
@@ -199,7 +143,7 @@ def reference_of(factory: ControllerFactory | str) -> str | None:
     file = getattr(sys.modules.get(module_name or ""), "__file__", None)
     if module_name in ("__main__", "__mp_main__") or file is None or "<" in qualname:
         return None  # also a module made by exec, which a worker could not import
-    if module_name.startswith("fcra_plugin_") or _loose(module_name, file):
+    if module_name.startswith(FILE_MODULE_PREFIX) or _loose(module_name, file):
         return f"{file}:{qualname}"
     return f"{module_name}:{qualname}"
 
@@ -235,7 +179,7 @@ def sources(factory: ControllerFactory | str) -> tuple[list[str], list[Path], st
     if file is None:
         code = getattr(obj, "__code__", None)
         return [], [], _digest(code.co_code if code is not None else repr(obj).encode())
-    if module_name.startswith("fcra_plugin_") or module_name in ("__main__", "__mp_main__"):
+    if module_name.startswith(FILE_MODULE_PREFIX) or module_name in ("__main__", "__mp_main__"):
         return [], [Path(file)], None
     return [module_name], [], None
 

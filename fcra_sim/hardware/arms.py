@@ -2,8 +2,9 @@
 collect`` and ``fcra transfer``.
 
 Any :class:`~fcra_sim.arm.Arm` a user writes joins through a factory named
-``MODULE:FACTORY`` (``FACTORY`` may be dotted, e.g. ``mylab.arm:MyArm.make``), or through an
-installed entry point of the group :data:`ENTRY_POINT_GROUP` named by itself. The factory's
+``MODULE:FACTORY`` (``FACTORY`` may be dotted, e.g. ``mylab.arm:MyArm.make``) or
+``FILE.py:FACTORY``, or through an installed entry point of the group :data:`ENTRY_POINT_GROUP`
+named by itself (:mod:`fcra_sim.references` resolves all three). The factory's
 signature is :data:`ArmFactory`::
 
     def factory(payload: float, seed: int) -> Arm: ...
@@ -15,10 +16,8 @@ draws (sensor noise). It returns the arm unconnected; the command connects it (`
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable
-from importlib.metadata import entry_points
 from pathlib import Path
 
 from fcra_sim.arm import Arm
@@ -26,6 +25,7 @@ from fcra_sim.config import ArmConfig
 from fcra_sim.hardware.can_arm import CanArm
 from fcra_sim.hardware.hw_config import HwConfig, as_hw_config, load_hw_config
 from fcra_sim.hardware.twin_on_bus import TwinCanArm
+from fcra_sim.references import BadReference, ReferenceKind, resolve
 from fcra_sim.twin.sim_arm import SimArm
 
 ARM_KINDS = ("sim", "can", "MODULE:FACTORY")
@@ -36,7 +36,7 @@ ArmFactory = Callable[..., Arm]
 """``factory(payload: float, seed: int) -> Arm``, called with keywords, returning it unconnected."""
 
 
-class ArmSourceError(ValueError):
+class ArmSourceError(BadReference):
     """A ``--arm MODULE:FACTORY`` that cannot give an arm; the message names it and why."""
 
 
@@ -57,63 +57,24 @@ def payload_known(kind: str, config: HwConfig | str | Path | None = None) -> boo
     return kind != "can" or twin_answers(kind, config)
 
 
-def arm_factory(spec: str) -> ArmFactory:
-    """The factory ``spec`` names: ``MODULE:FACTORY`` (imported), or an installed entry point
-    of :data:`ENTRY_POINT_GROUP`.
-
-    Raises:
-        ArmSourceError: a malformed spec, a module that cannot be imported, a missing
-            attribute, or one that is not callable; the message names the spec.
-    """
-    if ":" not in spec:
-        found = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
-        if spec not in found:
-            known = ", ".join(sorted(found)) or "none installed"
-            raise ArmSourceError(
-                f"--arm {spec!r}: not sim, can, MODULE:FACTORY or an installed arm "
-                f"(entry points {ENTRY_POINT_GROUP!r}: {known})"
-            )
-        spec = found[spec].value
-    module_name, _, attr = spec.partition(":")
-    if not module_name or not attr or ":" in attr:
-        raise ArmSourceError(
-            f"--arm {spec!r}: expected MODULE:FACTORY, e.g. mylab.arm:make (one colon)"
-        )
-    try:
-        target = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name is not None and module_name.startswith(exc.name):
-            raise ArmSourceError(
-                f"--arm {spec!r}: no module named {exc.name!r} (not installed, nor on PYTHONPATH)"
-            ) from None
-        raise ArmSourceError(f"--arm {spec!r}: importing {module_name!r} failed: {exc}") from exc
-    except Exception as exc:
-        raise ArmSourceError(
-            f"--arm {spec!r}: importing {module_name!r} failed: {type(exc).__name__}: {exc}"
-        ) from exc
-    for part in attr.split("."):
-        if not hasattr(target, part):
-            raise ArmSourceError(
-                f"--arm {spec!r}: {getattr(target, '__name__', module_name)!r} has no "
-                f"attribute {part!r}"
-            )
-        target = getattr(target, part)
-    if not callable(target):
-        raise ArmSourceError(
-            f"--arm {spec!r}: {attr!r} is a {type(target).__name__}, not a callable "
-            "factory(payload, seed) -> Arm"
-        )
-    return target
+ARM_REFERENCE = ReferenceKind(
+    "--arm", ENTRY_POINT_GROUP, ArmSourceError,
+    forms="MODULE:FACTORY, e.g. mylab.arm:make (one colon), or FILE.py:FACTORY",
+    unknown="not sim, can, MODULE:FACTORY or an installed arm",
+)  # fmt: skip
+"""How ``--arm`` references resolve (:func:`fcra_sim.references.resolve`) and their errors read."""
 
 
 def make_factory_arm(spec: str, payload: float = 0.0, seed: int = 0) -> Arm:
-    """``factory(payload=payload, seed=seed)`` of :func:`arm_factory`, checked to be an Arm.
+    """``factory(payload=payload, seed=seed)`` of the factory ``spec`` names, checked to be an
+    Arm.
 
     Raises:
-        ArmSourceError: as :func:`arm_factory`, a factory whose signature does not take
+        ArmSourceError: a reference that names no callable (the reason in the message,
+            :func:`fcra_sim.references.resolve`), a factory whose signature does not take
             ``payload`` and ``seed``, or one that does not return an unconnected Arm.
     """
-    factory = arm_factory(spec)
+    factory = resolve(spec, ARM_REFERENCE)
     kwargs = {"payload": float(payload), "seed": int(seed)}
     try:
         inspect.signature(factory).bind(**kwargs)
