@@ -113,6 +113,28 @@ class _Column:
         self.given[row] = True
 
 
+class _Window:
+    """The steps one flush sends: the first ``n`` buffered rows, their step numbers [n] and
+    times [n], s."""
+
+    def __init__(self, n: int, step: np.ndarray, time: np.ndarray):
+        self.n, self.step, self.time = n, step, time
+
+    def given(self, col: _Column) -> tuple[np.ndarray, list[Any]] | None:
+        """``(values, indexes)``: the rows of ``col`` given in the window, [T', *shape], and
+        their Rerun step and time columns; None where no row is given."""
+        import rerun as rr
+
+        mask = col.given[: self.n]
+        if not mask.any():
+            return None
+        indexes = [
+            rr.TimeColumn("step", sequence=self.step[mask]),
+            rr.TimeColumn("time", duration=self.time[mask]),
+        ]
+        return col.values[: self.n][mask], indexes
+
+
 def _put_lazily(col: _Column | None, rows: int, row: int, value: Any) -> _Column | None:
     """``col`` with ``value`` put in ``row``; a series whose size is known only from its first
     value gets its column then (None until a value is given)."""
@@ -323,79 +345,53 @@ class Recorder:
         n = self._row
         if n == 0:
             return
-        step, time = self._step[:n], self._time[:n]
+        window = _Window(n, self._step[:n], self._time[:n])
         cols = self._cols
         for i, name in enumerate(self.joint_names):
-            self._send_scalars(f"/joints/{name}/y", cols["y"], n, step, time, i)
-            self._send_scalars(f"/joints/{name}/y_ref", cols["y_ref"], n, step, time, i)
+            self._send_scalars(f"/joints/{name}/y", cols["y"], window, i)
+            self._send_scalars(f"/joints/{name}/y_ref", cols["y_ref"], window, i)
         for j, name in enumerate(self.motor_names):
-            self._send_scalars(f"/motors/{name}/u", cols["u"], n, step, time, j)
-            self._send_scalars(f"/motors/{name}/u_ref", cols["u_ref"], n, step, time, j)
-        self._send_scalars("/solver/solve_time", cols["solve_time"], n, step, time)
-        self._send_scalars("/dsa/choice", cols["choice"], n, step, time)
+            self._send_scalars(f"/motors/{name}/u", cols["u"], window, j)
+            self._send_scalars(f"/motors/{name}/u_ref", cols["u_ref"], window, j)
+        self._send_scalars("/solver/solve_time", cols["solve_time"], window)
+        self._send_scalars("/dsa/choice", cols["choice"], window)
         if self._scores is not None:
-            self._send_scalars("/dsa/scores", self._scores, n, step, time)
-        self._send_points("/world/arm/end_effector", cols["ee"], n, step, time, _EE_COLOR)
-        self._send_points(
-            "/world/arm/end_effector_ref", cols["ee_ref"], n, step, time, _REFERENCE_COLOR
-        )
+            self._send_scalars("/dsa/scores", self._scores, window)
+        self._send_points("/world/arm/end_effector", cols["ee"], window, _EE_COLOR)
+        self._send_points("/world/arm/end_effector_ref", cols["ee_ref"], window, _REFERENCE_COLOR)
         if self._links is not None:
-            self._send_links(n, step, time)
+            self._send_links(window)
         if self._cables is not None:
-            self._send_cables(n, step, time)
+            self._send_cables(window)
         if self._solids is not None:
-            self._send_solids(n, step, time)
+            self._send_solids(window)
         self._row = 0
 
-    def _indexes(self, step: np.ndarray, time: np.ndarray, mask: np.ndarray) -> list[Any]:
-        import rerun as rr
-
-        return [
-            rr.TimeColumn("step", sequence=step[mask]),
-            rr.TimeColumn("time", duration=time[mask]),
-        ]
-
     def _send_scalars(
-        self,
-        entity: str,
-        col: _Column,
-        n: int,
-        step: np.ndarray,
-        time: np.ndarray,
-        i: int | None = None,
+        self, entity: str, col: _Column, window: _Window, i: int | None = None
     ) -> None:
         import rerun as rr
 
-        mask = col.given[:n]
-        if not mask.any():
+        given = window.given(col)
+        if given is None:
             return
-        values = col.values[:n][mask]
+        values, indexes = given
         if i is not None:
             values = values[:, i]
-        self._rec.send_columns(
-            entity,
-            indexes=self._indexes(step, time, mask),
-            columns=rr.Scalars.columns(scalars=values),
-        )
+        self._rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
     def _send_points(
-        self,
-        entity: str,
-        col: _Column,
-        n: int,
-        step: np.ndarray,
-        time: np.ndarray,
-        color: tuple[int, int, int],
+        self, entity: str, col: _Column, window: _Window, color: tuple[int, int, int]
     ) -> None:
         import rerun as rr
 
-        mask = col.given[:n]
-        if not mask.any():
+        given = window.given(col)
+        if given is None:
             return
-        points = col.values[:n][mask]
+        points, indexes = given
         self._rec.send_columns(
             entity,
-            indexes=self._indexes(step, time, mask),
+            indexes=indexes,
             columns=rr.Points3D.columns(
                 positions=points,
                 colors=np.tile(color, (len(points), 1)),
@@ -403,17 +399,15 @@ class Recorder:
             ),
         )
 
-    def _send_links(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+    def _send_links(self, window: _Window) -> None:
         import rerun as rr
 
-        col = self._links
-        assert col is not None
-        mask = col.given[:n]
-        if not mask.any():
+        assert self._links is not None
+        given = window.given(self._links)
+        if given is None:
             return
-        chains = col.values[:n][mask]  # [T, B, 3]: one strip of B points per row
+        chains, indexes = given  # [T, B, 3]: one strip of B points per row
         rows, n_points = chains.shape[:2]
-        indexes = self._indexes(step, time, mask)
         self._rec.send_columns(
             "/world/arm/links",
             indexes=indexes,
@@ -427,24 +421,24 @@ class Recorder:
             ),
         )
 
-    def _send_cables(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+    def _send_cables(self, window: _Window) -> None:
         """Each cable as capsules between consecutive wrap points: one end at the first
         point, +Z of the capsule along the run, length the distance to the next point."""
         import rerun as rr
 
         col, geometry = self._cables, self._geometry
         assert col is not None and geometry is not None
-        mask = col.given[:n]
-        if not mask.any():
+        given = window.given(col)
+        if given is None:
             return
-        points = col.values[:n][mask]  # [T, P, 3]
+        points, indexes = given  # [T, P, 3]
         start = points[:, geometry.segment_start].reshape(-1, 3)
         run = points[:, geometry.segment_end].reshape(-1, 3) - start
         lengths = np.linalg.norm(run, axis=1)
         per_row = np.full(len(points), len(geometry.segment_start))
         self._rec.send_columns(
             "/world/arm/cables",
-            indexes=self._indexes(step, time, mask),
+            indexes=indexes,
             columns=rr.Capsules3D.columns(
                 translations=start,
                 quaternions=z_to(run / np.maximum(lengths, 1e-12)[:, None]),
@@ -452,16 +446,16 @@ class Recorder:
             ).partition(per_row),
         )
 
-    def _send_solids(self, n: int, step: np.ndarray, time: np.ndarray) -> None:
+    def _send_solids(self, window: _Window) -> None:
         """The model's geoms at their world poses, one entity per Rerun shape."""
         import rerun as rr
 
         col, geometry = self._solids, self._geometry
         assert col is not None and geometry is not None
-        mask = col.given[:n]
-        if not mask.any():
+        given = window.given(col)
+        if given is None:
             return
-        poses = col.values[:n][mask]  # [T, G, 12]: position, then the rotation row by row
+        poses, indexes = given  # [T, G, 12]: position, then the rotation row by row
         rows = len(poses)
         for kind, archetype in SHAPES.items():
             entity = f"/world/arm/solids/{kind}"
@@ -478,7 +472,7 @@ class Recorder:
                 fields = {"centers": centers}
             self._rec.send_columns(
                 entity,
-                indexes=self._indexes(step, time, mask),
+                indexes=indexes,
                 columns=getattr(rr, archetype)
                 .columns(quaternions=rotations, **fields)
                 .partition(np.full(rows, len(ids))),
