@@ -11,7 +11,7 @@ from fcra_sim import datasets
 from fcra_sim.cli.compare import README_BEGIN, README_END
 from fcra_sim.datasets.collection import collect_payloads
 from fcra_sim.experiments import compare as cp
-from fcra_sim.experiments import compare_report, docs_report, pid_tuning
+from fcra_sim.experiments import compare_report, compare_spec, docs_report, pid_tuning
 
 SPEC = cp.Spec(
     payloads=(1.0,),
@@ -57,7 +57,7 @@ def test_cells_cover_the_grid_with_metrics_and_choices(campaign):
         assert len(r["choices"]) <= 2 and sum(r["choices"]) == 1000
     change = next(r for r in online if r["change_to"] == 2.0)
     assert len(change["error_series_deg"]) == 1001
-    assert change["recovery_s"] is None or 0.0 <= change["recovery_s"] < cp.DWELL
+    assert change["recovery_s"] is None or 0.0 <= change["recovery_s"] < compare_spec.DWELL
 
 
 def test_failures_are_counted_not_raised(campaign, data, tmp_path):
@@ -123,7 +123,7 @@ def test_resume_reuses_finished_cells(campaign, data):
 
 def test_unknown_controller_is_named():
     with pytest.raises(ValueError, match="unknown controller 'mpc'"):
-        cp.controller_names(cp.Spec(controllers=("mpc",)), [])
+        compare_spec.controller_names(cp.Spec(controllers=("mpc",)), [])
 
 
 def test_reports_are_labelled_with_the_grid_run(campaign, tmp_path):
@@ -144,7 +144,7 @@ def test_reports_are_labelled_with_the_grid_run(campaign, tmp_path):
     assert "held-out" not in md  # 1 kg is a dataset load
     assert "CVaR10 n/a: 1 seed(s) in this grid" in md
     alone = cp.Campaign(
-        cp.with_options(SPEC, payloads=(1.25,), controllers=("ddmpc-online",)),
+        compare_spec.with_options(SPEC, payloads=(1.25,), controllers=("ddmpc-online",)),
         ("ddmpc-online",),
         [r | {"payload": 1.25, "load": "1.25"} if r["change_to"] is None else r
          for r in campaign.records if r["controller"] == "ddmpc-online"],

@@ -20,6 +20,7 @@ from fcra_sim.control.episode import episode
 from fcra_sim.control.tasks import task_reference
 from fcra_sim.datasets.collection import collect_payloads
 from fcra_sim.experiments import compare as cp
+from fcra_sim.experiments import compare_spec
 from fcra_sim.twin.sim_arm import SimArm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,7 +136,7 @@ def test_a_plugin_campaign_resumes_in_seconds_and_reports_every_cell(data, tmp_p
     plugin = tmp_path / "hold_ctrl.py"
     plugin.write_text(CONTROLLER)
     ref = f"{plugin}:make"
-    spec = cp.with_options(SPEC, controllers=("ddmpc-0kg", ref))
+    spec = compare_spec.with_options(SPEC, controllers=("ddmpc-0kg", ref))
     backend = {"workers": 2}  # the spawned pool, loading the plug-in by its file
     camp = cp.compare(spec, data, tmp_path / "out", backend=backend, progress=False)
     assert camp.controllers == ("ddmpc-0kg", ref)
@@ -178,7 +179,7 @@ def test_plugin_cells_on_ray(data, tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
              object_store_memory=10**8)  # fmt: skip
     try:
-        spec = cp.with_options(SPEC, controllers=(f"{EXAMPLE}:make",))
+        spec = compare_spec.with_options(SPEC, controllers=(f"{EXAMPLE}:make",))
         camp = cp.compare(spec, data, tmp_path, backend={"backend": "ray"}, progress=False)
     finally:
         ray.shutdown()

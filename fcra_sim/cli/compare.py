@@ -118,7 +118,7 @@ def _command(args: argparse.Namespace, data: str | Path, out: str | Path) -> str
 def run(args: argparse.Namespace) -> int:
     from fcra_sim.datasets import dataset as datasets
     from fcra_sim.experiments import compare as cp
-    from fcra_sim.experiments import compare_report, docs_report
+    from fcra_sim.experiments import compare_report, compare_spec, docs_report
 
     data_shown, out_shown = args.data, args.out
     if args.readme is not None:  # the docs print the folders from the repository root
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     if args.controllers:
         controllers = tuple(c for c in args.controllers if not c.startswith("pid-"))
         pids = tuple(c for c in args.controllers if c.startswith("pid-"))
-    spec = cp.with_options(
+    spec = compare_spec.with_options(
         spec,
         payloads=None if args.payloads is None else tuple(args.payloads),
         seeds=None if args.seeds is None else tuple(args.seeds),
@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         pid_evaluations=args.pid_evaluations,
     )
     try:
-        cp.controller_names(spec, data)
+        compare_spec.controller_names(spec, data)
         camp = cp.compare(
             spec,
             data,

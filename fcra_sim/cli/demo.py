@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from fcra_sim.datasets import dataset as datasets
     from fcra_sim.datasets.collection import PAPER_PAYLOADS, CollectError, collect_payloads
     from fcra_sim.experiments import compare as cp
-    from fcra_sim.experiments import compare_report, docs_report
+    from fcra_sim.experiments import compare_report, compare_spec, docs_report
     from fcra_sim.parallel import backend_options
 
     out: Path = args.out
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=(args.seed,),
         tasks=tuple(args.tasks),
         load_changes=((0.0, 2.0),),
-        controllers=("ddmpc-online", *(c for c in extra if c not in cp.PID_CONTROLLERS)),
+        controllers=("ddmpc-online", *(c for c in extra if c not in compare_spec.PID_CONTROLLERS)),
         pid_evaluations=args.pid_evaluations,
     )
     print(
@@ -164,7 +164,7 @@ def _plot(camp, summary: dict, path: Path) -> None:
     import numpy as np
 
     from fcra_sim import storage
-    from fcra_sim.experiments import compare as cp
+    from fcra_sim.experiments import compare_spec as cs
 
     table = summary["table"]
     loads = [f"{p:g}" for p in camp.spec.payloads]
@@ -181,7 +181,7 @@ def _plot(camp, summary: dict, path: Path) -> None:
                 ax.text(x, v, f"{v:.2f}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(
         range(len(loads)),
-        [f"{x} kg" + (" (held out)" if float(x) in cp.HELD_OUT else "") for x in loads],
+        [f"{x} kg" + (" (held out)" if float(x) in cs.HELD_OUT else "") for x in loads],
     )
     ax.set(
         yscale="log",
@@ -195,10 +195,10 @@ def _plot(camp, summary: dict, path: Path) -> None:
             err = np.array(rs[0]["error_series_deg"])
             bx.semilogy(np.arange(len(err)) * rs[0]["dt"], np.maximum(err, 1e-3), lw=1, label=name)
     a, b = camp.spec.load_changes[0]
-    bx.axvline(cp.CHANGE_TIME, color="k", ls=":", lw=1)
-    bx.axhline(cp.RECOVERY_DEG, color="grey", ls="--", lw=0.8)
+    bx.axvline(cs.CHANGE_TIME, color="k", ls=":", lw=1)
+    bx.axhline(cs.RECOVERY_DEG, color="grey", ls="--", lw=0.8)
     bx.set(
-        title=f"{cp.CHANGE_TASK}: payload {a:g} -> {b:g} kg at t = {cp.CHANGE_TIME:g} s",
+        title=f"{cs.CHANGE_TASK}: payload {a:g} -> {b:g} kg at t = {cs.CHANGE_TIME:g} s",
         xlabel="t, s",
         ylabel="mean |y - y_ref| over joints, deg",
     )

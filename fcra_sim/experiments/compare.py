@@ -1,33 +1,11 @@
 """The comparison campaign: DDMPC and PID over the whole payload range, on the twin.
 
-A grid of *cells*: every controller on every (task, payload, seed), plus mid-task load changes
-(a pick-up 0 -> 2 kg and a drop 2 -> 0 kg halfway through "five", at the start of its third
-dwell, t = 10 s). The controllers (:data:`CONTROLLERS` and one per dataset):
-
-* ``ddmpc-online``: DDMPC with the data selection running online during the task
-  (:func:`fcra_sim.control.policies.selecting_mpc`);
-* ``ddmpc-<kg>``: DDMPC on each single dataset; their best per payload is the *oracle* the
-  online selection is measured against;
-* ``ddmpc-pooled``: DDMPC on all datasets pooled into one predictor;
-* ``pid-nominal``: PID tuned at the nominal load; ``pid-range``: tuned for the worst case over
-  the range; ``pid-scheduled``: gains tuned at several loads, interpolated on the known
-  payload (all from :mod:`fcra_sim.experiments.pid_tuning`, each validated for stability);
-* plug-ins: any controller factory (:mod:`fcra_sim.control.plugins`), named in
-  ``Spec.controllers`` by its reference (``module:factory``, ``file.py:factory``, an entry
-  point) or given to :func:`compare` as ``controllers={"name": factory}``; built anew for
-  every cell with the cell's :class:`~fcra_sim.control.plugins.ControllerContext`.
-
-A task is a standard task, a shape or a trajectory file (:func:`fcra_sim.control.tasks.
-task_reference`). Per cell, every metric of :func:`fcra_sim.control.metrics.run_metrics`
-(RMSE, MAE, max and tool-point errors, settling per move, constraint figures, cable events,
-the step time percentiles measured around ``Policy.act`` with the thread count), the solver
-steps that failed, and a failure: ``diverged`` (the twin's integration blew up, or NaN), ``joint
-limit`` (a joint within 3 % of its stop), ``no stable gains`` (a PID whose tuning found
-none that passes the stability check), ``error: ...`` (anything else the controller raised).
-A failure is recorded in the cell, never raised. Load-change cells add the recovery time:
-seconds from the change until the joint error (mean over joints, as in the MAE) stays below
-:data:`RECOVERY_DEG` for the rest of the dwell (None if it does not within the dwell's 2 s),
-and the error's time series.
+:func:`compare` runs (or resumes) the campaign of a :class:`~fcra_sim.experiments.
+compare_spec.Spec`: the grid of cells (the controllers, payloads, tasks and load changes are
+described in :mod:`fcra_sim.experiments.compare_spec`), each run by
+:mod:`fcra_sim.experiments.compare_run` (the metrics and failures of a cell are described
+there), the PID variants tuned first (:func:`tune_pids`). :mod:`fcra_sim.experiments.
+compare_report` summarizes the :class:`Campaign`.
 
 Resumable: every cell is one result file under ``out/cells``
 (:func:`fcra_sim.storage.save_result`: atomic, checksummed) with a fingerprint of what it
@@ -44,12 +22,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from functools import partial
 from importlib.machinery import ModuleSpec
 from pathlib import Path
@@ -58,388 +35,28 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from fcra_sim import provenance, storage
-from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.control import plugins
-from fcra_sim.control.episode import episode
-from fcra_sim.control.metrics import MeasuredPolicy, run_metrics, tension_source
-from fcra_sim.control.policies import (
-    PIDPolicy,
-    load_pid,
-    nearest,
-    pooled_mpc,
-    scheduled_pid_policy,
-    selecting_mpc,
-    single_mpc,
-)
-from fcra_sim.control.tasks import check_task, task_file, task_reference
+from fcra_sim.control.policies import nearest
+from fcra_sim.control.tasks import check_task, task_file
 from fcra_sim.datasets.dataset import Dataset
 from fcra_sim.experiments import pid_tuning
-from fcra_sim.loop import Policy, RunResult
+from fcra_sim.experiments.compare_run import Job, Shared, read_cell, run_job
+from fcra_sim.experiments.compare_spec import Cell, Spec, cells_of, controller_names
 from fcra_sim.parallel import map_jobs, run_jobs
-from fcra_sim.reference import Reference
 from fcra_sim.twin.model import ARM_XML, SCENE_XML
-from fcra_sim.twin.sim_arm import SimArm
 
-MPC_CONTROLLERS = ("ddmpc-online", "ddmpc-pooled")
-PID_CONTROLLERS = ("pid-nominal", "pid-range", "pid-scheduled")
-CONTROLLERS = MPC_CONTROLLERS + PID_CONTROLLERS
-"""The named controllers; ``ddmpc-<kg>`` (one per dataset, e.g. ``ddmpc-0.5kg``) join them."""
-GRID_PAYLOADS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5)
-"""The dataset loads 0..2.5 kg and the held-out ones between them, kg."""
-HELD_OUT = (0.25, 0.75, 1.25, 1.75, 2.25)
-LOAD_CHANGES = ((0.0, 2.0), (2.0, 0.0))
-"""(before, after) payloads of the mid-task load changes, kg: a pick-up and a drop."""
-CHANGE_TASK = "five"
-CHANGE_TIME = 10.0
-"""When the load changes, s: the end of the third move of "five" (its dwell lasts 2 s)."""
-DWELL = 2.0
-RECOVERY_DEG = 0.5
-JOINT_STOP = 0.97
-"""Fraction of the joint range that counts as hitting the stop."""
-
-
-@dataclass(frozen=True)
-class Spec:
-    """What the campaign runs (every field is in the fingerprint of the cells it affects).
-
-    Attributes:
-        payloads: payloads of the grid, kg.
-        seeds: sensor-noise seeds (one run per seed and cell).
-        tasks: tasks of :func:`fcra_sim.control.tasks.task_reference`: standard ones, shapes
-            (``circle:radius=40``) or trajectory files (whose content enters the fingerprint).
-        load_changes: (before, after) payloads, kg, of load changes on :data:`CHANGE_TASK`.
-        controllers: controller names (:data:`CONTROLLERS`, ``ddmpc-<kg>``, or
-            ``ddmpc-single`` for one per dataset) and plug-in references
-            (:func:`fcra_sim.control.plugins.resolve`).
-        samples: samples per dataset the controllers use (None: all).
-        n_ini, horizon: DDMPC past window and horizon.
-        paper: the paper's DDMPC (:meth:`controllers.DDMPCSettings.paper`: eq. 12, its weights,
-            its feed-forward) instead of the builders' default.
-        criterion: the online selection's criterion (None: the builder's default).
-        nominal_payload: the load the nominal PID is tuned at, kg.
-        range_payloads: the loads the range PID takes its worst case over, kg.
-        schedule_loads: the loads the scheduled PID is tuned at, kg.
-        pid_evaluations: candidates per PID tuning (12: the coarse grid alone).
-        tuning_seeds: noise seeds of the tuning runs (kept apart from ``seeds``).
-    """
-
-    payloads: tuple[float, ...] = GRID_PAYLOADS
-    seeds: tuple[int, ...] = (0, 1, 2)
-    tasks: tuple[str, ...] = ("es-ee", "five", "letters")
-    load_changes: tuple[tuple[float, float], ...] = LOAD_CHANGES
-    controllers: tuple[str, ...] = ("ddmpc-online", "ddmpc-single", "ddmpc-pooled")
-    controllers_pid: tuple[str, ...] = PID_CONTROLLERS
-    samples: int | None = None
-    n_ini: int = 2
-    horizon: int = 6
-    paper: bool = False
-    criterion: str | None = None
-    nominal_payload: float = 1.0
-    range_payloads: tuple[float, ...] = (0.0, 1.25, 2.5)
-    schedule_loads: tuple[float, ...] = (0.0, 1.25, 2.5)
-    pid_evaluations: int = 30
-    tuning_seeds: tuple[int, ...] = (100,)
-
-    @classmethod
-    def quick(cls) -> Spec:
-        """A few minutes on 2 cores: three payloads (one held out), one seed, "five", both
-        load changes, every controller; PID tuning on its coarse grid only."""
-        return cls(payloads=(0.0, 1.25, 2.5), seeds=(0,), tasks=("five",), pid_evaluations=12)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One run: ``controller`` on ``task`` at ``payload`` (or a load change) with ``seed``."""
-
-    controller: str
-    task: str
-    payload: float
-    seed: int
-    change_to: float | None = None
-
-    @property
-    def load(self) -> str:
-        """The load label: ``1.25`` or ``0->2`` (kg)."""
-        if self.change_to is None:
-            return f"{self.payload:g}"
-        return f"{self.payload:g}->{self.change_to:g}"
-
-    @property
-    def key(self) -> str:
-        """The cell's file name stem (characters other than letters, digits, ``._=-`` of a
-        plug-in reference or a task file's path become ``-``)."""
-        load = self.load.replace("->", "-to-")
-        controller, task = (_safe(x) for x in (self.controller, self.task))
-        return f"{controller}__{task}__{load}kg__s{self.seed}"
-
-
-def _safe(name: str) -> str:
-    return re.sub(r"[^\w.=-]+", "-", name).strip("-")
-
-
-@dataclass(frozen=True)
-class Job:
-    """The cells one worker runs with one controller built once."""
-
-    controller: str
-    cells: tuple[Cell, ...]
-
-
-@dataclass(frozen=True)
-class Shared:
-    """What every job reads (sent once per worker)."""
-
-    datasets: tuple[Dataset, ...]
-    cfg: ArmConfig
-    spec: Spec
-    pid_files: dict[str, str]
-    cells_dir: str
-    fingerprints: dict[str, str]
-    plugins: dict[str, plugins.ControllerFactory | str] = field(default_factory=dict)
-    """Plug-in name -> its reference (loaded in the worker) or, run in this process only, the
-    factory itself."""
-
-
-# -- controllers ------------------------------------------------------------------------------
-def single_name(d: Dataset) -> str:
-    """Name of the DDMPC on dataset ``d`` alone, e.g. ``ddmpc-0.5kg``."""
-    return f"ddmpc-{d.payload:g}kg"
-
-
-def controller_names(
-    spec: Spec, datasets: Sequence[Dataset], extra: Sequence[str] = ()
-) -> tuple[str, ...]:
-    """The spec's controllers with ``ddmpc-single`` expanded to one per dataset, then the
-    ``extra`` names (plug-ins given as factories); plug-in references are kept as given.
-
-    Raises:
-        ValueError: a name that is neither built in nor a plug-in reference.
-    """
-    names: list[str] = []
-    singles = [single_name(d) for d in datasets]
-    for name in (*spec.controllers, *spec.controllers_pid):
-        if name == "ddmpc-single":
-            names += singles
-        elif name in CONTROLLERS or name in singles or plugins.is_reference(name):
-            names.append(name)
-        else:
-            raise ValueError(
-                f"unknown controller {name!r}; choose from {CONTROLLERS}, ddmpc-single, "
-                f"{singles}, or a plug-in module:factory / file.py:factory / entry point"
-            )
-    return tuple(dict.fromkeys([*names, *extra]))
-
-
-def _build_mpc(name: str, shared: Shared) -> Policy:
-    """The DDMPC policy ``name`` from the builders of :mod:`fcra_sim.control.policies`."""
-    cfg, spec, data = shared.cfg, shared.spec, list(shared.datasets)
-    u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
-    common = {
-        "samples": spec.samples,
-        "n_ini": spec.n_ini,
-        "horizon": spec.horizon,
-        "settings": DDMPCSettings.paper() if spec.paper else DEFAULT_SETTINGS,
-    }
-    if name == "ddmpc-online":
-        criterion = {} if spec.criterion is None else {"criterion": spec.criterion}
-        return selecting_mpc(data, u_max, cfg.control_dt, **common, **criterion)
-    if name == "ddmpc-pooled":
-        return pooled_mpc(data, u_max, cfg.control_dt, **common)
-    (d,) = [d for d in data if single_name(d) == name]
-    return single_mpc(d, u_max, cfg.control_dt, **common)
-
-
-FRESH_PER_CELL = ("ddmpc-online",)
-"""Controllers built anew for every cell: the online selection's choice and votes are state
-that must not carry from one cell into the next (the others keep only solver warm starts)."""
-
-
-def _pid_policy(name: str, arm: SimArm, shared: Shared) -> Policy:
-    path = shared.pid_files[name]
-    if name == "pid-scheduled":
-        return scheduled_pid_policy(Path(path), arm)
-    return PIDPolicy(load_pid(Path(path), arm.dt, arm.u_max), arm.dt)
-
-
-# -- one cell ---------------------------------------------------------------------------------
-class PayloadStepArm(SimArm):
-    """The twin whose payload changes to ``new_payload`` (kg) at ``at`` seconds."""
-
-    def __init__(self, cfg: ArmConfig, payload: float, seed: int, at: float, new_payload: float):
-        super().__init__(cfg, payload=payload, seed=seed)
-        self._at, self._new, self._initial = at, new_payload, payload
-
-    def reset(self, payload=None, seed=None, settle=True) -> Observation:
-        obs = super().reset(self._initial if payload is None else payload, seed, settle)
-        self._pending = True
-        return obs
-
-    def _write(self, u: np.ndarray) -> None:
-        if self._pending and self.data.time >= self._at - 0.5 * self.dt:
-            self.set_payload(self._new)
-            self._pending = False
-        super()._write(u)
-
-
-def recovery_time(result: RunResult, at: float, window: float = DWELL) -> float | None:
-    """Seconds after ``at`` until the joint error (mean over joints) stays below
-    :data:`RECOVERY_DEG` up to ``at + window``; None when it is above at the window's end."""
-    t = result.time - result.time[0]
-    inside = (t >= at - 1e-9) & (t < at + window - 1e-9)
-    err = joint_error(result)[inside]
-    above = np.flatnonzero(err >= RECOVERY_DEG)
-    if len(above) == 0:
-        return 0.0
-    if above[-1] == len(err) - 1:
-        return None
-    return float(t[inside][above[-1] + 1] - at)
-
-
-def joint_error(result: RunResult) -> np.ndarray:
-    """[T + 1] mean over joints of |y - y_ref|, deg."""
-    return np.rad2deg(np.abs(result.y - result.y_ref)).mean(axis=1)
-
-
-def _metrics(
-    result: RunResult, reference: Reference, cfg: ArmConfig, tensions: list[np.ndarray]
-) -> dict[str, Any]:
-    u_max = np.full(cfg.n_motors, cfg.motor_max_velocity)
-    out = run_metrics(result, reference, cfg, u_max, np.array(tensions) if tensions else None)
-    if result.choice.max() >= 0:
-        picks = result.choice[result.choice >= 0]
-        out["choices"] = np.bincount(picks, minlength=0).tolist()
-        out["switches"] = int(np.sum(picks[1:] != picks[:-1]))
-    if not np.all(np.isfinite(result.y)):
-        out["failure"] = "diverged"
-    elif np.abs(result.y).max() > JOINT_STOP * cfg.joint_range:
-        out["failure"] = "joint limit"
-    return out
-
-
-def _plugin_policy(cell: Cell, arm: SimArm, shared: Shared) -> Policy:
-    """The plug-in ``cell.controller`` built on ``arm`` for this cell."""
-    ref = shared.plugins[cell.controller]
-    factory = plugins.resolve(ref) if isinstance(ref, str) else ref
-    ctx = plugins.ControllerContext.of(
-        arm, shared.cfg, shared.datasets, payload=cell.payload, seed=cell.seed
-    )
-    return factory(ctx)
-
-
-def run_cell(cell: Cell, policy: Policy | None, shared: Shared) -> dict[str, Any]:
-    """Metrics of one cell (never raises for what the run does: see the module docstring).
-
-    ``policy``: the built DDMPC, or None for a PID (built here from its gains file) or a
-    plug-in (built here from its factory)."""
-    cfg = shared.cfg
-    record: dict[str, Any] = asdict(cell) | {"key": cell.key, "load": cell.load}
-    record["fingerprint"] = shared.fingerprints[cell.controller]
-    arm = (
-        SimArm(cfg, payload=cell.payload, seed=cell.seed)
-        if cell.change_to is None
-        else PayloadStepArm(cfg, cell.payload, cell.seed, CHANGE_TIME, cell.change_to)
-    )
-    started, cpu = time.perf_counter(), time.process_time()
-    plugin = cell.controller in shared.plugins
-    if policy is None and not plugin and cell.controller not in shared.pid_files:
-        return record | {"failure": "no stable gains", "wall_s": 0.0}
-    measured: dict[str, Any] = {}
-
-    def make_policy(arm: SimArm) -> Policy:
-        if plugin:
-            inner = _plugin_policy(cell, arm, shared)
-        else:
-            inner = _pid_policy(cell.controller, arm, shared) if policy is None else policy
-        measured["policy"] = MeasuredPolicy(inner, tension_source(arm))
-        return measured["policy"]
-
-    def make_reference(start: np.ndarray) -> Reference:
-        measured["reference"] = task_reference(cell.task, cfg, start)
-        return measured["reference"]
-
-    try:
-        result = episode(arm, make_policy, make_reference)
-    except ArmError as err:
-        record |= {"failure": "diverged", "message": str(err)}
-    except Exception as err:  # a controller's own error is a result of the cell
-        stage = "build" if "policy" not in measured else type(err).__name__
-        record |= {"failure": f"error: {stage}", "message": f"{type(err).__name__}: {err}"}
-    else:
-        record |= _metrics(result, measured["reference"], cfg, measured["policy"].tensions)
-        if cell.change_to is not None:
-            record["recovery_s"] = recovery_time(result, CHANGE_TIME)
-            record["error_series_deg"] = np.round(joint_error(result), 4).tolist()
-            record["dt"] = cfg.control_dt
-    record.setdefault("failure", None)
-    record["wall_s"] = time.perf_counter() - started
-    record["cpu_s"] = time.process_time() - cpu
-    return record
-
-
-def read_cell(path: Path) -> dict[str, Any] | None:
-    """The record of the cell file ``path`` (its ``fingerprint`` included), or None when
-    there is none to trust: missing, partial, corrupt (:func:`fcra_sim.storage.load_result`)."""
-    stored = storage.load_result(path)
-    if stored is None or not isinstance(stored.value, dict):
-        return None
-    return stored.value | {"fingerprint": stored.fingerprint}
-
-
-def write_cell(path: Path, record: dict[str, Any]) -> None:
-    """Store a cell's record (with its ``fingerprint``) at ``path``, atomically."""
-    storage.save_result(path, record, record["fingerprint"])
-
-
-def run_job(job: Job, shared: Shared, progress: Callable[[int], None] | None = None) -> list:
-    """Build ``job.controller`` (once, or per cell for :data:`FRESH_PER_CELL`), run its cells,
-    write each cell file as it finishes."""
-    policy: Policy | None = None
-    build_error: str | None = None
-    records = []
-    builtin_mpc = not job.controller.startswith("pid-") and job.controller not in shared.plugins
-    for cell in job.cells:
-        if builtin_mpc and (policy is None or job.controller in FRESH_PER_CELL):
-            try:
-                policy = _build_mpc(job.controller, shared)
-            except Exception as err:
-                build_error = f"{type(err).__name__}: {err}"
-        if build_error is None:
-            record = run_cell(cell, policy, shared)
-        else:
-            record = asdict(cell) | {
-                "key": cell.key,
-                "load": cell.load,
-                "fingerprint": shared.fingerprints[cell.controller],
-                "failure": "error: build",
-                "message": build_error,
-            }
-        write_cell(Path(shared.cells_dir) / f"{cell.key}.json", record)
-        records.append(record)
-        if progress is not None:
-            progress(1)
-    return records
-
-
-# -- the campaign -----------------------------------------------------------------------------
-def cells_of(spec: Spec, names: Sequence[str]) -> list[Cell]:
-    """Every cell of the spec, for the controller ``names``."""
-    cells = [
-        Cell(name, task, float(p), int(s))
-        for name in names
-        for task in spec.tasks
-        for s in spec.seeds
-        for p in spec.payloads
-    ]
-    cells += [
-        Cell(name, CHANGE_TASK, float(a), int(s), float(b))
-        for name in names
-        for s in spec.seeds
-        for a, b in spec.load_changes
-    ]
-    return cells
+__all__ = [
+    "CODE",
+    "MODEL_FILES",
+    "Campaign",
+    "Spec",
+    "code_fingerprint",
+    "compare",
+    "data_fingerprint",
+    "tune_pids",
+]
 
 
 def _digest(obj: Any) -> str:
@@ -448,7 +65,8 @@ def _digest(obj: Any) -> str:
 
 CODE = (__name__,)
 """The modules whose first-party import closure a cell's result depends on: this module
-imports all a cell runs (the twin, the controllers, the loop, the tasks, the PID tuning)."""
+imports all a cell runs (through :mod:`~fcra_sim.experiments.compare_run`: the twin, the
+controllers, the loop, the tasks; and the PID tuning)."""
 
 MODEL_FILES = (ARM_XML, SCENE_XML)
 """The twin's MJCF templates, read at run time (not imported, so named here)."""
@@ -756,9 +374,7 @@ def _plugin_digest(factory: plugins.ControllerFactory | str) -> str | None:
         modules, files, code = plugins.sources(factory)
     except plugins.PluginError:
         return None
-    return provenance.fingerprint(
-        [*CODE, *modules], files=[*MODEL_FILES, *files], data=code
-    ).digest
+    return provenance.fingerprint([*CODE, *modules], files=[*MODEL_FILES, *files], data=code).digest
 
 
 def _task_digest(task: str) -> str:
@@ -781,8 +397,3 @@ def _controllers_on_disk(spec: Spec, names: Sequence[str], cells_dir: Path) -> l
         if (record.get("task"), record.get("load"), record.get("seed")) in grid:
             found.append(name)
     return found
-
-
-def with_options(spec: Spec, **changes: Any) -> Spec:
-    """``spec`` with the given (not None) fields replaced."""
-    return replace(spec, **{k: v for k, v in changes.items() if v is not None})

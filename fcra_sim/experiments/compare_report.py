@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 
 from fcra_sim.control.metrics import cvar
-from fcra_sim.experiments.compare import (
+from fcra_sim.experiments.compare import Campaign
+from fcra_sim.experiments.compare_spec import (
     CHANGE_TASK,
     CHANGE_TIME,
     HELD_OUT,
     RECOVERY_DEG,
-    Campaign,
     Spec,
 )
 from fcra_sim.storage import save_figure, write_text
