@@ -31,7 +31,6 @@ import functools
 import threading
 import time
 from pathlib import Path
-from types import TracebackType
 
 import canopen
 import numpy as np
@@ -161,12 +160,7 @@ class TwinOnBus:
     def __enter__(self) -> TwinOnBus:
         return self.start()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
     # -- twin API -----------------------------------------------------------------------
