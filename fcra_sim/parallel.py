@@ -49,7 +49,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, TypedDict, TypeVar, Unpack
 
 from threadpoolctl import threadpool_limits
 
@@ -65,16 +65,20 @@ class ParallelError(RuntimeError):
     """A backend could not start (unknown name, Ray not installed, bad worker count)."""
 
 
+class JobOptions(TypedDict, total=False):
+    """The keywords of :func:`run_jobs` and :func:`map_jobs`, each optional (the defaults:
+    ``backend="process"``, the rest None or False)."""
+
+    backend: Backend
+    address: str | None
+    workers: int | None
+    shared: Any
+    progress: Callable[[Any], None] | None
+    return_exceptions: bool
+
+
 def run_jobs(
-    fn: Callable[..., R],
-    jobs: Sequence[J],
-    *,
-    backend: Backend = "process",
-    address: str | None = None,
-    workers: int | None = None,
-    shared: Any = None,
-    progress: Callable[[Any], None] | None = None,
-    return_exceptions: bool = False,
+    fn: Callable[..., R], jobs: Sequence[J], **options: Unpack[JobOptions]
 ) -> Iterator[tuple[J, R | BaseException]]:
     """Run ``fn`` on every job in parallel and yield ``(job, result)`` as each finishes.
 
@@ -104,13 +108,13 @@ def run_jobs(
         ParallelError: unknown backend, ``workers < 1``, or Ray is not installed.
     """
     jobs = list(jobs)
-    for i, result in _dispatch(
-        fn, jobs, backend, address, workers, shared, progress, return_exceptions
-    ):
+    for i, result in _dispatch(fn, jobs, **options):
         yield jobs[i], result
 
 
-def map_jobs(fn: Callable[..., R], jobs: Sequence[J], **options: Any) -> list[R | BaseException]:
+def map_jobs(
+    fn: Callable[..., R], jobs: Sequence[J], **options: Unpack[JobOptions]
+) -> list[R | BaseException]:
     """``[fn(job) for job in jobs]`` through :func:`run_jobs` (same keyword ``options``),
     results in job order."""
     jobs = list(jobs)

@@ -176,17 +176,20 @@ def _moving(rig: Rig) -> None:
     assert_moved(rig.position() - start, 3)
 
 
-def _one_boot_up(rig: Rig, since: int) -> None:
+def _reset_while_moving(rig: Rig, state: str) -> int:
+    """The drive moving, then NMT ``state``: it boots up once (one boot-up frame, no
+    heartbeat). Returns the frame mark before the reset."""
+    _moving(rig)
+    mark = rig.mark()
+    rig.drive.nmt.state = state
     time.sleep(0.1)  # a heartbeat would show by now
     rig.settle()
-    assert rig.frames(HEARTBEAT, since) == [b"\x00"]
+    assert rig.frames(HEARTBEAT, mark) == [b"\x00"]
+    return mark
 
 
 def test_reset_node_restores_every_default_and_stops_the_motor(rig):
-    _moving(rig)
-    mark = rig.mark()
-    rig.drive.nmt.state = "RESET"
-    _one_boot_up(rig, mark)
+    mark = _reset_while_moving(rig, "RESET")
     sdo = rig.drive.sdo
     assert sdo[0x1017].raw == 0 and sdo[0x6083].raw == 100000 and sdo[0x60FF].raw == 0
     assert sdo[0x1800][1].raw == TPDO1 and sdo[0x6060].raw == 0
@@ -200,10 +203,7 @@ def test_reset_node_restores_every_default_and_stops_the_motor(rig):
 
 
 def test_reset_communication_restores_the_communication_objects_only(rig):
-    _moving(rig)
-    mark = rig.mark()
-    rig.drive.nmt.state = "RESET COMMUNICATION"
-    _one_boot_up(rig, mark)
+    _reset_while_moving(rig, "RESET COMMUNICATION")
     sdo = rig.drive.sdo
     assert sdo[0x1017].raw == 0 and sdo[0x1800][1].raw == TPDO1  # 0x1000-0x1FFF reset
     assert sdo[0x6083].raw == 5000 and sdo[0x6060].raw == 3  # the application's kept
