@@ -390,6 +390,13 @@ def _vec_row(r: dict) -> str:
     return " / ".join(f"{x:.0f}" for x in v.values()) + " steps/s (" + " / ".join(v) + ")"
 
 
+def _threads_row(run: dict) -> str:
+    return (
+        f"idle {run['idle_s_median']:.1f} s, busy {run['busy_s_median']:.1f} s "
+        f"(**x{run['ratio']:.2f}**, {run['repeats']} runs each)"
+    )
+
+
 PERFORMANCE_ROWS: tuple[Row, ...] = (
     Row("one 20 ms control period of the twin (send_action + get_observation)",
         "<= 0.15 ms", _twin_row, "python benchmarks/bench_twin.py", "twin.json"),
@@ -428,6 +435,9 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
         lambda c: f"**x{c['fitted_over_true']:.2f}** of the true parameters', "
         f"x{c['default_over_fitted']:.1f} below the default's; {c['calibrate_s']:.0f} s",
         "python benchmarks/bench_calibrate.py --samples 6000 --jobs 2", "calibrate.json"),
+    Row("`fcra run --controller ddmpc` with the other core busy vs idle", "busy <= 1.5x idle",
+        lambda t: _threads_row(t["runs"]["this tree"]),
+        "python benchmarks/bench_threads.py --data DIR --repeats 5", "threads.json"),
     Row("CAN commissioning against independent CiA 402 drives", "every connect",
         lambda c: f"{c['connect']['succeeded']} of {c['connect']['connects']} connects; PC "
         f"silence to all stopped {c['pc_silence']['median_s'] * 1e3:.0f} ms median",
