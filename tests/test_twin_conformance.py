@@ -429,21 +429,22 @@ def test_an_rpdo_too_short_is_dropped_with_emcy_8210(rig):
 
 
 # -- CiA 301: heartbeat consumer, EMCY --------------------------------------------------
-def _consume_pc(rig: Rig, ms: int = 200):
+def _lose_the_master(rig: Rig) -> bytes:
+    """The drive consumes the master's (PC's) heartbeat with a 200 ms timeout, then the
+    heartbeat stops: returns the drive's EMCY 0x8130 (heartbeat lost) frame."""
     beat = rig.network.send_periodic(0x700 + PC, [5], 0.02)
-    rig.drive.sdo[0x1016][1].raw = (PC << 16) | ms
+    rig.drive.sdo[0x1016][1].raw = (PC << 16) | 200
     time.sleep(0.1)
-    return beat
+    mark = rig.mark()
+    beat.stop()
+    return rig.wait_emcy(0x8130, mark)
 
 
 def test_heartbeat_consumer_fires_and_rearms_when_the_producer_returns(rig):
     assert abort_code(lambda: setattr(rig.drive.sdo[0x1016][1], "raw", (DRIVE << 16) | 100)) == (
         ABORT_INCOMPATIBLE
     )  # its own id
-    beat = _consume_pc(rig)
-    mark = rig.mark()
-    beat.stop()
-    first = rig.wait_emcy(0x8130, mark)
+    first = _lose_the_master(rig)
     assert first[2] & 0x10  # error register: communication
     mark = rig.mark()
     beat = rig.network.send_periodic(0x700 + PC, [5], 0.02)
@@ -470,10 +471,7 @@ def test_abort_connection_option_when_the_master_is_lost(rig, option, quick_stop
     rig.drive.sdo[0x1029][1].raw = 2  # to STOPPED: no SDO then
     rig.enable(SPEED)
     rig.drive.nmt.state = "OPERATIONAL"
-    beat = _consume_pc(rig)
-    mark = rig.mark()
-    beat.stop()
-    rig.wait_emcy(0x8130, mark)
+    _lose_the_master(rig)
     time.sleep(0.05)
     rig.drive.nmt.state = "PRE-OPERATIONAL"
     assert rig.state() == state
@@ -490,10 +488,7 @@ def test_communication_error_behaviour_1029(rig):
         rig.drive.sdo[0x1029][1].raw = behaviour
         rig.drive.sdo[0x1017].raw = 20
         rig.drive.nmt.state = "OPERATIONAL"
-        beat = _consume_pc(rig)
-        mark = rig.mark()
-        beat.stop()
-        rig.wait_emcy(0x8130, mark)
+        _lose_the_master(rig)
         time.sleep(0.1)
         assert rig.frames(HEARTBEAT)[-1] == nmt
         rig.drive.nmt.state = "PRE-OPERATIONAL"
