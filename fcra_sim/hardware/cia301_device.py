@@ -32,8 +32,9 @@ Out of scope: LSS, block SDO (a block download aborts 0x05040001), store / resto
 (0x1010 / 0x1011), node guarding, RTR-only PDOs (types 252, 253), inhibit times and event
 timers.
 
-Threads: every handler runs under ``lock`` (the bus's receive thread, the consumer timer,
-the caller of an injected event); pass one lock to the devices of one process.
+Threads: every handler runs under the lock of the device's :class:`DeviceBus` (the bus's
+receive thread, the consumer timer, the caller of an injected event); the devices of one
+process share one.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ import struct
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import canopen
 from canopen.objectdictionary import ObjectDictionary, ODVariable
@@ -97,9 +99,18 @@ class _DeviceNode(canopen.LocalNode):
         self.device._written(index, subindex)
 
 
+@dataclass(frozen=True)
+class DeviceBus:
+    """Where devices answer: the canopen network they are nodes of, and the lock every
+    handler of every device on it runs under (module docstring, Threads)."""
+
+    network: canopen.Network
+    lock: threading.RLock
+
+
 class Cia301Device:
-    """The CANopen device ``node_id`` with the object dictionary ``dictionary`` on
-    ``network`` (see the module docstring). Subclasses add the application through the
+    """The CANopen device ``node_id`` with the object dictionary ``dictionary`` on ``bus``
+    (see the module docstring). Subclasses add the application through the
     hooks :meth:`check_write`, :meth:`written`, :meth:`read`, :meth:`reset_application`,
     :meth:`on_communication_lost`.
 
@@ -114,15 +125,9 @@ class Cia301Device:
         rx_time: the bus timestamp of the RPDO being applied, None outside one.
     """
 
-    def __init__(
-        self,
-        network: canopen.Network,
-        node_id: int,
-        dictionary: ObjectDictionary,
-        lock: threading.RLock,
-    ):
-        self.network = network
-        self.lock = lock
+    def __init__(self, bus: DeviceBus, node_id: int, dictionary: ObjectDictionary):
+        self.network = network = bus.network
+        self.lock = bus.lock
         self.node = _DeviceNode(self, node_id, dictionary)
         network.add_node(self.node)
         network.unsubscribe(0, self.node.nmt.on_command)

@@ -28,10 +28,8 @@ of the motor (:meth:`VelocityDrive.measure`).
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 
-import canopen
 from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo import SdoAbortedError
 
@@ -41,6 +39,7 @@ from fcra_sim.hardware.cia301_device import (
     EMCY_HEARTBEAT,
     ERROR_COMMUNICATION,
     Cia301Device,
+    DeviceBus,
 )
 
 STATE_BITS = {
@@ -72,7 +71,7 @@ TORQUE_ON = (od.OPERATION_ENABLED, od.QUICK_STOP_ACTIVE, od.FAULT_REACTION_ACTIV
 
 
 class VelocityDrive(Cia301Device):
-    """Drive ``node_id`` of ``motor`` on ``network`` (see the module docstring).
+    """Drive ``node_id`` of ``motor`` on ``bus`` (see the module docstring).
 
     Args:
         on_target: called with (bus time s, 0x60FF value) for every target velocity the
@@ -85,10 +84,9 @@ class VelocityDrive(Cia301Device):
 
     def __init__(
         self,
-        network: canopen.Network,
+        bus: DeviceBus,
         node_id: int,
         dictionary: ObjectDictionary,
-        lock: threading.RLock,
         motor: int,
         on_target: Callable[[float | None, int], None] | None = None,
     ):
@@ -99,7 +97,7 @@ class VelocityDrive(Cia301Device):
         self.position = 0
         self.velocity = 0
         self._initial()
-        super().__init__(network, node_id, dictionary, lock)
+        super().__init__(bus, node_id, dictionary)
 
     def _initial(self) -> None:
         """The drive as after power-on: SWITCH ON DISABLED, no fault."""

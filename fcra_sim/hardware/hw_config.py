@@ -99,7 +99,17 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
-class DrivesConfig:
+class NodeIdentity:
+    """The identity a node must report: ``device_type`` (0x1000), ``vendor_id`` (0x1018:01),
+    ``product_code`` (0x1018:02); None: the EDS's (its 0x1000 default and [DeviceInfo])."""
+
+    device_type: int | None = None
+    vendor_id: int | None = None
+    product_code: int | None = None
+
+
+@dataclass(frozen=True)
+class DrivesConfig(NodeIdentity):
     """The 3n CiA 402 motor drives, in motor order theta_1..theta_3n.
 
     Per-motor fields are tuples of length 3n (a scalar in the file applies to every motor).
@@ -123,8 +133,8 @@ class DrivesConfig:
         quick_stop_deceleration: quick-stop deceleration (0x6085), rad/s^2: the ramp of a
             quick stop (PC lost, disconnect). The drive's acceleration unit is taken as its
             velocity unit per second (the CiA 402 default).
-        device_type, vendor_id, product_code: the identity every drive must report (0x1000,
-            0x1018:01, 0x1018:02); None: the EDS's (its 0x1000 default and [DeviceInfo]).
+        device_type, vendor_id, product_code: the identity every drive must report
+            (:class:`NodeIdentity`).
     """
 
     eds: Path = PACKAGE_DIR / "fcra_drive.eds"
@@ -140,9 +150,6 @@ class DrivesConfig:
     acceleration: tuple[float, ...] = (10000.0,) * 9
     deceleration: tuple[float, ...] = (10000.0,) * 9
     quick_stop_deceleration: tuple[float, ...] = (2000.0,) * 9
-    device_type: int | None = None
-    vendor_id: int | None = None
-    product_code: int | None = None
 
     @property
     def count(self) -> int:
@@ -174,7 +181,7 @@ class DrivesConfig:
 
 
 @dataclass(frozen=True)
-class JointEncodersConfig:
+class JointEncodersConfig(NodeIdentity):
     """The joint-encoder board: one CANopen node with 2n absolute encoders.
 
     Attributes:
@@ -185,8 +192,8 @@ class JointEncodersConfig:
         direction: +1 or -1 per joint angle beta_1..beta_2n.
         offset: counts on the straight home pose, per joint angle.
         max_angle: |joint angle| beyond this stops the arm, rad.
-        device_type, vendor_id, product_code: the identity the board must report (as for
-            the drives; None: the EDS's).
+        device_type, vendor_id, product_code: the identity the board must report
+            (:class:`NodeIdentity`).
     """
 
     eds: Path = PACKAGE_DIR / "fcra_joint_encoder_board.eds"
@@ -195,9 +202,6 @@ class JointEncodersConfig:
     direction: tuple[int, ...] = (1,) * 6
     offset: tuple[int, ...] = (0,) * 6
     max_angle: float = 0.87
-    device_type: int | None = None
-    vendor_id: int | None = None
-    product_code: int | None = None
 
     @property
     def count(self) -> int:
@@ -255,7 +259,7 @@ _PER_MOTOR = (
 _INTS = {"bitrate", "pc_node_id", "max_missed_deadlines", "node_id", "counts_per_rev", "offset",
          "direction", "abort_connection_option", "quick_stop_option",
          "communication_error"}  # fmt: skip
-_IDENTITY = ("device_type", "vendor_id", "product_code")
+_IDENTITY = tuple(f.name for f in fields(NodeIdentity))
 """Optional UNSIGNED32 fields (absent: the EDS's value)."""
 
 

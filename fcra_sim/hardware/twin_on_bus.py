@@ -39,7 +39,7 @@ from fcra_sim.config import ArmConfig
 from fcra_sim.hardware import od
 from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.can_arm import NOTIFIER_CYCLE, CanArm
-from fcra_sim.hardware.cia301_device import SYNC_COB_ID, Cia301Device
+from fcra_sim.hardware.cia301_device import SYNC_COB_ID, Cia301Device, DeviceBus
 from fcra_sim.hardware.cia402_drive import VelocityDrive
 from fcra_sim.hardware.hw_config import HwConfig, as_hw_config
 from fcra_sim.twin.sim_arm import SimArm
@@ -108,19 +108,19 @@ class TwinOnBus:
         self._joint_counts = self.hw.joint_encoders.counts_per_rad()
         self._joint_offset = np.asarray(self.hw.joint_encoders.offset)
         self._last_motor_angles = np.zeros(self.hw.n_motors)
+        bus = DeviceBus(self.network, self._lock)
         self.drives = [
             VelocityDrive(
-                self.network, node_id, od.object_dictionary(drives.eds, node_id), self._lock,
-                motor, on_target=functools.partial(self._log_target, motor),
+                bus, node_id, od.object_dictionary(drives.eds, node_id), motor,
+                on_target=functools.partial(self._log_target, motor),
             )
             for motor, node_id in enumerate(drives.node_ids)
         ]  # fmt: skip
         self._by_id = {d.id: d for d in self.drives}
         board = self.hw.joint_encoders.node_id
         self.encoder_board = Cia301Device(
-            self.network, board, od.object_dictionary(self.hw.joint_encoders.eds, board),
-            self._lock,
-        )  # fmt: skip
+            bus, board, od.object_dictionary(self.hw.joint_encoders.eds, board)
+        )
         self.board = self.encoder_board.node
         self.devices: list[Cia301Device] = [*self.drives, self.encoder_board]
         self.network.subscribe(SYNC_COB_ID, self._on_sync)
