@@ -31,6 +31,7 @@ import functools
 import threading
 import time
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import canopen
 import numpy as np
@@ -46,6 +47,14 @@ from fcra_sim.twin.sim_arm import SimArm
 
 CONSUMER_POLL = 0.005
 """s between two checks of the heartbeat consumers."""
+
+
+class TwinOptions(TypedDict, total=False):
+    """The keywords of :class:`TwinOnBus` after its hw_config, each optional."""
+
+    payload: float | None
+    seed: int | None
+    cfg: ArmConfig | None
 
 
 class TwinOnBus:
@@ -274,7 +283,8 @@ class TwinOnBus:
 class TwinCanArm(CanArm):
     """A :class:`CanArm` with its own :class:`TwinOnBus` in the same process: the whole
     CANopen path of the real arm, answered by the twin (``make_arm("can", ...)`` on a
-    ``virtual`` bus). Arguments as :class:`CanArm` and :class:`TwinOnBus`.
+    ``virtual`` bus). Arguments as :class:`CanArm`'s; ``twin``: the keywords of
+    :class:`TwinOnBus` (``payload``, ``seed``, ``cfg``).
 
     Attributes:
         twin: the twin; it starts with :meth:`connect` and stops with :meth:`disconnect`.
@@ -283,14 +293,12 @@ class TwinCanArm(CanArm):
     def __init__(
         self,
         hw_config: HwConfig | str | Path | None = None,
-        payload: float | None = None,
-        seed: int | None = None,
-        cfg: ArmConfig | None = None,
         dry_run: bool = False,
         reset_faults: bool = False,
+        **twin: Unpack[TwinOptions],
     ):
         super().__init__(hw_config, dry_run=dry_run, reset_faults=reset_faults)
-        self.twin = TwinOnBus(self.hw, payload=payload, seed=seed, cfg=cfg)
+        self.twin = TwinOnBus(self.hw, **twin)
 
     def _connect(self) -> None:
         self.twin.start()
