@@ -4,7 +4,8 @@ errors.
 Run DDMPC (built from the arm's recordings, --data) and the PID of --pid-gains (tuned on the
 twin: `fcra tune-pid --arm-config`) over tasks x payloads x seeds on the arm (--arm
 MODULE:FACTORY), on the twin of --arm-config and on the default twin; write OUT/transfer.json
-and OUT/transfer.md (docs/identification.md).
+and OUT/transfer.md (docs/identification.md): how well the twin predicts the arm's
+closed-loop errors, cell by cell, and whether the ranking of the controllers holds.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """`fcra tune-pid`: tune the PID baseline on the twin (worst case over payloads and seeds,
 stability-checked).
 
-The gains are searched on the twin, scored by the worst case over payloads and seeds and
-validated for stability, then saved; --schedule tunes a gain schedule.
+Saves the gains to --out and every candidate's gains and score beside it (.history.json);
+--schedule tunes a gain schedule.
 """
 
 from __future__ import annotations
