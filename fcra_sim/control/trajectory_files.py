@@ -313,7 +313,7 @@ def waypoints_reference(
         beta = None
         for k, p in enumerate(targets):  # as Kinematics.inverse_path, naming what fails
             try:
-                beta = _solve(kin, p, beta)
+                beta = kin.inverse(p, beta0=beta).joint_angles
             except OutOfReachError as err:
                 raise _unreachable(waypoints, grid[k], p, kin, beta, err) from None
             path[k] = beta
@@ -321,17 +321,6 @@ def waypoints_reference(
         np.vstack([start, path[0]]), APPROACH_S, dt, dwell_time=APPROACH_HOLD_S
     )
     return Reference.path(np.vstack([lead.y, path[1:]]), dt)
-
-
-def _solve(kin: Kinematics, target: np.ndarray, beta: np.ndarray | None) -> np.ndarray:
-    """IK of ``target`` [3] (m) warm-started at ``beta``, else from the IK's own start (a warm
-    start far from the target can stall in a local minimum of the joint limits)."""
-    try:
-        return kin.inverse(target, beta0=beta).joint_angles
-    except OutOfReachError:
-        if beta is None:
-            raise
-        return kin.inverse(target).joint_angles
 
 
 def _unreachable(
@@ -346,7 +335,7 @@ def _unreachable(
     row the path heads to when that row itself is out of reach, else the time between rows."""
     row = int(np.searchsorted(waypoints.t - waypoints.t[0], t - 1e-9))  # 0-based, heading to
     try:
-        _solve(kin, waypoints.points[row], beta)
+        kin.inverse(waypoints.points[row], beta0=beta)
     except OutOfReachError as row_err:
         return TrajectoryError(
             f"{waypoints.source}: row {row + 1}, t = {waypoints.t[row]:g} s, (x, y, z) = "

@@ -20,6 +20,8 @@ E_S = np.array([0.340, 0.150, -0.040])
 """The paper's start point E_s, m (base frame)."""
 E_E = np.array([0.360, 0.020, -0.090])
 """The paper's end point E_e, m (base frame)."""
+BENDS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
+"""Signs of the IK's starting bend on the two hinges of every universal joint, tried in turn."""
 
 
 class OutOfReachError(ValueError):
@@ -101,7 +103,9 @@ class Kinematics:
         Args:
             target: [3] position, m (base frame).
             beta0: [2n] start, rad; None starts from a slight even bend (0.05 rad on every
-                hinge), off the straight pose where the Jacobian has no x row.
+                hinge), off the straight pose where the Jacobian has no x row. Where the
+                solve from there stalls (a local minimum against the joint limits), it is
+                restarted from the slight bend toward each of the four quadrants in turn.
             tol: accepted residual, m.
             max_iter: iteration limit.
             damping: damped-least-squares lambda, m.
@@ -114,7 +118,32 @@ class Kinematics:
         target = np.asarray(target, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise ValueError(f"inverse: target must be a finite [3] position in m, got {target}")
-        beta = np.full(self.n_joints, 0.05) if beta0 is None else np.array(beta0, dtype=float)
+        starts = [np.array(beta0, dtype=float)] if beta0 is not None else []
+        starts += [np.tile(np.array(signs) * 0.05, self.n_joints // 2) for signs in BENDS]
+        best = None
+        for beta in starts:
+            result = self._descend(target, beta, tol, max_iter, damping, posture_gain)
+            if result.error < tol:
+                return result
+            best = result if best is None or result.error < best.error else best
+        closest = self.forward(best.joint_angles)
+        raise OutOfReachError(
+            f"target {np.round(target * 1e3, 1)} mm is out of reach: closest point "
+            f"{np.round(closest * 1e3, 1)} mm, {best.error * 1e3:.2f} mm away within joint "
+            f"limits +-{np.rad2deg(self.limit):.1f} deg"
+        )
+
+    def _descend(
+        self,
+        target: np.ndarray,
+        beta: np.ndarray,
+        tol: float,
+        max_iter: int,
+        damping: float,
+        posture_gain: float,
+    ) -> IKResult:
+        """Damped least squares from ``beta`` [2n] (rad) until the residual is below ``tol``
+        (m) or ``max_iter``; the last iterate either way."""
         eye = np.eye(self.n_joints)
         err = np.inf
         for it in range(1, max_iter + 1):
@@ -126,12 +155,7 @@ class Kinematics:
             J_pinv = J.T @ np.linalg.inv(J @ J.T + damping**2 * np.eye(3))
             step = J_pinv @ e - posture_gain * (eye - J_pinv @ J) @ beta
             beta = np.clip(beta + step, -self.limit, self.limit)
-        closest = self.forward(beta)
-        raise OutOfReachError(
-            f"target {np.round(target * 1e3, 1)} mm is out of reach: closest point "
-            f"{np.round(closest * 1e3, 1)} mm, {err * 1e3:.2f} mm away within joint limits "
-            f"+-{np.rad2deg(self.limit):.1f} deg"
-        )
+        return IKResult(beta, err, max_iter)
 
     def inverse_path(self, targets: np.ndarray, tol: float = 1e-5) -> np.ndarray:
         """[T, 2n] joint angles for a [T, 3] task-space path (each solve warm-started)."""
