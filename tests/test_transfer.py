@@ -111,7 +111,9 @@ def test_the_cli_writes_json_and_table_and_names_bad_input(tmp_path, recording, 
     assert main([*base, "--arm", TWIN, "--seeds", "0", "1"]) == 2
     assert "give at least 3 --seeds" in capsys.readouterr().err
     assert main([*base, "--arm", "nowhere:make", "--seeds", "0", "1", "2"]) == 2
-    assert "--arm 'nowhere:make': no module named 'nowhere'" in capsys.readouterr().err
+    assert "--arm 'nowhere:make': cannot import 'nowhere': no module named 'nowhere'" in (
+        capsys.readouterr().err
+    )
     assert main([*base, "--arm", TWIN, "--seeds", "0", "1", "2"]) == 0
     saved = json.loads((out / "transfer.json").read_text())
     assert len(saved["runs"]) == 6  # DDMPC only (no gains), arm and twin, three seeds
