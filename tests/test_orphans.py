@@ -1,5 +1,5 @@
 """A ``kill -9`` of each long command leaves none of its processes after 10 s: ``fcra collect``,
-``compare``, ``tune-pid`` and ``train`` all run their workers through
+``compare``, ``tune-pid``, ``train`` and ``calibrate`` all run their workers through
 :mod:`fcra_sim.parallel` (spawned processes that die with their parent)."""
 
 from __future__ import annotations
@@ -43,6 +43,8 @@ COMMANDS = {
     "tune-pid": lambda d, o: ["tune-pid", "--data", str(d), "--payloads", "0", "2.5",
                               "--evaluations", "400", "--out", str(o / "pid.json")],
     "train": lambda d, o: ["train", "--data", str(d), "--out", str(o), "--epochs", "100000"],
+    "calibrate": lambda d, o: ["calibrate", str(d), "--out", str(o), "--iterations", "50",
+                               "--quiet"],
 }  # fmt: skip
 
 
