@@ -36,6 +36,38 @@ def test_every_command_module_registers_its_command_with_help(capsys):
         assert capsys.readouterr().out.startswith(f"usage: fcra {name} ")
 
 
+FCRA_MODULES = """
+import contextlib, io, json, sys
+from fcra_sim.cli import main
+with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):
+    main(sys.argv[1:])
+print(json.dumps(sorted(sys.modules)))
+"""
+"""``fcra ARGV`` in this interpreter; prints the names of the modules it imported (JSON)."""
+
+
+def fcra_modules(*argv: str) -> set[str]:
+    """The modules a fresh interpreter has imported after ``fcra ARGV``."""
+    done = subprocess.run([sys.executable, "-c", FCRA_MODULES, *argv], capture_output=True,
+                          text=True, check=True, timeout=120)  # fmt: skip
+    return set(json.loads(done.stdout.splitlines()[-1]))
+
+
+def test_fcra_imports_only_the_module_of_the_command_it_runs():
+    """`fcra --help` lists every command with the help line its own parser has, read from the
+    docstrings: it imports no command module, nor MuJoCo or SciPy; `fcra report --help`
+    imports the report module and no other command's."""
+
+    def helps(parser) -> dict[str, str]:
+        return {c.dest: c.help for c in parser._subparsers._group_actions[0]._choices_actions}
+
+    assert helps(build_parser(())) == helps(build_parser())
+    listed = fcra_modules("--help")
+    assert not listed & {*COMMAND_MODULES, "mujoco", "scipy"}, sorted(listed)
+    report = fcra_modules("report", "--help")
+    assert report & set(COMMAND_MODULES) == {"fcra_sim.cli.report"}
+
+
 def test_collect_from_the_can_arm_writes_a_dataset(tmp_path):
     code = main(
         ["collect", "--arm", "can", "--payloads", "0.5", "--samples", "80", "--quiet",

@@ -4,14 +4,25 @@ A module joins the CLI by defining ``add_parser(subparsers)``, which adds its su
 sets ``func`` (called with the parsed arguments, returns an exit code), most simply through
 :func:`add_command` from the module's docstring. Listing the module in ``COMMAND_MODULES`` is
 all the wiring there is.
+
+``fcra`` imports only the module of the command it runs: ``fcra --help`` lists the commands
+from their modules' docstrings, read from the source files without importing them, and
+``fcra NAME ...`` imports that one module and builds its parser. So each command module
+imports what it needs at its top, and ``fcra --help`` loads neither MuJoCo nor SciPy.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
+import importlib.util
 import re
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Collection
+from typing import NamedTuple
+
+from fcra_sim.parallel import limit_blas_threads
 
 COMMAND_MODULES: tuple[str, ...] = (
     "fcra_sim.cli.demo",
@@ -32,48 +43,95 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class Summary(NamedTuple):
+    """What a command module's docstring says of its sub-command."""
+
+    name: str
+    """The command's name: ``fcra NAME``."""
+    help: str
+    """The line ``fcra --help`` lists for it."""
+    description: str | None
+    """What ``fcra NAME --help`` prints above the arguments (None: nothing)."""
+
+
+def summary(doc: str | None, module: str) -> Summary:
+    """The sub-command the docstring ``doc`` of the command module ``module`` describes.
+
+    The docstring's first paragraph is ``"`fcra NAME`: HELP."``; the paragraphs after it, if
+    any, are the description.
+
+    Raises:
+        ValueError: a docstring that does not start so (the message names ``module``).
+    """
+    first, _, description = (doc or "").strip().partition("\n\n")
+    found = re.fullmatch(r"`fcra ([\w-]+)`: (.+?)\.?", " ".join(first.split()))
+    if found is None:
+        raise ValueError(
+            f"{module}: the docstring does not start with '`fcra NAME`: HELP.' "
+            f"(it starts {first[:60]!r})"
+        )
+    return Summary(found[1], found[2], description or None)
+
+
 def add_command(
     subparsers: argparse._SubParsersAction,
     doc: str | None,
     run: Callable[[argparse.Namespace], int],
 ) -> argparse.ArgumentParser:
-    """The sub-command a command module's docstring ``doc`` describes, calling ``run``.
-
-    The docstring's first paragraph is ``"`fcra NAME`: HELP."``: the command's name and the
-    line ``fcra --help`` lists for it; the paragraphs after it, if any, are its description
-    (``fcra NAME --help``).
+    """The sub-command a command module's docstring ``doc`` describes (:func:`summary`),
+    calling ``run``.
 
     Raises:
-        ValueError: a docstring that does not start so (the message names the module).
+        ValueError: a docstring that does not start with ``"`fcra NAME`: HELP."`` (the
+            message names the module of ``run``).
     """
-    summary, _, description = (doc or "").strip().partition("\n\n")
-    found = re.fullmatch(r"`fcra ([\w-]+)`: (.+?)\.?", " ".join(summary.split()))
-    if found is None:
-        raise ValueError(
-            f"{run.__module__}: the docstring does not start with '`fcra NAME`: HELP.' "
-            f"(it starts {summary[:60]!r})"
-        )
-    parser = subparsers.add_parser(found[1], help=found[2], description=description or None)
+    name, help_line, description = summary(doc, run.__module__)
+    parser = subparsers.add_parser(name, help=help_line, description=description)
     parser.set_defaults(func=run)
     return parser
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_summaries() -> dict[str, Summary]:
+    """Each command module of ``COMMAND_MODULES`` by name, with the :func:`summary` of its
+    docstring, read from its source file (the module is not imported), in listing order.
+
+    Raises:
+        ValueError: a module without source, or whose docstring does not name its command.
+    """
+    found = {}
+    for module in COMMAND_MODULES:
+        spec = importlib.util.find_spec(module)
+        source = None if spec is None or spec.loader is None else spec.loader.get_source(module)
+        if source is None:
+            raise ValueError(f"{module}: no source file to read the command's docstring from")
+        found[module] = summary(ast.get_docstring(ast.parse(source), clean=False), module)
+    return found
+
+
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The ``fcra`` parser: every command listed with its help line; the arguments of those
+    named in ``commands`` (command names; others are ignored, argparse reports them when
+    parsed), or of every command when None. Only the modules of those commands are imported.
+    """
     parser = argparse.ArgumentParser(
         prog="fcra",
         description="fcra-sim: the digital twin of a flexible cable-driven arm and its "
         "data-driven controllers.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).add_parser(subparsers)
+    for module, command in command_summaries().items():
+        if commands is None or command.name in commands:
+            importlib.import_module(module).add_parser(subparsers)
+        else:
+            subparsers.add_parser(command.name, help=command.help)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from fcra_sim.parallel import limit_blas_threads
-
-    args = build_parser().parse_args(argv)
+    """``fcra ARGV``: parse the command line and run its command; the command's exit code."""
+    argv = sys.argv[1:] if argv is None else argv
+    # the command is the first word: the top level takes no option but --help
+    args = build_parser(argv[:1]).parse_args(argv)
     # A command's own process runs small matrices and the 50 Hz loop: numpy's and scipy's
     # BLAS on one thread there, so no idle helper thread spins against the loop or a busy
     # core (benchmarks/bench_threads.py). Pools' workers set their own share of the cores.

@@ -1,5 +1,10 @@
-"""`fcra compare`: DDMPC (online selection, single datasets, pooled) vs three PIDs over the
-payload range, with load changes; markdown, JSON, heatmap and load-change plots; resumable."""
+"""`fcra compare`: the campaign: DDMPC vs PID over payloads, seeds, tasks and load changes.
+
+DDMPC (online selection, single datasets, pooled) against three PIDs over the payload range,
+with load changes. Runs every controller on every (task, payload, seed) cell and on two
+mid-task load changes, one JSON file per cell under OUT/cells (a rerun resumes), then writes
+OUT/compare.md, compare.json, compare_heatmap.png, compare_load_change.png.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.parallel import add_backend_arguments, backend_options
 
@@ -19,13 +25,7 @@ README_END = "<!-- compare:end -->"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "compare",
-        help="the campaign: DDMPC vs PID over payloads, seeds, tasks and load changes",
-        description="Runs every controller on every (task, payload, seed) cell and on two "
-        "mid-task load changes, one JSON file per cell under OUT/cells (a rerun resumes), then "
-        "writes OUT/compare.md, compare.json, compare_heatmap.png, compare_load_change.png.",
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
     p.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder")
     p.add_argument(
@@ -81,7 +81,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_backend_arguments(p)
     add_arm_config_argument(p)
-    p.set_defaults(func=run)
 
 
 def _recorded_config(d: Dataset, payload: float) -> ArmConfig | None:

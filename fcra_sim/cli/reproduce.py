@@ -1,5 +1,8 @@
-"""`fcra reproduce`: the paper's experiments (Sec. V) on the twin, each beside the paper's
-number; writes REPORT.md, results.json, markdown tables, figures and Rerun recordings."""
+"""`fcra reproduce`: the paper's Sec. V experiments on the twin.
+
+Each experiment beside the paper's number; writes REPORT.md, results.json, markdown tables,
+figures and Rerun recordings.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +10,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.parallel import add_backend_arguments, backend_options
 from fcra_sim.telemetry.recording import add_rerun_arguments, recorder_factory
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("reproduce", help="the paper's Sec. V experiments on the twin")
+    p = add_command(subparsers, __doc__, run)
     p.add_argument("--out", type=Path, default=Path("out/reproduce"), help="output folder")
     p.add_argument(
         "--quick",
@@ -35,7 +39,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_backend_arguments(p)
     add_arm_config_argument(p)
     add_rerun_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,5 +1,8 @@
-"""`fcra run`: one controller (built in, or a plug-in ``module:factory``), one task (standard,
-a shape, or a trajectory file), on the twin or the CAN arm; metrics as text and JSON."""
+"""`fcra run`: run DDMPC (with the DSA), the tuned PID or your own controller on a task.
+
+One controller (built in, or a plug-in ``module:factory``), one task (standard, a shape, or a
+trajectory file), on the twin or the CAN arm; metrics as text and JSON.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.control.tasks import REPEATABILITY_CYCLES, TASK_HELP
 from fcra_sim.telemetry.recording import Recorder, add_rerun_arguments, recorder_factory
@@ -20,9 +24,7 @@ gains shipped with the package stand in until it exists."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "run", help="run DDMPC (with the DSA), the tuned PID or your own controller on a task"
-    )
+    p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "--controller",
         default="ddmpc",
@@ -75,7 +77,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
     add_rerun_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
-    p.set_defaults(func=run)
 
 
 def _error(message: str) -> int:
