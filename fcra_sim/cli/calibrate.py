@@ -17,13 +17,13 @@ import argparse
 from pathlib import Path
 
 from fcra_sim.cli import add_command
-from fcra_sim.config import add_arm_config_argument
-from fcra_sim.parallel import add_backend_arguments
+from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE, calibrate, write_outputs
+from fcra_sim.identification.recordings import Recording, load_recordings
+from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE
-
     p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "data", type=Path, nargs="+", metavar="PATH", help="dataset files or folders of them"
@@ -58,11 +58,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.config import arm_config_from_args
-    from fcra_sim.identification.fit import calibrate, write_outputs
-    from fcra_sim.identification.recordings import Recording, load_recordings
-    from fcra_sim.parallel import ParallelError, backend_options
-
     params = [p.strip() for p in args.params.split(",") if p.strip()]
     try:
         recordings = load_recordings(args.data)

@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
 
 from fcra_sim.arm import ArmError
 from fcra_sim.cli import add_command
@@ -18,9 +22,14 @@ from fcra_sim.datasets.collection import (
     PAPER_PAYLOADS,
     PAPER_SAMPLES,
     CollectError,
+    collect_dataset,
     collect_payloads,
+    file_name,
+    payload_seed,
 )
+from fcra_sim.datasets.dataset import save
 from fcra_sim.datasets.excitation import EXCITATIONS, make_excitation
+from fcra_sim.hardware import make_arm
 from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
 
@@ -105,15 +114,6 @@ def run(args: argparse.Namespace) -> int:
 def _collect_on_arm(args: argparse.Namespace, excitation) -> int:
     """Datasets, same format, from the arm on the CAN bus (or the twin on `virtual`): one, at
     the payload hanging on it; or from a factory's arm: one per payload, in turn."""
-    from pathlib import Path
-
-    import numpy as np
-    from tqdm import tqdm
-
-    from fcra_sim.datasets.collection import collect_dataset, file_name, payload_seed
-    from fcra_sim.datasets.dataset import save
-    from fcra_sim.hardware import make_arm
-
     if args.arm == "can" and len(args.payloads) != 1:
         raise ValueError(
             "with --arm can give exactly one --payloads value: the payload hanging on the arm"

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.identification.recordings_import import RecordingImportError, import_tables
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,8 +39,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.identification.recordings_import import RecordingImportError, import_tables
-
     try:
         segments = {} if args.segments is None else {"n_segments": args.segments}
         cfg = arm_config_from_args(args, **segments)

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from fcra_sim.cli import add_command
+from fcra_sim.experiments import docs_report
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,8 +29,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.experiments import docs_report
-
     try:
         if args.check:
             differ = docs_report.differences(args.root)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.datasets.collection import CollectError
+from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
 from fcra_sim.parallel import add_backend_arguments, backend_options
 from fcra_sim.telemetry.recording import add_rerun_arguments, recorder_factory
 
@@ -42,9 +44,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.datasets.collection import CollectError
-    from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
-
     parallel = backend_options(args)
     try:
         results = reproduce(

@@ -7,14 +7,34 @@ trajectory file), on the twin or the CAN arm; metrics as text and JSON.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from fcra_sim.arm import ArmError
 from fcra_sim.cli import add_command
-from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.control.tasks import REPEATABILITY_CYCLES, TASK_HELP
+from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
+from fcra_sim.control import metrics, plugins, probe
+from fcra_sim.control import task_space as ts
+from fcra_sim.control.default_gains import DEFAULT_PID_GAINS, gains_arm_mismatch
+from fcra_sim.control.episode import episode
+from fcra_sim.control.policies import pid_policy, pooled_mpc, selecting_mpc
+from fcra_sim.control.tasks import (
+    REPEATABILITY_CYCLES,
+    TASK_HELP,
+    check_task,
+    letters,
+    repeatability_reference,
+    task_reference,
+)
+from fcra_sim.control.trajectory_files import TrajectoryError
+from fcra_sim.datasets import dataset as datasets
+from fcra_sim.hardware import make_arm, payload_known
 from fcra_sim.telemetry.recording import Recorder, add_rerun_arguments, recorder_factory
+from fcra_sim.twin.kinematics import Kinematics
 
 BUILT_IN = ("ddmpc", "ddmpc-all", "pid")
 """The controllers ``fcra run`` builds itself; any other name is a plug-in reference."""
@@ -85,13 +105,6 @@ def _error(message: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.control import plugins
-    from fcra_sim.control.default_gains import DEFAULT_PID_GAINS, gains_arm_mismatch
-    from fcra_sim.control.tasks import check_task
-    from fcra_sim.control.trajectory_files import TrajectoryError
-    from fcra_sim.datasets import dataset as datasets
-    from fcra_sim.hardware import make_arm, payload_known
-
     plugin = args.controller not in BUILT_IN
     if plugin:
         try:
@@ -99,8 +112,6 @@ def run(args: argparse.Namespace) -> int:
         except plugins.PluginError as exc:
             return _error(f"--controller: {exc}")
     if args.task == "letters":
-        from fcra_sim.control.tasks import letters
-
         try:
             letters(args.text)
         except ValueError as exc:
@@ -141,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
         mismatch = gains_arm_mismatch(args.pid_gains, arm_config_from_args(args))
         if mismatch:
             print(f"warning: {mismatch}")
-    from fcra_sim.arm import ArmError
 
     try:
         arm = make_arm(
@@ -216,8 +226,6 @@ def _repeatability_report(result, ends, cfg, out: Path) -> dict:
     """Table III of ``fcra run --task repeatability`` (mm): from the forward kinematics of the
     measured joint angles (the paper's way, any arm) and, on the twin, from its end effector;
     the figure of the reached positions to ``out/repeatability.png``."""
-    from fcra_sim.control import task_space as ts
-
     reached = ts.reached_positions(result, ends, cfg)
     out.mkdir(parents=True, exist_ok=True)
     ts.plot_repeatability(reached["encoders"], out / "repeatability.png")
@@ -254,32 +262,16 @@ def _print_repeatability(tables: dict) -> None:
 def _letter_report(result, path, first: int, cfg) -> dict:
     """Path errors of ``fcra run --task letters``, over the text and per letter (mm), from
     the twin's end effector, else from the measured joint angles through the kinematics."""
-    import dataclasses
-
-    from fcra_sim.control.task_space import letter_errors
-    from fcra_sim.twin.kinematics import Kinematics
-
     ee_from = "twin end effector"
     if result.ee is None:
         result = dataclasses.replace(result, ee=Kinematics(cfg).forward(result.y))
         ee_from = "forward kinematics of y"
-    return {**letter_errors(result, path, first), "ee_from": ee_from}
+    return {**ts.letter_errors(result, path, first), "ee_from": ee_from}
 
 
 def _run_on(arm, args: argparse.Namespace, data: list, payload: float | None) -> tuple:
     """The closed loop of ``args`` on ``arm`` (connected here); the result and its info: the
     metrics (:func:`fcra_sim.control.metrics.run_metrics`), the DSA's choice, the task's."""
-    import numpy as np
-
-    from fcra_sim.config import ArmConfig
-    from fcra_sim.control import metrics, probe
-    from fcra_sim.control.episode import episode
-    from fcra_sim.control.plugins import ControllerContext
-    from fcra_sim.control.policies import pid_policy, pooled_mpc, selecting_mpc
-    from fcra_sim.control.task_space import letters_reference
-    from fcra_sim.control.tasks import repeatability_reference, task_reference
-    from fcra_sim.twin.kinematics import Kinematics
-
     info: dict = {}
     # task geometry: the twin's own config, else the arm the datasets were recorded on (if
     # they record one: recordings of another arm do not), else the default arm
@@ -292,7 +284,7 @@ def _run_on(arm, args: argparse.Namespace, data: list, payload: float | None) ->
 
     def build_policy(arm):
         if args.controller not in BUILT_IN:
-            return args.factory(ControllerContext.of(arm, cfg, data, payload, args.seed))
+            return args.factory(plugins.ControllerContext.of(arm, cfg, data, payload, args.seed))
         if args.controller == "ddmpc":
             selector = probe.selector_for(data)
             index, scores = probe.identify(arm, selector, probe.guard_for(data[0]), seed=args.seed)
@@ -323,7 +315,7 @@ def _run_on(arm, args: argparse.Namespace, data: list, payload: float | None) ->
 
     def task_reference_of(start):
         if args.task == "letters":
-            ref, path, first = letters_reference(cfg, start, args.text)
+            ref, path, first = ts.letters_reference(cfg, start, args.text)
             info["letters"] = {"path": path, "first": first, "cfg": cfg}
             return ref
         if args.task == "repeatability":

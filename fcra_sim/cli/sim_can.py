@@ -17,6 +17,7 @@ import time
 
 from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.hardware import HwConfigError, TwinOnBus, load_hw_config
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,8 +39,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.hardware import HwConfigError, TwinOnBus, load_hw_config
-
     try:
         hw = load_hw_config(args.config)
         changes = {k: v for k in ("interface", "channel") if (v := getattr(args, k)) is not None}

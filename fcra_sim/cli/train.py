@@ -53,7 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:  # here, not at import: every `fcra` command imports this module
+    try:  # here, not at import: training needs the [train] extra (torch), --help does not
         from fcra_sim.control.training import TrainConfig, train_all
     except ModuleNotFoundError as exc:
         print(f"fcra train: {exc}")

@@ -14,13 +14,19 @@ import argparse
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
+from fcra_sim import storage
 from fcra_sim.cli import add_command
-from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
+from fcra_sim.control.policies import load_pid
+from fcra_sim.control.tasks import TASKS
+from fcra_sim.datasets import dataset as datasets
+from fcra_sim.identification.transfer import CONTROLLERS, markdown, transfer
+from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fcra_sim.parallel import add_backend_arguments
-
     p = add_command(subparsers, __doc__, run)
     p.add_argument(
         "--arm", required=True, metavar="MODULE:FACTORY",
@@ -50,16 +56,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from fcra_sim import storage
-    from fcra_sim.config import ArmConfig
-    from fcra_sim.control.policies import load_pid
-    from fcra_sim.control.tasks import TASKS
-    from fcra_sim.datasets import dataset as datasets
-    from fcra_sim.identification.transfer import CONTROLLERS, markdown, transfer
-    from fcra_sim.parallel import ParallelError, backend_options
-
     unknown = [t for t in args.tasks if t not in TASKS]
     if unknown:
         print(f"fcra transfer: error: unknown --tasks {unknown}; choose from {TASKS}",

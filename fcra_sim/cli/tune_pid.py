@@ -10,19 +10,17 @@ from __future__ import annotations
 import argparse
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from fcra_sim import storage
 from fcra_sim.cli import add_command
-
-if TYPE_CHECKING:
-    from fcra_sim.config import ArmConfig
+from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
+from fcra_sim.control.policies import nearest
+from fcra_sim.datasets import dataset as datasets
+from fcra_sim.experiments.pid_tuning import TuningError, tune_pid, tune_schedule
+from fcra_sim.parallel import add_backend_arguments, backend_options, map_jobs
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fcra_sim.config import add_arm_config_argument
-    from fcra_sim.parallel import add_backend_arguments
-
     p = add_command(subparsers, __doc__, run)
     p.add_argument("--data", type=Path, default=Path("data/loads"), help="datasets folder")
     p.add_argument(
@@ -68,11 +66,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.control.policies import nearest
-    from fcra_sim.datasets import dataset as datasets
-    from fcra_sim.experiments.pid_tuning import TuningError, tune_pid, tune_schedule
-    from fcra_sim.parallel import backend_options, map_jobs
-
     try:
         data = datasets.load_all(args.data)
     except datasets.DatasetError as err:
@@ -131,8 +124,6 @@ def run(args: argparse.Namespace) -> int:
 def _tuning_config(args: argparse.Namespace, data: list) -> ArmConfig | None:
     """The twin tuned on: ``--arm-config``, else None (the twin the datasets record, as they
     do when collected on it); recordings of another arm record none: then it is an error."""
-    from fcra_sim.config import arm_config_from_args
-
     if args.arm_config is not None:
         return arm_config_from_args(args)
     if data[0].arm_config is None:

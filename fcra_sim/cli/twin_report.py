@@ -9,8 +9,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.experiments.twin_report import run_report
+from fcra_sim.identification.against import report
+from fcra_sim.identification.recordings import RecordingError, load_recordings
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -27,8 +32,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fcra_sim.experiments.twin_report import run_report
-
     segments = {} if args.segments is None else {"n_segments": args.segments}
     try:
         cfg = arm_config_from_args(args, **segments)
@@ -83,11 +86,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _against(args: argparse.Namespace, cfg) -> int:
     """``--against``: the twin of ``cfg`` against the recordings; a table per payload."""
-    import numpy as np
-
-    from fcra_sim.identification.against import report
-    from fcra_sim.identification.recordings import RecordingError, load_recordings
-
     twin = str(args.arm_config) if args.arm_config is not None else "ArmConfig()"
     try:
         numbers = report(load_recordings(args.against), cfg, args.out, twin)

@@ -9,8 +9,10 @@ import argparse
 import os
 import time
 
+from fcra_sim import SimArm
 from fcra_sim.cli import add_command
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
+from fcra_sim.experiments.twin_report import probe_excitation
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,9 +34,6 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     import mujoco.viewer
-
-    from fcra_sim import SimArm
-    from fcra_sim.experiments.twin_report import probe_excitation
 
     cfg = arm_config_from_args(
         args, **({} if args.segments is None else {"n_segments": args.segments})
