@@ -91,6 +91,27 @@ def add_command(
     return parser
 
 
+def add_recollect_argument(parser: argparse.ArgumentParser) -> None:
+    """``--overwrite`` of a command that collects its datasets into OUT/data (demo,
+    reproduce): recollect the files there made with other settings or by another twin."""
+    parser.add_argument(
+        "--overwrite", action="store_true",
+        help="recollect the datasets in OUT/data that were made with other settings or by "
+        "another twin model (default: such files are an error)",
+    )  # fmt: skip
+
+
+def add_campaign_tasks_argument(parser: argparse.ArgumentParser, default: list[str] | None,
+                                shown: str) -> None:  # fmt: skip
+    """``--tasks`` of a campaign (compare, demo): default ``default``, said as ``shown``."""
+    parser.add_argument(
+        "--tasks", nargs="+", default=default, metavar="TASK",
+        help=f"tasks (default {shown}): es-ee, five, letters; a shape such as "
+        "circle:radius=40,period=8, line, figure8; or a trajectory file .csv/.json "
+        "(docs/tutorial_trajectory.md)",
+    )  # fmt: skip
+
+
 def command_summaries() -> dict[str, Summary]:
     """Each command module of ``COMMAND_MODULES`` by name, with the :func:`summary` of its
     docstring, read from its source file (the module is not imported), in listing order.

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_campaign_tasks_argument, add_command
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets import dataset as datasets
 from fcra_sim.datasets.dataset import Dataset
@@ -36,12 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--payloads", type=float, nargs="+", default=None, metavar="KG")
     p.add_argument("--seeds", type=int, nargs="+", default=None)
-    p.add_argument(
-        "--tasks", nargs="+", default=None, metavar="TASK",
-        help="es-ee, five, letters (default: all three); a shape such as "
-        "circle:radius=40,period=8, line, figure8; or a trajectory file .csv/.json "
-        "(docs/tutorial_trajectory.md)",
-    )  # fmt: skip
+    add_campaign_tasks_argument(p, None, "es-ee, five and letters")
     p.add_argument(
         "--controllers",
         nargs="+",

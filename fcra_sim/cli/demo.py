@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from fcra_sim import storage
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_campaign_tasks_argument, add_command, add_recollect_argument
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.control import plugins
 from fcra_sim.control.tasks import check_task
@@ -43,11 +43,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="payloads of the runs, kg (default 0, 1.25 (held out), 2.5)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of data and sensor noise")
-    p.add_argument(
-        "--tasks", nargs="+", default=["five"], metavar="TASK",
-        help="tasks (default five): es-ee, five, letters, a shape (circle:radius=40,period=8, "
-        "line, figure8) or a trajectory file .csv/.json (docs/tutorial_trajectory.md)",
-    )  # fmt: skip
+    add_campaign_tasks_argument(p, ["five"], "five")
     p.add_argument(
         "--controllers", nargs="+", default=None, metavar="NAME",
         help="more controllers beside ddmpc-online and the three PIDs: campaign names "
@@ -65,11 +61,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         f"{README_END!r} from it (fcra report --docs); OUT must lie inside that repository",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument(
-        "--overwrite", action="store_true",
-        help="recollect the datasets in OUT/data that were made with other settings or by "
-        "another twin model (default: such files are an error)",
-    )  # fmt: skip
+    add_recollect_argument(p)
     add_backend_arguments(p)
     add_arm_config_argument(p)
 

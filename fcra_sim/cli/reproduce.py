@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, add_recollect_argument
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import CollectError
 from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
@@ -33,11 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="folder of the six load datasets (`fcra collect`); default: collect into OUT/data",
     )
-    p.add_argument(
-        "--overwrite", action="store_true",
-        help="recollect the datasets in OUT/data that were made with other settings or by "
-        "another twin model (default: such files are an error)",
-    )  # fmt: skip
+    add_recollect_argument(p)
     add_backend_arguments(p)
     add_arm_config_argument(p)
     add_rerun_arguments(p)
