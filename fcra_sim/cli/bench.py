@@ -39,10 +39,6 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         print(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
         return 2
-    unknown = sorted(set(args.names) - set(BENCHMARKS))
-    if unknown:
-        print(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
-        return 2
     failed = []
     for name in args.names or list(BENCHMARKS):
         script = BENCH_DIR / BENCHMARKS[name]
