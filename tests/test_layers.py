@@ -88,14 +88,23 @@ def test_imports_run_down_the_layers(name: str) -> None:
     assert not wrong, f"{name} ({here or 'root'}, layer {LAYERS[here]}) imports up: {wrong}"
 
 
-@pytest.mark.parametrize("name", sorted(n for n in LAYERED if folder_of(n) != "cli"))
+NEEDS_AN_EXTRA = {"fcra_sim.control.training"}
+"""Modules that import an optional dependency (torch, the ``[train]`` extra): a command may
+import them when it runs, so that the core install runs the others."""
+
+
+@pytest.mark.parametrize("name", sorted(LAYERED))
 def test_no_function_local_project_imports(name: str) -> None:
     """A project import inside a function hides a dependency (and so a cycle) from the reader.
 
-    The CLI is the exception: nothing imports it, so it can hide no cycle, and its commands
-    import what they run when they run, so ``fcra --help`` does not load MuJoCo and torch.
+    The CLI too: ``fcra`` imports only the module of the command it runs, so ``fcra --help``
+    loads no MuJoCo or torch with each command module importing at its top.
     """
-    local = [f"line {line}: {m}" for line, m, inside in project_imports(LAYERED[name]) if inside]
+    local = [
+        f"line {line}: {m}"
+        for line, m, inside in project_imports(LAYERED[name])
+        if inside and m not in NEEDS_AN_EXTRA
+    ]
     assert not local, f"{name} imports project modules inside functions: {local}"
 
 
