@@ -739,22 +739,15 @@ def write_outputs(cal: Calibration, out: Path) -> dict[str, Path]:
     joints = np.arange(cal.start.n_joints)
     for k, p in enumerate(payloads):
         v = cal.holdout_per_joint_deg[p]
-        ax.bar(
-            joints + (2 * k) * width - 0.4,
-            v["start"],
-            width,
-            color="C3",
-            alpha=0.4 + 0.6 * k / max(1, len(payloads)),
-            label=f"start, {p:g} kg",
-        )
-        ax.bar(
-            joints + (2 * k + 1) * width - 0.4,
-            v["fitted"],
-            width,
-            color="C0",
-            alpha=0.4 + 0.6 * k / max(1, len(payloads)),
-            label=f"fitted, {p:g} kg",
-        )
+        for j, (which, color) in enumerate((("start", "C3"), ("fitted", "C0"))):
+            ax.bar(
+                joints + (2 * k + j) * width - 0.4,
+                v[which],
+                width,
+                color=color,
+                alpha=0.4 + 0.6 * k / max(1, len(payloads)),
+                label=f"{which}, {p:g} kg",
+            )
     ax.set(
         title="Held-out joint RMS replay error",
         xlabel="joint",
