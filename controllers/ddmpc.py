@@ -12,9 +12,10 @@ where ``R_Z``, ``R_Yf`` are ``R``'s columns of ``[U_p; Y_p; U_f]`` and ``Y_f``. 
 pseudo-inverse of the ``[*, N]`` matrix nor ``K`` is ever formed, and the cost is one QR of
 ``[N, L(m+c)]`` (blockwise) plus an SVD of a ``[L(m+c), (m+c) n_ini + m l]`` matrix.
 
-Velocity form (``DDMPCSettings.eq12 = False``, the default): the same predictor fitted on the pairs
-``(u_t, dy_t)`` with ``dy_t = y_t - y_{t-1}`` (the change of the output over each input's
-step) predicts the changes, and the outputs are their running sum from the last measurement::
+Velocity form (``DDMPCSettings.eq12 = False``, the closed-loop default): the same predictor
+fitted on the pairs ``(u_t, dy_t)`` with ``dy_t = y_t - y_{t-1}`` (the change of the output
+over each input's step) predicts the changes, and the outputs are their running sum from the
+last measurement::
 
     dy = G [u_ini; dy_ini; u],        y_k = y_0 + dy_1 + ... + dy_k
 
@@ -82,12 +83,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import partial
+from typing import Unpack
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings, Regularization, checked
+from controllers.ddmpc_settings import (
+    PAPER_SETTINGS,
+    DDMPCSettings,
+    Overrides,
+    Regularization,
+    checked,
+)
 from controllers.hankel import check_persistently_exciting, hankel_r_factor
 from controllers.mpc_base import (
     DEFAULT_OSQP,
@@ -199,11 +207,16 @@ class DDMPC(HankelMPCBase):
         n_ini: past samples that fix the initial condition.
         horizon: prediction horizon l.
         settings: the form, weights, bounds, regularization, slack and OSQP settings
-            (:class:`~controllers.ddmpc_settings.DDMPCSettings`; the default is the velocity
-            form, :meth:`DDMPCSettings.paper` the paper's eq. 12). The past window is
+            (:class:`~controllers.ddmpc_settings.DDMPCSettings`; the default is the paper's
+            eq. 12, :meth:`DDMPCSettings.paper`; ``DDMPCSettings()`` is the offset-free
+            velocity form the closed-loop controllers use). The past window is
             ``n_past`` = ``n_ini`` samples (eq. 12) or ``n_ini + 1`` (velocity form).
             The OSQP defaults are :data:`BOX_ONLY_OSQP` with the input box only,
             :data:`~controllers.mpc_base.DEFAULT_OSQP` with soft bounds.
+        **overrides: single weight terms ``Q``, ``R``, ``S``, ``F``, ``P`` (SI, over
+            ``settings.weights``) and bounds ``u_min`` .. ``dy_max`` over ``settings``
+            (:class:`~controllers.ddmpc_settings.Overrides`), e.g.
+            ``DDMPC(u, y, n_ini=2, horizon=6, Q=1e4, R=70, u_min=-1, u_max=1)``.
     """
 
     def __init__(
@@ -213,9 +226,10 @@ class DDMPC(HankelMPCBase):
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        settings: DDMPCSettings = DEFAULT_SETTINGS,
+        settings: DDMPCSettings = PAPER_SETTINGS,
+        **overrides: Unpack[Overrides],
     ) -> None:
-        settings = checked(settings)
+        settings = checked(settings).overridden(**overrides)
         segs = model_segments(segments(u_data, y_data), settings.eq12)
         L = n_ini + horizon
         factor = hankel_r_factor(segs, L)
@@ -235,7 +249,8 @@ class DDMPC(HankelMPCBase):
         horizon: int = 6,
         *,
         n_columns: int,
-        settings: DDMPCSettings = DEFAULT_SETTINGS,
+        settings: DDMPCSettings = PAPER_SETTINGS,
+        **overrides: Unpack[Overrides],
     ) -> DDMPC:
         """A DDMPC from a Gram factor of depth ``n_ini + horizon`` (shared with a selector).
 
@@ -246,8 +261,8 @@ class DDMPC(HankelMPCBase):
         """
         L = n_ini + horizon
         _check_factor_excitation(factor[:, : L * m], L, n_columns)
-        regularization = checked(settings).regularization
-        G = predictor_from_factor(factor, m, c, n_ini, horizon, regularization, n_columns)
+        settings = checked(settings).overridden(**overrides)
+        G = predictor_from_factor(factor, m, c, n_ini, horizon, settings.regularization, n_columns)
         return cls.from_predictor(G, m, c, n_ini, horizon, settings=settings)
 
     @classmethod
@@ -259,12 +274,14 @@ class DDMPC(HankelMPCBase):
         n_ini: int = 2,
         horizon: int = 6,
         *,
-        settings: DDMPCSettings = DEFAULT_SETTINGS,
+        settings: DDMPCSettings = PAPER_SETTINGS,
+        **overrides: Unpack[Overrides],
     ) -> DDMPC:
         """A DDMPC on a given predictor ``G`` [horizon*c, (m+c) n_ini + m horizon] of the
         model data (``y`` with ``settings.eq12``, ``dy`` otherwise; e.g. another DDMPC's
         ``G``); ``settings.regularization`` and ``n_states`` are not used."""
         obj = cls.__new__(cls)
+        settings = checked(settings).overridden(**overrides)
         obj._setup(np.asarray(G, dtype=float), m, c, n_ini, horizon, settings)
         return obj
 

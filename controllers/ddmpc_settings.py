@@ -7,9 +7,10 @@ excitation check's state count, the slack penalty and OSQP's settings. It is che
 when made, and passed whole: a wrong type, a negative or non-finite number, or an unknown
 setting raises an error naming the field and the value.
 
-``DDMPCSettings()`` is the default (velocity form, :meth:`MPCWeights.velocity_form`);
-:meth:`DDMPCSettings.paper` is the paper's controller (eq. 12 on ``(u, y)`` with the paper's
-weights, :meth:`MPCWeights.paper`). Units follow the data (for the FCRA: u motor velocities
+``DDMPCSettings()`` is the offset-free velocity form (:meth:`MPCWeights.velocity_form`), the
+default of the closed-loop controllers; :meth:`DDMPCSettings.paper` is the paper's controller
+(eq. 12 on ``(u, y)`` with the paper's weights, :meth:`MPCWeights.paper`), the default of a
+bare :class:`~controllers.ddmpc.DDMPC`. Units follow the data (for the FCRA: u motor velocities
 [rad/s], y joint angles [rad]).
 """
 
@@ -20,13 +21,21 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from numbers import Integral, Real
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 
-from controllers.weights import MPCWeights
+from controllers.weights import MPCWeights, WeightTerms
 
-__all__ = ["BOUND_FIELDS", "DEFAULT_SETTINGS", "DDMPCSettings", "Regularization", "checked"]
+__all__ = [
+    "BOUND_FIELDS",
+    "DEFAULT_SETTINGS",
+    "PAPER_SETTINGS",
+    "DDMPCSettings",
+    "Overrides",
+    "Regularization",
+    "checked",
+]
 
 Regularization = tuple[str, float] | None
 """None, ``("rank", k)`` or ``("ridge", lam)``: see :mod:`controllers.ddmpc`."""
@@ -34,6 +43,21 @@ Regularization = tuple[str, float] | None
 BOUND_FIELDS = ("u_min", "u_max", "y_min", "y_max", "dy_min", "dy_max")
 """The bound fields: a scalar (every channel) or a vector [m] (inputs) or [c] (outputs);
 None is unbounded."""
+
+Bound = float | np.ndarray | None
+
+
+class Overrides(WeightTerms, total=False):
+    """What a DDMPC takes by keyword over its settings: single weight terms ``Q`` .. ``P``
+    (SI, replacing those of ``settings.weights``) and the bound fields (see
+    :data:`BOUND_FIELDS`), e.g. ``DDMPC(u, y, Q=1e4, R=70, u_min=-1, u_max=1)``."""
+
+    u_min: Bound
+    u_max: Bound
+    y_min: Bound
+    y_max: Bound
+    dy_min: Bound
+    dy_max: Bound
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,12 +84,12 @@ class DDMPCSettings:
 
     eq12: bool = False
     weights: MPCWeights = field(default_factory=MPCWeights.velocity_form)
-    u_min: float | np.ndarray | None = None
-    u_max: float | np.ndarray | None = None
-    y_min: float | np.ndarray | None = None
-    y_max: float | np.ndarray | None = None
-    dy_min: float | np.ndarray | None = None
-    dy_max: float | np.ndarray | None = None
+    u_min: Bound = None
+    u_max: Bound = None
+    y_min: Bound = None
+    y_max: Bound = None
+    dy_min: Bound = None
+    dy_max: Bound = None
     regularization: Regularization = None
     n_states: int | None = None
     slack_weight: float | None = None
@@ -115,6 +139,25 @@ class DDMPCSettings:
         if unknown:
             raise ValueError(f"unknown DDMPC setting(s) {unknown}; the settings are {names}")
         return dataclasses.replace(self, **changes)
+
+    def overridden(self, **overrides: Unpack[Overrides]) -> DDMPCSettings:
+        """A copy with single weight terms and bounds given by keyword (see
+        :class:`Overrides`); no keyword returns ``self``.
+
+        Raises:
+            TypeError: a keyword that is neither a weight term nor a bound.
+        """
+        unknown = sorted(set(overrides) - set(Overrides.__annotations__))
+        if unknown:
+            raise TypeError(
+                f"unknown DDMPC keyword(s) {unknown}; over the settings a DDMPC takes "
+                f"{list(Overrides.__annotations__)} (the rest goes in settings=DDMPCSettings(...))"
+            )
+        terms = {k: overrides.pop(k) for k in list(overrides) if k not in BOUND_FIELDS}
+        if not (terms or overrides):
+            return self
+        weights = self.weights.replace(**terms) if terms else self.weights
+        return self.replace(weights=weights, **overrides)
 
     def box(self, u_max: np.ndarray | float) -> DDMPCSettings:
         """A copy with the symmetric input box ``-u_max <= u <= u_max`` ([m] or scalar)."""
@@ -208,4 +251,9 @@ def _number(value: Any, name: str, positive: bool) -> float:
 
 
 DEFAULT_SETTINGS = DDMPCSettings()
-"""The settings of a DDMPC made without any: the velocity form, no bounds."""
+"""``DDMPCSettings()``: the velocity form, no bounds; the closed-loop controllers' default
+(:class:`~controllers.selection.SelectingController` and fcra_sim's policies)."""
+
+PAPER_SETTINGS = DDMPCSettings.paper()
+"""The settings of a :class:`~controllers.ddmpc.DDMPC` made without any: eq. (12) with the
+paper's weights, no bounds (past windows of ``n_ini`` samples)."""

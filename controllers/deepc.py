@@ -16,7 +16,8 @@ data from an LTI system, ``lam_k -> 0`` and ``lam_sigma -> inf`` give DDMPC's
 minimum-norm-``K`` optimum; on noisy data it needs the ridge (see ``lam_k``).
 
 This is eq. (12)'s form (outputs ``y``, past window ``n_ini``), the one DDMPC builds with
-:meth:`~controllers.ddmpc_settings.DDMPCSettings.paper`; the velocity form of DDMPC has no DeePC counterpart here.
+:meth:`~controllers.ddmpc_settings.DDMPCSettings.paper`; the velocity form of DDMPC has no
+DeePC counterpart here.
 
 OSQP is set up once (``P`` and ``A`` are fixed); :meth:`DeePC.solve` updates ``q``, ``l``,
 ``u`` and warm-starts. Its answer is clipped to the input box; any status other than

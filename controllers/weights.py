@@ -16,16 +16,30 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TypedDict, Unpack
 
 import numpy as np
 
-__all__ = ["MPCWeights", "weight_matrix"]
+__all__ = ["MPCWeights", "WeightTerms", "weight_matrix"]
 
 _DEG2 = (180.0 / np.pi) ** 2
 VELOCITY_FORM_R = 14.0
 """R of :meth:`MPCWeights.velocity_form` [1/(rad/s)^2] (the paper's 70 / 5)."""
 _OUTPUT_TERMS = ("Q", "S", "P")
 _INPUT_TERMS = ("R", "F")
+
+Weight = float | np.ndarray
+"""A weight: a scalar (``w * I``), a vector (diagonal) or a symmetric PSD matrix."""
+
+
+class WeightTerms(TypedDict, total=False):
+    """Single terms of :class:`MPCWeights` given by keyword (SI units), e.g. ``Q=1e4``."""
+
+    Q: Weight
+    R: Weight
+    S: Weight
+    F: Weight
+    P: Weight
 
 
 def weight_matrix(W, n: int, name: str) -> np.ndarray:
@@ -90,11 +104,11 @@ class MPCWeights:
     checks sign and symmetry, :meth:`matrices` the sizes against the plant's ``m`` and ``c``.
     """
 
-    Q: float | np.ndarray
-    R: float | np.ndarray
-    S: float | np.ndarray
-    F: float | np.ndarray
-    P: float | np.ndarray
+    Q: Weight
+    R: Weight
+    S: Weight
+    F: Weight
+    P: Weight
 
     def __post_init__(self) -> None:
         for name in _OUTPUT_TERMS + _INPUT_TERMS:
@@ -132,7 +146,7 @@ class MPCWeights:
             P=np.asarray(P, float) * _DEG2,
         )
 
-    def replace(self, **changes) -> MPCWeights:
+    def replace(self, **changes: Unpack[WeightTerms]) -> MPCWeights:
         """A copy with some terms replaced (SI units, validated again)."""
         unknown = set(changes) - set(_OUTPUT_TERMS + _INPUT_TERMS)
         if unknown:

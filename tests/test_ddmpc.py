@@ -469,15 +469,15 @@ def test_velocity_predictor_at_rest_holds_the_last_output() -> None:
     system = random_lti(4, 2, 2, seed=5)
     u, y = _data(system, 300, 0)
     y = y + 0.05 * np.random.default_rng(1).standard_normal(y.shape)  # noisy, no exact fit
-    velocity = DDMPC(u, y, n_ini=3, horizon=5)
+    velocity = DDMPC(u, y, n_ini=3, horizon=5, settings=DDMPCSettings())
     y0 = np.array([0.4, -1.2])
     rest = velocity.predict(np.zeros((4, 2)), np.tile(y0, (4, 1)), np.zeros((5, 2)))
     np.testing.assert_allclose(rest, np.tile(y0, (5, 1)), rtol=0, atol=1e-12)
-    paper = DDMPC(u, y, n_ini=3, horizon=5, settings=DDMPCSettings.paper())
+    paper = DDMPC(u, y, n_ini=3, horizon=5)
     drift = paper.predict(np.zeros((3, 2)), np.tile(y0, (3, 1)), np.zeros((5, 2))) - y0
     assert np.abs(drift).max() > 1e-2
     # round trip of the model-data predictor
-    again = DDMPC.from_predictor(velocity.G, 2, 2, 3, 5)
+    again = DDMPC.from_predictor(velocity.G, 2, 2, 3, 5, settings=DDMPCSettings())
     np.testing.assert_allclose(
         again.predict(u[:4], y[:4], u[4:9]), velocity.predict(u[:4], y[:4], u[4:9])
     )

@@ -25,7 +25,7 @@ def _data(n: int = 200) -> tuple[np.ndarray, np.ndarray]:
     return u, y
 
 
-def test_paper_preset_is_eq12_with_the_papers_weights_and_the_default_the_velocity_form():
+def test_paper_preset_is_a_bare_ddmpcs_default_and_settings_default_to_the_velocity_form():
     paper, default = DDMPCSettings.paper(), DDMPCSettings()
     assert paper.eq12 and not default.eq12
     assert paper.weights.as_dict() == pytest.approx(
@@ -34,11 +34,15 @@ def test_paper_preset_is_eq12_with_the_papers_weights_and_the_default_the_veloci
     assert default.weights.as_dict() == pytest.approx(paper.weights.as_dict() | {"R": 14.0})
     u, y = _data()
     on_paper = DDMPC(u, y, 2, 3, settings=paper)
-    on_default = DDMPC(u, y, 2, 3)
+    on_default = DDMPC(u, y, 2, 3, settings=default)
     assert (on_paper.n_past, on_default.n_past) == (2, 3)  # eq. 12: n_ini; velocity: n_ini + 1
     np.testing.assert_allclose(on_paper.R, 70.0 * np.eye(2))
     np.testing.assert_allclose(on_default.R, 14.0 * np.eye(2))
     assert on_paper.settings is paper
+    # A DDMPC built without settings is the paper's: eq. 12 with its weights.
+    bare = DDMPC(u, y, 2, 3)
+    assert bare.n_past == 2 and bare.settings.eq12
+    np.testing.assert_allclose(bare.R, 70.0 * np.eye(2))
     # The preset's changes go on top of it.
     boxed = DDMPCSettings.paper(u_max=2.0, slack_tol=1e-3)
     assert boxed.eq12 and boxed.u_max == 2.0 and boxed.slack_tol == 1e-3
@@ -66,6 +70,34 @@ def test_settings_reach_the_controller():
     capped = DDMPC(u, y, 2, 3, settings=s.replace(osqp={"max_iter": 1}))
     res = capped.solve(u[:3], y[:3], np.array([2.0, -2.0]))
     assert res.status == "maximum iterations reached" and res.iterations == 1
+
+
+def test_keyword_weights_and_bounds_go_over_the_settings():
+    """``DDMPC(u, y, n_ini, horizon, Q=.., R=.., u_min=.., ...)`` is the DDMPC on its settings
+    with those terms and bounds replaced; its windows are ``n_ini`` long and an LTI system's
+    prediction is exact."""
+    u, y = _data(300)
+    kw = {"Q": [1.0, 2.0], "R": 0.5, "S": 0.1, "F": 0.01, "P": 0.0}
+    box = {"u_min": -1.0, "u_max": [1.0, 3.0], "y_min": -0.5, "y_max": 0.5, "dy_max": 0.1}
+    by_keyword = DDMPC(u, y, n_ini=2, horizon=6, **kw, **box)
+    explicit = DDMPC(u, y, 2, 6, settings=DDMPCSettings.paper(weights=MPCWeights(**kw), **box))
+    for name in ("Q", "R", "S", "F", "P", "u_min", "u_max", "y_max", "dy_min", "dy_max"):
+        np.testing.assert_array_equal(getattr(by_keyword, name), getattr(explicit, name))
+    assert by_keyword.n_past == 2
+    np.testing.assert_allclose(by_keyword.predict(u[:2], y[:2], u[2:8]), y[2:8], atol=1e-8)
+    plan_kw = by_keyword.solve(u[-2:], y[-2:], np.array([0.3, -0.2]))
+    plan = explicit.solve(u[-2:], y[-2:], np.array([0.3, -0.2]))
+    np.testing.assert_array_equal(plan_kw.u, plan.u)
+    assert np.all(plan_kw.u <= [1.0, 3.0]) and np.all(plan_kw.u >= -1.0)
+    # Over given settings, only the named terms change.
+    velocity = DDMPC(u, y, 2, 6, settings=DDMPCSettings(), R=7.0)
+    np.testing.assert_allclose(velocity.R, 7.0 * np.eye(2))
+    np.testing.assert_allclose(velocity.Q, DDMPCSettings().weights.Q * np.eye(2))
+    assert velocity.n_past == 3
+    with pytest.raises(TypeError, match=r"unknown DDMPC keyword\(s\) \['lam'\]"):
+        DDMPC(u, y, 2, 6, lam=1.0)
+    with pytest.raises(ValueError, match="DDMPCSettings.u_min > u_max"):
+        DDMPC(u, y, 2, 6, u_min=1.0, u_max=-1.0)
 
 
 def test_a_setting_is_frozen_and_its_arrays_read_only():
