@@ -292,15 +292,7 @@ class DDMPC(HankelMPCBase):
         """The controller on the predictor ``G`` with ``settings``."""
         self.settings = checked(settings)
         eq12 = settings.eq12
-        self._init_base(
-            m,
-            c,
-            n_ini,
-            horizon,
-            weights=settings.weights,
-            u_min=settings.u_min,
-            u_max=settings.u_max,
-        )
+        self._init_base(m, c, n_ini, horizon, settings.weights, settings.u_min, settings.u_max)
         l = horizon
         n_model = (m + c) * n_ini
         if G.shape != (l * c, n_model + m * l):

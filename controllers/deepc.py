@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Unpack
 
 import numpy as np
 import osqp
@@ -44,6 +45,7 @@ from controllers.mpc_base import (
     terminal_selector,
     window_rows,
 )
+from controllers.weights import MPCWeights, WeightTerms
 
 __all__ = ["DeePC"]
 
@@ -87,15 +89,21 @@ class DeePC(HankelMPCBase):
         n_ini: int = 2,
         horizon: int = 6,
         *,
+        weights: MPCWeights | None = None,
+        u_min: float | np.ndarray | None = None,
+        u_max: float | np.ndarray | None = None,
         lam_k: float = 1e-4,
         lam_sigma: float = 30.0,
         osqp_settings: dict | None = None,
-        **base,
+        **terms: Unpack[WeightTerms],
     ) -> None:
         L = n_ini + horizon
         segs = segments(u_data, y_data)
         m, c, l = segs[0][0].shape[1], segs[0][1].shape[1], horizon
-        self._init_base(m, c, n_ini, horizon, **base)
+        weights = MPCWeights.paper() if weights is None else weights
+        if terms:
+            weights = weights.replace(**terms)
+        self._init_base(m, c, n_ini, horizon, weights, u_min, u_max)
         self.n_past = n_ini
         Hu = np.hstack([block_hankel(u, L) for u, _ in segs])
         Hy = np.hstack([block_hankel(y, L) for _, y in segs])

@@ -216,28 +216,15 @@ class HankelMPCBase(ABC):
         c: int,
         n_ini: int,
         horizon: int,
-        *,
-        weights: MPCWeights | None = None,
-        Q=None,
-        R=None,
-        S=None,
-        F=None,
-        P=None,
-        u_min=None,
-        u_max=None,
+        weights: MPCWeights,
+        u_min: float | np.ndarray | None,
+        u_max: float | np.ndarray | None,
     ) -> None:
-        """The keywords both MPCs take: ``weights`` (None is :meth:`MPCWeights.paper`, SI),
-        single terms ``Q`` .. ``P`` replacing those of ``weights`` (None keeps it), and the
-        hard input box ``u_min``, ``u_max`` ([m] or scalar; None is unbounded)."""
+        """Sizes, ``weights`` (SI) and the hard input box ``u_min``, ``u_max`` ([m] or
+        scalar; None is unbounded)."""
         check_horizons(n_ini, horizon)
-        if weights is None:
-            weights = MPCWeights.paper()
-        elif not isinstance(weights, MPCWeights):
+        if not isinstance(weights, MPCWeights):
             raise TypeError(f"weights must be an MPCWeights, got {type(weights).__name__}")
-        terms = {"Q": Q, "R": R, "S": S, "F": F, "P": P}
-        given = {k: v for k, v in terms.items() if v is not None}
-        if given:
-            weights = weights.replace(**given)
         self.m, self.c, self.n_ini, self.horizon = m, c, n_ini, horizon
         self.weights = weights
         mats = weights.matrices(m, c)
