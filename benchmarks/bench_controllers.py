@@ -262,9 +262,9 @@ def twin_step(folder: str, payloads: Sequence[float] = TWIN_PAYLOADS, task: str 
     from fcra_sim import datasets
     from fcra_sim.config import ArmConfig
     from fcra_sim.control.episode import episode
+    from fcra_sim.control.metrics import MeasuredPolicy
     from fcra_sim.control.policies import selecting_mpc
     from fcra_sim.control.tasks import task_reference
-    from fcra_sim.control.metrics import MeasuredPolicy
     from fcra_sim.twin.sim_arm import SimArm
 
     cfg = ArmConfig()

@@ -24,13 +24,13 @@ one ``benchmarks/results/rl_run_<algo>_<variant>_seed<s>.json`` per training run
    twin datasets (6 payloads 0-2.5 kg, ``--samples`` each, collected into ``--data`` once)
    through the project's builders: ``fcra_sim.control.policies.selecting_mpc`` with the dataset
    nearest the true payload (the DSA's pick when it picks right) and
-   ``fcra_sim.control.policies.pooled_mpc`` (one G from all datasets), each following a 2 s quintic
+   ``fcra_sim.control.policies.fixed_mpc`` (one G from all datasets), each following a 2 s quintic
    move to the goal and then holding it, for the same 250 periods on the same twin state;
 3. speed (``--part speed``): one ``FCRA-v2``, ``FCRA-v1`` and ``FCRA-v0`` step against the
    Arm layer's 20 ms periods it spans (``send_action`` + ``get_observation``; 5 for v2) in
-   the same process, interleaved repeats, the median of the ratio within each repeat; and steps per second of
-   ``gymnasium.make_vec`` (sync with 1 env, async with 2 and 4 worker processes) on random
-   actions.
+   the same process, interleaved repeats, the median of the ratio within each repeat; and
+   steps per second of ``gymnasium.make_vec`` (sync with 1 env, async with 2 and 4 worker
+   processes) on random actions.
 
 TD3 hyper-parameters (the default; ``TD3_KWARGS``, SB3 defaults otherwise, e.g. target
 policy noise 0.2 clipped at 0.5, actor every second gradient step): one environment,
@@ -40,9 +40,9 @@ step, Gaussian exploration noise of std 0.1 (about 5 deg of target), two ReLU la
 no observation normalization (the observation is of order one by design), torch on one
 thread. On this machine one gradient step costs about 14 ms of CPU (torch's per-call
 overhead, nearly independent of batch and width at this size) against under 1 ms for an
-``FCRA-v2`` step (``--part speed``), so the budget is set by gradient steps; at 50 Hz (``FCRA-v1``) the same
-TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg after 20k and
-3.4 deg after 45k (10 goals; see ``fcra_sim.twin.env_parts.JointTargets``).
+``FCRA-v2`` step (``--part speed``), so the budget is set by gradient steps; at 50 Hz
+(``FCRA-v1``) the same TD3 reached 15.6 deg after 40k steps (5 goals), at 10 Hz 5.1-5.5 deg
+after 20k and 3.4 deg after 45k (10 goals; see ``fcra_sim.twin.env_parts.JointTargets``).
 
 PPO hyper-parameters (``--algo ppo``; ``PPO_KWARGS``; not tuned on ``FCRA-v2``): 8
 environments in one process (``DummyVecEnv``) behind ``VecNormalize`` (observations and
@@ -257,7 +257,7 @@ def twin_datasets(data_dir: Path, samples: int) -> list:
 def baselines(variant: str, n_goals: int, data: list) -> dict:
     """Final joint errors (deg) of zero action and DDMPC (on ``data``) on the held-out
     episodes."""
-    from fcra_sim.control.policies import nearest, pooled_mpc, selecting_mpc
+    from fcra_sim.control.policies import fixed_mpc, nearest, selecting_mpc
     from fcra_sim.loop import run
     from fcra_sim.reference import Reference
 
@@ -268,7 +268,7 @@ def baselines(variant: str, n_goals: int, data: list) -> dict:
     samples = len(data[0])
     arm = env.unwrapped.arm
     selecting: dict[int, object] = {}
-    pooled = pooled_mpc(data, arm.u_max, arm.dt)
+    pooled = fixed_mpc(data, arm.u_max, arm.dt)
     for name in ("ddmpc_dsa_nearest", "ddmpc_pooled"):
         errors = []
         for episode in episodes:

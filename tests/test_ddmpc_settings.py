@@ -96,7 +96,7 @@ def test_keyword_weights_and_bounds_go_over_the_settings():
     assert velocity.n_past == 3
     with pytest.raises(TypeError, match=r"unknown DDMPC keyword\(s\) \['lam'\]"):
         DDMPC(u, y, 2, 6, lam=1.0)
-    with pytest.raises(ValueError, match="DDMPCSettings.u_min > u_max"):
+    with pytest.raises(ValueError, match=r"DDMPCSettings\.u_min > u_max"):
         DDMPC(u, y, 2, 6, u_min=1.0, u_max=-1.0)
 
 

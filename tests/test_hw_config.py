@@ -152,7 +152,7 @@ def test_make_arm_kinds():
     arm = make_arm("can", DEFAULT_CONFIG, payload=0.5, seed=1)
     assert isinstance(arm, TwinCanArm)  # nobody else can be on the in-process virtual bus
     assert arm.twin.sim.payload == 0.5 and not arm.connected
-    with pytest.raises(ValueError, match="--arm .mlp.: not sim, can, MODULE:FACTORY"):
+    with pytest.raises(ValueError, match=r"--arm .mlp.: not sim, can, MODULE:FACTORY"):
         make_arm("mlp")
     with pytest.raises(ValueError, match="--config, --dry-run and --reset-faults are for --arm"):
         make_arm("sim", DEFAULT_CONFIG)

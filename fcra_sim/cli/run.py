@@ -21,7 +21,7 @@ from fcra_sim.control import metrics, plugins, probe
 from fcra_sim.control import task_space as ts
 from fcra_sim.control.default_gains import DEFAULT_PID_GAINS, gains_arm_mismatch
 from fcra_sim.control.episode import episode
-from fcra_sim.control.policies import pid_policy, pooled_mpc, selecting_mpc
+from fcra_sim.control.policies import fixed_mpc, pid_policy, selecting_mpc
 from fcra_sim.control.tasks import (
     REPEATABILITY_CYCLES,
     TASK_HELP,
@@ -306,7 +306,7 @@ def _run_on(arm, args: argparse.Namespace, data: list, payload: float | None) ->
                 initial_index=index,
             )
         if args.controller == "ddmpc-all":
-            return pooled_mpc(data, arm.u_max, arm.dt, args.samples, args.n_ini, args.horizon)
+            return fixed_mpc(data, arm.u_max, arm.dt, args.samples, args.n_ini, args.horizon)
         return pid_policy(args.pid_gains, arm.dt, arm.u_max)
 
     def make_reference(start):

@@ -2,8 +2,8 @@
 stored datasets, trained inverse MLPs and tuned PID gains files.
 
 * :class:`MPCPolicy`: a DDMPC (or DeePC, or the online-selecting controller) with its past
-  window and the feed-forward ``u_tar``; :func:`selecting_mpc`, :func:`single_mpc`,
-  :func:`pooled_mpc` build it from datasets, so ``fcra run``, ``fcra demo``, ``fcra compare``
+  window and the feed-forward ``u_tar``; :func:`selecting_mpc` and :func:`fixed_mpc`
+  build it from datasets, so ``fcra run``, ``fcra demo``, ``fcra compare``
   and ``fcra reproduce`` build the controllers the same way.
 * :class:`PIDPolicy`, :class:`ScheduledPIDPolicy`: the joint-space PID baseline, from the
   gains files of ``fcra tune-pid`` (:func:`pid_policy`, :func:`scheduled_pid_policy`).
@@ -438,8 +438,8 @@ def selecting_mpc(
     return MPCPolicy(controller, dt, u_max)
 
 
-def single_mpc(
-    dataset: Dataset,
+def fixed_mpc(
+    data: Dataset | Sequence[Dataset],
     u_max: np.ndarray,
     dt: float,
     samples: int | None = None,
@@ -448,26 +448,11 @@ def single_mpc(
     *,
     settings: DDMPCSettings = DEFAULT_SETTINGS,
 ) -> MPCPolicy:
-    """DDMPC on one dataset, with :func:`feedforward_inverse` of that dataset for u_tar
-    (tension-free unless ``settings.eq12``). Args as :func:`selecting_mpc`."""
-    d = limit(dataset, samples)
-    mpc = make_mpc(*io_pairs(d.u, d.y), u_max, n_ini, horizon, settings=settings)
-    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(d, not settings.eq12))
-
-
-def pooled_mpc(
-    datasets: list[Dataset],
-    u_max: np.ndarray,
-    dt: float,
-    samples: int | None = None,
-    n_ini: int = 2,
-    horizon: int = 6,
-    *,
-    settings: DDMPCSettings = DEFAULT_SETTINGS,
-) -> MPCPolicy:
-    """DDMPC on one G from every dataset pooled (the paper's "all data" case); the inverse
-    model is :func:`feedforward_inverse` of all data. Args as :func:`single_mpc`."""
-    used = [limit(d, samples) for d in datasets]
+    """DDMPC on fixed data, no selection: one dataset, or several pooled into one G (the
+    paper's "all data" case, no window spanning two datasets). The feed-forward u_tar is
+    :func:`feedforward_inverse` of the same data (tension-free unless ``settings.eq12``).
+    Args as :func:`selecting_mpc`."""
+    used = [limit(d, samples) for d in ([data] if isinstance(data, Dataset) else data)]
     pairs = [io_pairs(d.u, d.y) for d in used]
     mpc = make_mpc(pairs, None, u_max, n_ini, horizon, settings=settings)
     return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, not settings.eq12))

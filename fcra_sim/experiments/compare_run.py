@@ -36,11 +36,10 @@ from fcra_sim.control.episode import episode
 from fcra_sim.control.metrics import MeasuredPolicy, run_metrics, tension_source
 from fcra_sim.control.policies import (
     PIDPolicy,
+    fixed_mpc,
     load_pid,
-    pooled_mpc,
     scheduled_pid_policy,
     selecting_mpc,
-    single_mpc,
 )
 from fcra_sim.control.tasks import task_reference
 from fcra_sim.datasets.dataset import Dataset
@@ -98,9 +97,9 @@ def _build_mpc(name: str, shared: Shared) -> Policy:
         criterion = {} if spec.criterion is None else {"criterion": spec.criterion}
         return selecting_mpc(data, u_max, cfg.control_dt, **common, **criterion)
     if name == "ddmpc-pooled":
-        return pooled_mpc(data, u_max, cfg.control_dt, **common)
+        return fixed_mpc(data, u_max, cfg.control_dt, **common)
     (d,) = [d for d in data if single_name(d) == name]
-    return single_mpc(d, u_max, cfg.control_dt, **common)
+    return fixed_mpc(d, u_max, cfg.control_dt, **common)
 
 
 FRESH_PER_CELL = ("ddmpc-online",)

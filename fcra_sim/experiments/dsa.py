@@ -28,9 +28,9 @@ from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import (
     MPCPolicy,
     feedforward_inverse,
+    fixed_mpc,
     io_pairs,
     make_mpc,
-    single_mpc,
 )
 from fcra_sim.control.probe import guard_for, probe, selector_for, window_scores
 from fcra_sim.control.tasks import task_reference
@@ -204,7 +204,7 @@ def tracking_by_dataset(
     for d in datasets:
         result = episode(
             SimArm(cfg, payload=payload, seed=seed),
-            lambda arm, d=d: single_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings),
+            lambda arm, d=d: fixed_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings),
             lambda start: task_reference(task, cfg, start),
         )
         out.append({"data_kg": d.payload, **result.metrics()})

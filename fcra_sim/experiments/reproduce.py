@@ -43,11 +43,11 @@ from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import (
     MPCPolicy,
     feedforward_inverse,
+    fixed_mpc,
     io_pairs,
     nearest,
     paper_weights,
     pid_policy,
-    pooled_mpc,
     selecting_mpc,
 )
 from fcra_sim.control.tasks import task_reference
@@ -246,10 +246,10 @@ def solve_time(ctx: Context) -> dict:
 
     n = ctx.scale.samples
     cases = {
-        "ddmpc_pooled": (lambda arm: pooled_mpc(ctx.data, arm.u_max, arm.dt), n, 6),
+        "ddmpc_pooled": (lambda arm: fixed_mpc(ctx.data, arm.u_max, arm.dt), n, 6),
         "ddmpc_dsa": (dsa_policy(ctx), n, 1),
         "ddmpc_pooled_small": (
-            lambda arm: pooled_mpc(ctx.data, arm.u_max, arm.dt, samples=n_d),
+            lambda arm: fixed_mpc(ctx.data, arm.u_max, arm.dt, samples=n_d),
             n_d,
             6,
         ),
