@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -548,12 +547,7 @@ class ArmConfig:
         """Read the ``[arm]`` table of a TOML arm file (any subset of the fields), then apply
         ``overrides``. Errors name the file, the field and the value."""
         path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"{path}: arm file not found") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML ({err})") from None
+        doc = storage.read_document(path, "arm file")
         extra = sorted(set(doc) - {"arm"})
         if "arm" not in doc or not isinstance(doc["arm"], dict) or extra:
             raise ValueError(

@@ -9,7 +9,8 @@ one; an exception while writing (bad input, a full disk) leaves the old file as 
 
 * :func:`atomic_file` (a context manager giving the open temporary file), :func:`write_bytes`,
   :func:`write_text`, :func:`write_json`, :func:`write_npz`, :func:`save_figure`;
-* :func:`remove_temporaries`: delete what a killed writer left in a folder.
+* :func:`remove_temporaries`: delete what a killed writer left in a folder;
+* :func:`read_document`: the one way a JSON or TOML input is read, with errors naming the file.
 
 Resume (:func:`save_result`, :func:`load_result`, :func:`fresh_result`): one JSON file per item
 holding ``{"fingerprint": ..., "checksum": ..., "value": ...}``. The fingerprint says what the
@@ -27,6 +28,7 @@ import hashlib
 import json
 import os
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,3 +199,32 @@ def _fsync_dir(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def read_document(
+    path: str | os.PathLike[str], what: str = "file", error: type[Exception] = ValueError
+) -> Any:
+    """The parsed document at ``path``: TOML for a ``.toml`` file, JSON (UTF-8, a byte-order
+    mark allowed) otherwise.
+
+    Args:
+        path: the file.
+        what: what the file is, for the messages (``"arm file"``).
+        error: the exception raised (a subclass of the caller's own).
+
+    Raises:
+        error: ``PATH: WHAT not found``, ``PATH: cannot read WHAT (...)`` or ``PATH: not valid
+            JSON|TOML (...)``.
+    """
+    path = Path(path)
+    toml = path.suffix.lower() == ".toml"
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise error(f"{path}: cannot read {what} ({err})") from None
+    try:
+        return tomllib.loads(text) if toml else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
+        raise error(f"{path}: not valid {'TOML' if toml else 'JSON'} ({err})") from None

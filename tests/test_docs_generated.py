@@ -127,6 +127,6 @@ def test_malformed_blocks_are_named(tmp_path):
         with pytest.raises(docs_report.DocsError, match=f"README.md:1: .*{message}|{message}"):
             docs_report.differences(tmp_path)
     readme.write_text(f"{docs_report.begin_marker('soak')}\nx\n{docs_report.end_marker('soak')}\n")
-    with pytest.raises(docs_report.DocsError, match=r"soak\.json: missing"):
+    with pytest.raises(docs_report.DocsError, match=r"soak\.json: results file .* not found"):
         docs_report.differences(tmp_path)
     assert main(["report", "--docs", "--check", "--root", str(tmp_path)]) == 2

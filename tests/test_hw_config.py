@@ -114,7 +114,7 @@ def test_eds_relative_to_the_config_first(tmp_path):
         ),
         ("[bus]\noptions = 3\n", "bus.options: must be a table"),
         ("[drives]\ngear_ratio = 1e6\n", "drives.max_velocity[0]: 200.0 rad/s is 1.3e+11"),
-        ("[bus\n", "cannot read hardware config"),
+        ("[bus\n", "not valid TOML"),
         ("[safety]\nquick_stop_option = 9\n", "safety.quick_stop_option: must be in -32768..8"),
         ("[safety]\ncommunication_error = 3\n", "safety.communication_error: must be in 0..2"),
         (
@@ -143,7 +143,7 @@ def test_every_problem_is_reported_at_once(tmp_path):
 
 
 def test_missing_file_is_named(tmp_path):
-    with pytest.raises(HwConfigError, match=r"nope\.toml: cannot read"):
+    with pytest.raises(HwConfigError, match=r"nope\.toml: hardware config not found"):
         load_hw_config(tmp_path / "nope.toml")
 
 

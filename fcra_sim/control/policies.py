@@ -34,7 +34,6 @@ without it the matching-load data never tracked best above 0.5 kg.
 from __future__ import annotations
 
 import functools
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +47,7 @@ from controllers.mlp import load_models
 from controllers.pid import PID, GainSchedule, PIDGains
 from controllers.selection import InverseModel, SelectingController, feedforward_velocity
 from controllers.weights import MPCWeights
+from fcra_sim import storage
 from fcra_sim.arm import Arm, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets.dataset import Dataset
@@ -252,10 +252,7 @@ def make_mpc(
 
 # -- PID gains files
 def _read(path: Path) -> dict:
-    try:
-        data = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    data = storage.read_document(path, "PID gains file")
     if not isinstance(data, dict) or "joint_to_motor" not in data:
         raise ValueError(f"{path}: no joint_to_motor map; make it with `fcra tune-pid`")
     return data

@@ -34,7 +34,6 @@ does not increase, an angle outside the joint range, an unreachable point) is a
 from __future__ import annotations
 
 import csv
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import Literal
 
 import numpy as np
 
+from fcra_sim import storage
 from fcra_sim.config import ArmConfig
 from fcra_sim.reference import Reference
 from fcra_sim.twin.kinematics import Kinematics, OutOfReachError
@@ -187,10 +187,7 @@ def _csv_rows(path: Path) -> tuple[list[str], list[tuple[str, list[str]]]]:
 
 
 def _json_rows(path: Path) -> tuple[list[str], list[tuple[str, list]]]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))
-    except json.JSONDecodeError as err:
-        raise TrajectoryError(f"{path}: not valid JSON ({err})") from None
+    data = storage.read_document(path, "trajectory file", TrajectoryError)
     if isinstance(data, dict) and len(data) == 1 and isinstance(next(iter(data.values())), list):
         inner = next(iter(data.values()))
         if inner and all(isinstance(r, dict) for r in inner):  # {"waypoints": [rows]}

@@ -18,7 +18,6 @@ outside the repository is refused.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -78,14 +77,9 @@ class Results:
 
     def __call__(self, name: str) -> Any:
         if name not in self._cache:
-            path = self.folder / name
-            try:
-                data = json.loads(path.read_text())
-            except FileNotFoundError:
-                raise DocsError(f"{path}: missing (a generated block reads it)") from None
-            except json.JSONDecodeError as err:
-                raise DocsError(f"{path}: not JSON: {err}") from None
-            self._cache[name] = data
+            self._cache[name] = storage.read_document(
+                self.folder / name, "results file (a generated block reads it)", DocsError
+            )
         return self._cache[name]
 
 

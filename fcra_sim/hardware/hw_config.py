@@ -14,12 +14,13 @@ Scaling (motor ``i``, units of docs/architecture.md):
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fcra_sim import storage
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 DEFAULT_CONFIG = PACKAGE_DIR / "twin_virtual.toml"
@@ -271,10 +272,7 @@ def load_hw_config(path: str | Path | None = None) -> HwConfig:
             out of range; the message names the file and the field (``drives.direction[3]``).
     """
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise HwConfigError(f"{path}: cannot read hardware config: {e}") from e
+    raw = storage.read_document(path, "hardware config", HwConfigError)
     return parse_hw_config(raw, path)
 
 
