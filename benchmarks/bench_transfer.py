@@ -4,12 +4,14 @@ structure (the stand-in, ``fcra_sim.identification.standin``)?
 What a user does, as command lines (``fcra_sim.cli.main``), in a work folder:
 
 1. ``fcra collect --arm fcra_sim.identification.standin:make --payloads 0 1.5 --samples N``:
-   the arm's recordings (the DDMPC's data, and the calibration's);
+   the arm's recordings (the DDMPC's data, and the calibration's), at two loads;
 2. the twin: ``fcra calibrate`` on them (``--twin calibrate``, the default), or the
    stand-in's true values (``--twin truth``: the best any fit could do), or an arm file;
 3. ``fcra tune-pid --arm-config TWIN --payloads 0 1.5``: the PID tuned on that twin;
-4. ``fcra transfer --arm ... --arm-config TWIN --tasks five es-ee --payloads 0 1.5 --seeds 0 1
-   2``: DDMPC and the PID on the arm, the twin and the default twin.
+4. ``fcra transfer --arm ... --arm-config TWIN --tasks five es-ee --payloads 0 0.75 1.5 2.5
+   --seeds 0 1 2``: DDMPC and the PID on the arm, the twin and the default twin, at the two
+   recorded loads, one between them and the heaviest payload beyond them (2.5 kg: neither the
+   calibration, nor the DDMPC's data, nor the PID tuning saw it).
 
 Goals (issue 23): the twin's predicted MAE within max(20 %, 0.02 deg) on every stable cell,
 closer than the default twin on average, the ranking of the controllers unchanged.
@@ -36,6 +38,9 @@ from fcra_sim.cli import main as fcra
 ROOT = Path(__file__).resolve().parent.parent
 ARM = "fcra_sim.identification.standin:make"
 PAYLOADS = ("0", "1.5")
+"""The recordings' loads, kg: the calibration, the DDMPC's data and the PID tuning."""
+TRANSFER_PAYLOADS = ("0", "0.75", "1.5", "2.5")
+"""The loads the controllers run at on the arm and the twins, kg."""
 
 
 def run(argv: list[str], log: list[dict]) -> float:
@@ -81,9 +86,10 @@ def main() -> None:
     parser.add_argument("--cal-samples", type=int, default=None, help="calibrate --samples")
     parser.add_argument("--cal-iterations", type=int, default=12, help="calibrate --iterations")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--work", type=Path, default=ROOT / "out/bench_transfer")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/transfer.json")
+    parser.add_argument("--work", type=Path, default=Path("out/bench_transfer"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/transfer.json"))
     args = parser.parse_args()
+    os.chdir(ROOT)  # relative paths: the commands it records name no machine's folders
 
     work, log = args.work, []
     rec = work / "rec"
@@ -101,7 +107,7 @@ def main() -> None:
         run(tune, log)
     out = work / f"transfer_{twin.stem}"
     run(["transfer", "--arm", ARM, "--data", str(rec), "--arm-config", str(twin),
-         "--pid-gains", str(pid), "--tasks", "five", "es-ee", "--payloads", *PAYLOADS,
+         "--pid-gains", str(pid), "--tasks", "five", "es-ee", "--payloads", *TRANSFER_PAYLOADS,
          "--seeds", "0", "1", "2", "--jobs", str(args.jobs), "--quiet", "--out", str(out)],
         log)  # fmt: skip
     result = json.loads((out / "transfer.json").read_text())
