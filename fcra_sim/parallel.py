@@ -43,6 +43,7 @@ import ctypes
 import multiprocessing as mp
 import multiprocessing.connection
 import os
+import platform
 import queue
 import signal
 import sys
@@ -410,6 +411,23 @@ def available_cpus() -> int:
     with contextlib.suppress(AttributeError):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
+
+
+def machine() -> dict[str, Any]:
+    """This machine as results record it: ``cpu_model`` (``/proc/cpuinfo``'s model name where
+    there is one, else what :mod:`platform` knows), ``cpus`` (:func:`available_cpus`) and
+    ``platform``."""
+    model = None
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            model = next(
+                (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), None
+            )
+    return {
+        "cpu_model": model or platform.processor() or platform.machine(),
+        "cpus": available_cpus(),
+        "platform": platform.platform(),
+    }
 
 
 def threads_per_worker(workers: int) -> int:

@@ -14,7 +14,9 @@ from hypothesis import strategies as st
 from fcra_sim.cli import compare as cli_compare
 from fcra_sim.cli import demo as cli_demo
 from fcra_sim.cli import main
-from fcra_sim.experiments import docs_report
+from fcra_sim.experiments import docs_report, report
+from fcra_sim.experiments.paper import PAPER
+from fcra_sim.experiments.reproduce import EXPERIMENTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,6 +75,34 @@ def test_soak_block_quotes_the_json(tmp_path):
     assert f"Diverged: **{soak['diverged']}**" in text
     assert "stale table" not in text and text.startswith("# handbook\n") and text.endswith("tail\n")
     assert docs_report.differences(repo) == []
+
+
+def test_reproduce_block_is_the_text_of_the_runs_report(tmp_path):
+    """The block renders from a results.json as `fcra reproduce` writes it: the line of how
+    it was made, then the summary, solve-time and tracking tables of its REPORT.md."""
+    repo = _repo(tmp_path, ("reproduce",))
+    text = (repo / "README.md").read_text()
+    res = json.loads((ROOT / docs_report.RESULTS / "reproduce.json").read_text())
+    assert {"command", "machine", "scale", "seconds", "probe", *EXPERIMENTS} <= set(res)
+    pieces = [report.measured(res), report.summary(res)]
+    pieces += [report.solve_time(res["solve_time_ms"]), report.tracking(res["tracking_deg"])]
+    start = text.index(docs_report.begin_marker("reproduce"))
+    at = [text.index(p, start) for p in pieces]  # each whole, in this order
+    assert at == sorted(at) and at[0] == start + len(docs_report.begin_marker("reproduce")) + 1
+    m, scale = res["machine"], res["scale"]
+    assert f"Measured with `{res['command']}` ({m['cpu_model']}, {m['cpus']} cores): " in text
+    paper = PAPER["samples_per_load"], PAPER["repeatability_cycles"]
+    assert ("a quick run" in text) != ((scale["samples"], scale["cycles"]) == paper)
+    assert f"{scale['samples']} samples, {scale['cycles']} repeatability cycles" in text
+    tr = res["tracking_deg"]
+    average = [f"**{tr[n]['mean']:.3f}**" for n in ("pid", "pid_grid", "ddmpc")]
+    paper_avg = [f"{PAPER['tracking_deg'][n]:.3f}" for n in ("pid_mean", "ddmpc_mean")]
+    assert f"| **Average** | {' | '.join(average + paper_avg)} |" in text
+    assert docs_report.differences(repo) == []
+    path = repo / docs_report.RESULTS / "reproduce.json"
+    path.write_text(json.dumps(res | {"command": "fcra reproduce --out /tmp/repro_quick"}))
+    with pytest.raises(docs_report.DocsError, match=r"reproduce\.json: names the machine path"):
+        docs_report.differences(repo)
 
 
 @settings(

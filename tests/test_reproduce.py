@@ -9,14 +9,20 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from PIL import Image
 from rrd_readback import read_scalars
 
 from fcra_sim import ArmConfig, SimArm
+from fcra_sim.cli import build_parser
+from fcra_sim.cli.reproduce import command_line
 from fcra_sim.control.task_space import reached_positions, repeatability
 from fcra_sim.control.tasks import FIVE_POINTS, repeatability_reference, task_reference
-from fcra_sim.experiments.report import SECTIONS, markdown_table
+from fcra_sim.experiments import report as rp
+from fcra_sim.experiments.paper import PAPER
 from fcra_sim.experiments.reproduce import EXPERIMENTS, Scale, reproduce
+from fcra_sim.parallel import available_cpus
 from fcra_sim.twin.kinematics import Kinematics
 
 TINY = Scale(
@@ -31,10 +37,13 @@ TINY = Scale(
 )
 
 
+COMMAND = "fcra reproduce --out out/tiny --jobs 2"
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    reproduce(out, TINY, jobs=2, log=lambda _: None)
+    reproduce(out, TINY, jobs=2, log=lambda _: None, command=COMMAND)
     return out, json.loads((out / "results.json").read_text())
 
 
@@ -48,12 +57,66 @@ def _joint_errors_deg(path) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.stack(err, axis=1)
 
 
+def test_results_record_the_command_and_the_machine(run) -> None:
+    _, res = run
+    assert res["command"] == COMMAND
+    assert res["machine"]["cpus"] == available_cpus()
+    assert isinstance(res["machine"]["cpu_model"], str) and res["machine"]["cpu_model"]
+    assert res["scale"]["samples"] == TINY.samples and res["seconds"]["total"] > 0
+
+
+def test_report_holds_exactly_the_tables_the_renderers_return(run) -> None:
+    out, res = run
+    report = (out / "REPORT.md").read_text()
+    assert report == rp.report_markdown(res, out)
+    assert set(rp.TABLES) == {table for _, table, _, _ in rp.SECTIONS}
+    for name, render in rp.TABLES.items():
+        assert (out / f"{name}.md").read_text() == render(res) and render(res) in report
+    assert rp.measured(res) in report and rp.summary(res) in report
+    rep = res["repeatability_mm"]["average"]
+    assert f"| {rep['mean']:.3f} / {rep['std']:.3f} / {rep['three_sigma']:.3f} | 2.070 / " in (
+        rp.summary(res)
+    )
+    assert f"Measured with `{COMMAND}` ({res['machine']['cpu_model']}, " in report
+    assert f"6 loads x {TINY.samples} samples, {TINY.cycles} repeatability cycles (a quick " in (
+        report
+    )
+
+
+@given(samples=st.sampled_from([2000, 6000, 120_000]), cycles=st.sampled_from([3, 30]))
+def test_measured_names_a_run_smaller_than_the_papers_quick(samples: int, cycles: int) -> None:
+    results = {"scale": {"samples": samples, "cycles": cycles}, "loads_kg": [0.0, 2.5],
+               "seconds": {"total": 12.4}}  # fmt: skip
+    line = rp.measured(results)  # a results.json from before command and machine were kept
+    assert line.startswith("Measured with `fcra reproduce` (machine not recorded): 2 loads x ")
+    paper = (samples, cycles) == (PAPER["samples_per_load"], PAPER["repeatability_cycles"])
+    assert ("(the paper's scale)" in line) == paper and ("a quick run" in line) != paper
+    assert line.endswith("; 12 s in all.\n")
+
+
+@given(
+    quick=st.booleans(),
+    jobs=st.none() | st.integers(1, 64),
+    data=st.none() | st.sampled_from(["data/loads", "d"]),
+    arm=st.none() | st.just("arm.toml"),
+)
+def test_the_command_line_parses_back_to_the_same_run(quick, jobs, data, arm) -> None:
+    argv = ["reproduce", "--out", "out/r"] + ["--quick"] * quick
+    argv += [] if jobs is None else ["--jobs", str(jobs)]
+    argv += [] if data is None else ["--data", data]
+    argv += [] if arm is None else ["--arm-config", arm]
+    parser = build_parser(["reproduce"])
+    args = parser.parse_args(argv)
+    again = parser.parse_args(command_line(args).split()[1:])
+    keys = ("out", "quick", "jobs", "data", "arm_config", "backend", "address")
+    assert {k: getattr(again, k) for k in keys} == {k: getattr(args, k) for k in keys}
+
+
 def test_report_figures_and_recordings_hold_the_results(run) -> None:
     out, res = run
     assert set(EXPERIMENTS) <= set(res)
     report = (out / "REPORT.md").read_text()
-    for _, table, figure, _ in SECTIONS:  # every table as written, with its figure
-        assert (out / f"{table}.md").read_text() in report
+    for *_, figure, _ in rp.SECTIONS:  # every figure of the report, drawn
         if figure:
             assert f"]({figure})" in report
             with Image.open(out / figure) as image:
@@ -187,4 +250,5 @@ def test_positions_from_noise_free_encoders_are_the_end_effectors() -> None:
 
 
 def test_markdown_table() -> None:
-    assert markdown_table(["a", "b"], [["1", "2"]]) == "| a | b |\n|---|---|\n| 1 | 2 |\n"
+    assert rp.markdown_table(["a", "b"], [["1", "2"]]) == "| a | b |\n|---|---|\n| 1 | 2 |\n"
+    assert rp.markdown_table(["a"], [["1"]], "note") == "| a |\n|---|\n| 1 |\n\nnote\n"

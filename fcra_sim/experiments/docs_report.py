@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fcra_sim import storage
-from fcra_sim.experiments import compare_report
+from fcra_sim.experiments import compare_report, report
 
 GENERATOR = "fcra report --docs"
 RESULTS = Path("benchmarks") / "results"
@@ -173,6 +173,24 @@ def _published(source: str) -> Callable[[Results], str]:
         return "\n".join(lines) + "\n"
 
     return render
+
+
+def _reproduce(results: Results) -> str:
+    """``fcra reproduce``'s results.json (copied to ``reproduce.json``): the line of how it
+    was made, the summary, the solve times and the five-point tracking, each the very text
+    its REPORT.md holds (:mod:`fcra_sim.experiments.report`)."""
+    r = results("reproduce.json")
+    titles = {table: title for title, table, _, _ in report.SECTIONS}
+    parts = [
+        report.measured(r),
+        f"{report.SUMMARY_TITLE}:\n",
+        report.summary(r),
+        f"{titles['solve_time']}:\n",
+        report.solve_time(r["solve_time_ms"]),
+        f"{titles['tracking']}:\n",
+        report.tracking(r["tracking_deg"]),
+    ]
+    return "\n".join(parts)
 
 
 def _rl(results: Results) -> str:
@@ -500,7 +518,7 @@ BLOCKS: dict[str, Block] = {
     "demo-headline": Block(("demo.json",), _headline("demo.json")),
     "compare": Block(("compare.json",), _campaign("compare.json", goals=True)),
     "compare-full": Block(("compare_full.json",), _published("compare_full.json")),
-    "reproduce": Block(("reproduce.json",), _published("reproduce.json")),
+    "reproduce": Block(("reproduce.json",), _reproduce),
     "rl": Block(("rl.json",), _rl),
     "soak": Block(("soak.json",), _soak),
     "calibration": Block(("calibrate.json",), _calibration),

@@ -4,6 +4,8 @@ sets beside the twin's (:mod:`fcra_sim.experiments.report`)."""
 from __future__ import annotations
 
 PAPER = {
+    "samples_per_load": 120_000,
+    "repeatability_cycles": 30,
     "dsa_selected_kg": [0.0, 1.0, 2.0],
     "solve_ms": {"pooled": 19.0, "dsa": 4.0},
     "repeatability_mm": {"mean": 2.070, "std": 1.894, "three_sigma": 7.750},
@@ -21,6 +23,7 @@ PAPER = {
         "ddmpc_mean": 0.541,
     },
 }
-"""The paper's numbers: the loads the DSA selects for the three probes of Table II (kg), the
-solve times per step of Sec. V-A (ms), Table III (mm: mean, std, 3-sigma, average and per
+"""The paper's numbers: the samples of each load dataset and the cycles of Table III, the
+loads the DSA selects for the three probes of Table II (kg), the solve times per step of
+Sec. V-A (ms), Table III (mm: mean, std, 3-sigma, average and per
 point P1..P5) and Table IV (deg: PID and DDMPC per target TT1..TT5 and their means)."""

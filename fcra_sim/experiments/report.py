@@ -1,33 +1,32 @@
 """The markdown of ``fcra reproduce``: one table per experiment beside the paper's numbers
 (:data:`fcra_sim.experiments.paper.PAPER`), and ``REPORT.md`` that gathers them with their
-figures. Every function reads the results as :mod:`fcra_sim.experiments.reproduce` returns
-them (the entries of ``results.json``) and writes ``out/<table>.md``.
+figures. Every table is a pure function of the results as
+:func:`fcra_sim.experiments.reproduce.reproduce` returns them (``results.json``), so the text
+in ``out/<table>.md``, in ``REPORT.md`` and in the docs (``fcra report --docs``) is one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from fcra_sim import storage
 from fcra_sim.experiments.paper import PAPER
 
 
-def markdown_table(header: list[str], rows: list[list[str]]) -> str:
-    """A GitHub markdown table."""
+def markdown_table(header: list[str], rows: list[list[str]], note: str | None = None) -> str:
+    """A GitHub markdown table, and an optional note under it."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    table = "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    return table + (f"\n{note}\n" if note else "")
 
 
-def write_table(out: Path, name: str, header, rows, note: str | None = None) -> None:
-    """``out/name.md``: the table and an optional note under it."""
-    text = markdown_table(header, rows) + (f"\n{note}\n" if note else "")
-    (out / f"{name}.md").write_text(text)
-
-
-def dsa_table(out: Path, table: dict) -> None:
-    """``dsa_table.md``: Table II, the ``||K_j||`` of each probe (its pick in bold) beside the
-    paper's pick."""
+def dsa_table(table: dict) -> str:
+    """Table II (``results["dsa_table"]``): the ``||K_j||`` of each probe (its pick in bold)
+    beside the paper's pick."""
     loads = table["loads_kg"]
     rows = [
         [f"{r['payload_kg']:.3f}"]
@@ -37,15 +36,26 @@ def dsa_table(out: Path, table: dict) -> None:
     ]
     header = ["payload [kg]"] + [f"{x:g} kg" for x in loads]
     header += ["selected [kg]", "paper selects [kg]", "single windows right"]
-    write_table(out, "dsa_table", header, rows)
+    return markdown_table(header, rows)
 
 
-def solve_time(out: Path, result: dict) -> None:
-    """``solve_time.md``: solve time and tracking error of every case beside the paper's
-    solve time."""
+SOLVE_TIME_CASES = {
+    "ddmpc_pooled": "DDMPC, one G from all data pooled",
+    "ddmpc_dsa": "DDMPC, DSA's dataset, online selection",
+    "ddmpc_pooled_small": "DDMPC pooled, same data as DeePC",
+    "ddmpc_dsa_small": "DDMPC DSA, same data as DeePC",
+    "deepc_pooled_small": "DeePC (K as variables), pooled",
+    "deepc_dsa_small": "DeePC (K as variables), DSA",
+}
+"""What each case of ``results["solve_time_ms"]["cases"]`` runs."""
+
+
+def solve_time(result: dict) -> str:
+    """Solve time and tracking error of every case (``results["solve_time_ms"]``) beside the
+    paper's solve time."""
     rows = [
         [
-            name,
+            SOLVE_TIME_CASES[name],
             f"{v['datasets']} x {v['samples_per_dataset']}",
             f"{v['solve_ms_median']:.3f}",
             f"{v['solve_ms_p99']:.3f}",
@@ -57,7 +67,7 @@ def solve_time(out: Path, result: dict) -> None:
         for name, v in result["cases"].items()
     ]
     header = ["controller", "data", "median [ms]", "p99 [ms]", "MAE [deg]", "eq. 16 [deg^2]"]
-    write_table(out, "solve_time", [*header, "failed solves", "paper [ms]"], rows)
+    return markdown_table([*header, "failed solves", "paper [ms]"], rows)
 
 
 def sweep_entry(panel: dict, l: int, i: int) -> str:
@@ -66,32 +76,31 @@ def sweep_entry(panel: dict, l: int, i: int) -> str:
     return f"({panel['status'][str(l)][i]})" if value is None else f"{value:.4g}"
 
 
-def sweep(out: Path, result: dict, horizons: tuple[int, ...]) -> None:
-    """``sweep_over_N.md`` and ``sweep_over_n_ini.md``: the two panels of Fig. 7, one column
-    per horizon l of ``horizons``."""
-    a, b = result["over_N"], result["over_n_ini"]
-    rows_a = [[str(n)] + [sweep_entry(a, l, i) for l in horizons] for i, n in enumerate(a["N"])]
+def sweep_over_N(result: dict, horizons: tuple[int, ...]) -> str:
+    """Fig. 7 (a) (``results["sweep"]``): eq. (16) over N, one column per horizon l."""
+    a = result["over_N"]
+    rows = [[str(n)] + [sweep_entry(a, l, i) for l in horizons] for i, n in enumerate(a["N"])]
     bounds = ", ".join(f"l = {l}: N >= {v}" for l, v in a["bound_eq17"].items())
-    write_table(
-        out,
-        "sweep_over_N",
+    return markdown_table(
         ["N"] + [f"l = {l}" for l in horizons],
-        rows_a,
+        rows,
         f"eq. (16) in deg^2 at n_ini = {a['n_ini']}; eq. (17) bound (h = 15): {bounds}; "
         "(not PE): too few samples; (joint range): the run left the joint range",
     )
-    rows_b = [[str(k)] + [sweep_entry(b, l, i) for l in horizons] for i, k in enumerate(b["n_ini"])]
-    write_table(
-        out,
-        "sweep_over_n_ini",
-        ["n_ini"] + [f"l = {l}" for l in horizons],
-        rows_b,
-        f"eq. (16) in deg^2 at N = {b['N']}",
+
+
+def sweep_over_n_ini(result: dict, horizons: tuple[int, ...]) -> str:
+    """Fig. 7 (b) (``results["sweep"]``): eq. (16) over n_ini, one column per horizon l."""
+    b = result["over_n_ini"]
+    rows = [[str(k)] + [sweep_entry(b, l, i) for l in horizons] for i, k in enumerate(b["n_ini"])]
+    return markdown_table(
+        ["n_ini"] + [f"l = {l}" for l in horizons], rows, f"eq. (16) in deg^2 at N = {b['N']}"
     )
 
 
-def repeatability(out: Path, table: dict) -> None:
-    """``repeatability.md``: Table III per point and on average beside the paper's."""
+def repeatability(table: dict) -> str:
+    """Table III (``results["repeatability_mm"]``) per point and on average beside the
+    paper's."""
     paper = PAPER["repeatability_points_mm"]
     rows = [
         [r["point"], f"{r['mean']:.3f}", f"{r['std']:.3f}", f"{r['three_sigma']:.3f}"]
@@ -118,12 +127,12 @@ def repeatability(out: Path, table: dict) -> None:
         f"(velocity form, online selection): mean {shipped['mean']:.3f}, std "
         f"{shipped['std']:.3f}, 3-sigma {shipped['three_sigma']:.3f} mm"
     )
-    write_table(out, "repeatability", header, rows, note)
+    return markdown_table(header, rows, note)
 
 
-def tracking(out: Path, result: dict) -> None:
-    """``tracking.md``: Table IV per target and on average, the tuned and the grid PID and
-    DDMPC beside the paper's PID and DDMPC, with the PIDs' gains."""
+def tracking(result: dict) -> str:
+    """Table IV (``results["tracking_deg"]``) per target and on average, the tuned and the
+    grid PID and DDMPC beside the paper's PID and DDMPC, with the PIDs' gains."""
     paper = PAPER["tracking_deg"]
     names = ("pid", "pid_grid", "ddmpc")
     rows = [
@@ -143,17 +152,16 @@ def tracking(out: Path, result: dict) -> None:
         if "gains" in result[n]
     )
     header = ["target", "PID tuned [deg]", "PID grid [deg]", "DDMPC [deg]"]
-    write_table(
-        out,
-        "tracking",
+    return markdown_table(
         [*header, "paper PID", "paper DDMPC"],
         rows,
         f"mean |y - y_ref| over the joints and the segment (move + dwell). Gains: {gains}",
     )
 
 
-def letters(out: Path, result: dict) -> None:
-    """``letters.md``: path and tracking errors on the strokes, overall and per letter, mm."""
+def letters(result: dict) -> str:
+    """Path and tracking errors on the strokes (``results["letters"]``), overall and per
+    letter, mm."""
     rows = [
         [
             "path (nearest reference point)",
@@ -169,8 +177,80 @@ def letters(out: Path, result: dict) -> None:
         [f"path, letter {e['letter']}", f"{e['path_rms_mm']:.3f}", f"{e['path_max_mm']:.3f}"]
         for e in result["per_letter"]
     ]
-    write_table(out, "letters", ["error on the strokes", "RMS [mm]", "max [mm]"], rows)
+    return markdown_table(["error on the strokes", "RMS [mm]", "max [mm]"], rows)
 
+
+TABLES: dict[str, Callable[[dict[str, Any]], str]] = {
+    "dsa_table": lambda r: dsa_table(r["dsa_table"]),
+    "solve_time": lambda r: solve_time(r["solve_time_ms"]),
+    "sweep_over_N": lambda r: sweep_over_N(r["sweep"], tuple(r["scale"]["sweep_horizons"])),
+    "sweep_over_n_ini": lambda r: sweep_over_n_ini(r["sweep"], tuple(r["scale"]["sweep_horizons"])),
+    "repeatability": lambda r: repeatability(r["repeatability_mm"]),
+    "tracking": lambda r: tracking(r["tracking_deg"]),
+    "letters": lambda r: letters(r["letters"]),
+}
+"""Each table of ``fcra reproduce`` by file name (``out/<name>.md``), from the whole results."""
+
+
+def _stats(average: dict) -> str:
+    return " / ".join(f"{average[k]:.3f}" for k in ("mean", "std", "three_sigma"))
+
+
+def summary(results: dict[str, Any]) -> str:
+    """The DSA's picks (Table II), the repeatability (Table III) and the letters in one
+    table, twin beside paper: REPORT.md's first section and the docs' summary."""
+    runs, rep = results["dsa_table"]["runs"], results["repeatability_mm"]
+    letters_ = results["letters"]
+    probes = ", ".join(f"{r['payload_kg']:.3f}" for r in runs)
+    picks = ", ".join(f"{r['selected_load_kg']:g}" for r in runs)
+    right = ", ".join(f"{r['window_accuracy']:.0%}" for r in runs)
+    rows = [
+        [
+            f"DSA: datasets selected by probes at {probes} kg",
+            f"{picks} kg (single windows right: {right})",
+            ", ".join(f"{x:g}" for x in PAPER["dsa_selected_kg"]) + " kg",
+        ],
+        [
+            f"repeatability, {len(rep['points'])} points x {rep['cycles']} cycles, the paper's "
+            "DDMPC, joint encoders: mean / std / 3-sigma, mm",
+            _stats(rep["average"]),
+            _stats(PAPER["repeatability_mm"]),
+        ],
+        ["the same from the twin's end effector, mm", _stats(rep["end_effector"]["average"]), ""],
+        ["the same with the DDMPC as shipped, mm", _stats(rep["shipped"]["average"]), ""],
+        [
+            'letters "SMC" through IK and DDMPC: path error RMS / max, mm',
+            f"{letters_['path_rms_mm']:.3f} / {letters_['path_max_mm']:.3f}",
+            "",
+        ],
+    ]
+    return markdown_table(["figure", "twin", "paper"], rows)
+
+
+def _machine(results: dict[str, Any]) -> str:
+    m = results.get("machine")
+    return f"{m['cpu_model']}, {m['cpus']} cores" if m else "machine not recorded"
+
+
+def measured(results: dict[str, Any]) -> str:
+    """How the results were made, in one line: the command, the machine, the scale (named a
+    quick run when smaller than the paper's) and the total time."""
+    s = results["scale"]
+    paper = (PAPER["samples_per_load"], PAPER["repeatability_cycles"])
+    scale = (
+        "the paper's scale"
+        if (s["samples"], s["cycles"]) == paper
+        else f"a quick run: the paper's is {paper[0]} samples per load and {paper[1]} cycles"
+    )
+    command = results.get("command") or "fcra reproduce"
+    return (
+        f"Measured with `{command}` ({_machine(results)}): {len(results['loads_kg'])} loads x "
+        f"{s['samples']} samples, {s['cycles']} repeatability cycles ({scale}); "
+        f"{results['seconds']['total']:.0f} s in all.\n"
+    )
+
+
+SUMMARY_TITLE = "DSA (Table II), repeatability (Table III) and letters"
 
 SECTIONS = [
     (
@@ -230,22 +310,32 @@ SECTIONS = [
 """(title, table, figure, how it was measured) of each REPORT.md section."""
 
 
-def write_report(out: Path, results: dict) -> None:
-    """``out/REPORT.md``: every table beside the paper's number, with its figure."""
-    s = results["scale"]
+def report_markdown(results: dict[str, Any], out: Path) -> str:
+    """``REPORT.md``: :func:`measured`, the :func:`summary`, then every table of
+    :data:`TABLES` beside the paper's number, with its figure; ``out`` is the folder named
+    for the recordings."""
+    pick = results["probe"]["selected"]
     lines = [
         "# fcra reproduce: the paper's Sec. V on the twin\n",
+        measured(results),
         f"Twin defaults (noise, friction, hysteresis on), seed {results['seed']}, payload "
-        f"{results['payload_kg']} kg in the closed-loop runs; {len(results['loads_kg'])} loads "
-        f"x {s['samples']} samples; DSA probe pick: dataset {results['probe']['selected']} "
-        f"({results['loads_kg'][results['probe']['selected']]:g} kg). Total "
-        f"{results['seconds']['total']:.0f} s. Recordings: `rerun {out}/<name>.rrd`.\n",
+        f"{results['payload_kg']} kg in the closed-loop runs; DSA probe pick: dataset {pick} "
+        f"({results['loads_kg'][pick]:g} kg). Recordings: `rerun {out}/<name>.rrd`.\n",
+        f"## {SUMMARY_TITLE}\n",
+        summary(results),
     ]
     for title, table, figure, how in SECTIONS:
         lines.append(f"## {title}\n")
         if how:
             lines.append(f"{how}\n")
-        lines.append((out / f"{table}.md").read_text())
+        lines.append(TABLES[table](results))
         if figure:
             lines.append(f"![{table}]({figure})\n")
-    (out / "REPORT.md").write_text("\n".join(lines))
+    return "\n".join(lines)
+
+
+def write_report(out: Path, results: dict[str, Any]) -> None:
+    """``out/<table>.md`` for each of :data:`TABLES` and ``out/REPORT.md`` (atomic writes)."""
+    for name, render in TABLES.items():
+        storage.write_text(out / f"{name}.md", render(results))
+    storage.write_text(out / "REPORT.md", report_markdown(results, out))

@@ -18,15 +18,17 @@ Experiments (keys of ``results.json``):
 * ``tracking_deg``: Table IV, five-point tracking, DDMPC against the tuned PID.
 * ``letters``: "SMC" through IK and DDMPC, path errors in mm.
 
-This module runs them; :mod:`fcra_sim.experiments.report` writes each one's markdown table
-beside the paper's numbers (:mod:`fcra_sim.experiments.paper`) and ``REPORT.md``,
-:mod:`fcra_sim.experiments.figures` draws the figures that are not the sweep's or the task
-space's.
+Beside them ``results.json`` holds how it was made: ``command``, ``machine``, ``scale``,
+``seed``, ``payload_kg``, ``loads_kg``, ``probe`` and ``seconds`` (per experiment and total).
+
+This module runs them; :mod:`fcra_sim.experiments.report` renders each one's markdown table
+from the results beside the paper's numbers (:mod:`fcra_sim.experiments.paper`) and
+``REPORT.md``, :mod:`fcra_sim.experiments.figures` draws the figures that are not the
+sweep's or the task space's.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -36,6 +38,7 @@ import numpy as np
 
 from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from controllers.deepc import DeePC
+from fcra_sim import storage
 from fcra_sim.config import ArmConfig
 from fcra_sim.control import probe
 from fcra_sim.control import task_space as ts
@@ -54,6 +57,7 @@ from fcra_sim.control.tasks import task_reference
 from fcra_sim.datasets.collection import PAPER_PAYLOADS, collect_payloads, file_name
 from fcra_sim.datasets.dataset import Dataset, load_all
 from fcra_sim.experiments import dsa, figures, report
+from fcra_sim.experiments.paper import PAPER
 from fcra_sim.experiments.pid_tuning import tune_pid
 from fcra_sim.experiments.sweep import (
     N_AT_N_INI,
@@ -64,7 +68,7 @@ from fcra_sim.experiments.sweep import (
     sweep_point,
 )
 from fcra_sim.loop import RunResult
-from fcra_sim.parallel import Backend
+from fcra_sim.parallel import Backend, machine
 from fcra_sim.telemetry.recording import Recorder
 from fcra_sim.twin.kinematics import Kinematics
 from fcra_sim.twin.sim_arm import SimArm
@@ -99,8 +103,8 @@ class Scale:
 
 
 FULL = Scale(
-    samples=120_000,
-    cycles=30,
+    samples=PAPER["samples_per_load"],
+    cycles=PAPER["repeatability_cycles"],
     sweep_samples=(160, 200, 250, 300, 401, 500, 700, 1000, 2000, 4000, 8000),
     sweep_n_ini=(1, 2, 3, 4, 6, 8, 10, 12),
     deepc_samples=2000,
@@ -217,7 +221,6 @@ def dsa_table(ctx: Context) -> dict:
 
     table = dsa.dsa_table(ctx.data, seconds=ctx.scale.dsa_seconds, cfg=ctx.cfg)
     table["probe_seconds"] = ctx.scale.dsa_seconds
-    report.dsa_table(ctx.out, table)
     figures.dsa_scores(table, ctx.out / "dsa_table.png")
     return table
 
@@ -268,7 +271,6 @@ def solve_time(ctx: Context) -> dict:
         / c[f"{form}_pooled{size}"]["solve_ms_median"]
         for form, size in (("ddmpc", ""), ("ddmpc", "_small"), ("deepc", "_small"))
     }
-    report.solve_time(ctx.out, out)
     figures.solve_times(c, ctx.out / "solve_time.png")
     return out
 
@@ -294,7 +296,6 @@ def sweep(ctx: Context) -> dict:
     shown = SweepPoint(str(path), N_AT_N_INI, N_INI_AT_N, l_max, PAYLOAD, SEED)
     # one run of the grid, to watch
     sweep_point(shown, recording=ctx.out / "sweep.rrd", make_recorder=ctx.recorder)
-    report.sweep(ctx.out, result, s.sweep_horizons)
     return result
 
 
@@ -329,7 +330,6 @@ def repeatability(ctx: Context) -> dict:
         ts.repeatability(reached("repeatability_shipped", DEFAULT_SETTINGS)["encoders"])
     )
     ts.plot_repeatability(paper["encoders"], ctx.out / "repeatability.png")
-    report.repeatability(ctx.out, table)
     return table
 
 
@@ -371,7 +371,6 @@ def tracking(ctx: Context) -> dict:
         per = five_point_errors(res)
         out[name] = out.get(name, {}) | {"per_target": per, "mean": float(np.mean(per))}
         out[name] |= res.metrics()
-    report.tracking(ctx.out, out)
     figures.tracking(runs, ctx.out / "tracking.png")
     return out
 
@@ -390,7 +389,6 @@ def letters(ctx: Context) -> dict:
     out = ts.letter_errors(res, path, first)
     out["joint"] = res.metrics()
     ts.plot_letters(res, path, first, ctx.out / "letters.png")
-    report.letters(ctx.out, out)
     return out
 
 
@@ -416,6 +414,7 @@ def reproduce(
     recorder: Callable[..., Recorder] = Recorder,
     cfg: ArmConfig | None = None,
     overwrite: bool = False,
+    command: str | None = None,
 ) -> dict:
     """Run every experiment; write ``out/results.json``, ``out/REPORT.md``, tables, figures
     and recordings. Data are collected into ``out/data`` (resumable) unless ``data_dir``
@@ -427,7 +426,9 @@ def reproduce(
     streaming to a live viewer too). ``cfg`` is the twin (``ArmConfig()`` when None, e.g. a
     calibrated one from ``--arm-config``): data are collected and every experiment runs on it.
     ``overwrite`` recollects files in ``out/data`` made with other settings or by another twin
-    model (otherwise :class:`~fcra_sim.datasets.collection.CollectError`).
+    model (otherwise :class:`~fcra_sim.datasets.collection.CollectError`). ``command`` is
+    the command line that made the run (``fcra reproduce`` passes its own), recorded in
+    ``results.json`` with the machine (:func:`fcra_sim.parallel.machine`).
 
     Returns:
         The results (as in ``results.json``).
@@ -460,6 +461,8 @@ def reproduce(
     identify(ctx)
     log(f"DSA probe at {PAYLOAD} kg picks dataset {ctx.index} ({ctx.selected.payload:g} kg)")
     results: dict = {
+        "command": command,
+        "machine": machine(),
         "scale": asdict(scale),
         "payload_kg": PAYLOAD,
         "seed": SEED,
@@ -474,6 +477,7 @@ def reproduce(
         results["seconds"][key] = time.perf_counter() - t0
         log(f"{key}: {results['seconds'][key]:.1f} s")
     results["seconds"]["total"] = time.perf_counter() - t_all
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    # NaN allowed: a diverged run's error must not cost the results of the whole run
+    storage.write_json(out / "results.json", results, allow_nan=True)
     report.write_report(out, results)
     return results
