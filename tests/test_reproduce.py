@@ -1,6 +1,7 @@
 """`fcra reproduce` at a tiny scale: every experiment runs, results.json has the paper's keys,
-shapes and sane numbers; the repeatability statistics on known points, and its positions
-through the kinematics."""
+shapes and sane numbers, the command and the machine; REPORT.md is the text the table
+renderers return; the repeatability statistics on known points, and its positions through
+the kinematics."""
 
 from __future__ import annotations
 
