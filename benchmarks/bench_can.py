@@ -21,25 +21,47 @@ process on python-can's ``virtual`` bus, the real-arm timing of docs/hardware.md
    and heartbeat consumers of the other drives after the error.
 
 Run: ``.venv/bin/python benchmarks/bench_can.py`` (writes benchmarks/results/can.json).
+
+``--part timing`` (writes benchmarks/results/can_timing.json) times the loop against the
+twin instead: ``CanArm`` with the shipped twin config (``load_hw_config()``) on ``virtual``,
+the twin in this process; then the same with ``fcra sim-can`` serving the twin from another
+process over python-can's ``udp_multicast`` on loopback. A listener bus of this process
+records every frame with its bus timestamp. Each run: the ``connect()`` time,
+``PERIODS`` periods at 50 Hz (the period between ``send_action`` returns, the calls late for
+their SYNC slot, SYNC to the last of the sample's TPDOs), then an EMCY of drive
+``FAULT_NODE`` (``TwinOnBus.fault`` in one process; across processes the benchmark sends the
+same EMCY frame, the server having no fault command) and from the arm's stop decision to the
+last drive's zero target velocity on the bus. The machine is shared and not real-time: the
+figures depend on its load, recorded at the start and the end.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import json
 import os
 import platform
+import random
+import struct
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import can
 import numpy as np
+import tomli_w
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from cia402_drives import BOARD_ID, DRIVE_IDS, Behaviour, DriveRack, real_arm_config, vendor_eds
 
+from fcra_sim import storage
 from fcra_sim.arm import ArmError
-from fcra_sim.hardware import HwConfig
+from fcra_sim.hardware import DEFAULT_CONFIG, HwConfig, TwinOnBus, load_hw_config
+from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.can_arm import CanArm
 from fcra_sim.hardware.hw_config import PACKAGE_DIR
 from fcra_sim.hardware.timebase import SYSTEM_TIME
@@ -47,6 +69,10 @@ from fcra_sim.hardware.timebase import SYSTEM_TIME
 CONNECTS = 20
 SILENCES = 5
 OWN_STOPS = 10
+PERIODS = 500
+FAULT_NODE = 5
+SYNC_COB_ID = 0x80
+RESULTS = Path(__file__).parent / "results"
 
 
 def config(eds: Path, **drives) -> HwConfig:
@@ -182,7 +208,8 @@ def refused_connect(eds: Path) -> dict:
         }
 
 
-def main() -> None:
+def drives_part() -> None:
+    """Items 1-6 of the module docstring, to benchmarks/results/can.json."""
     with tempfile.TemporaryDirectory() as tmp:
         eds = vendor_eds(PACKAGE_DIR / "fcra_drive.eds", Path(tmp) / "vendor.eds")
         results = {
@@ -195,9 +222,180 @@ def main() -> None:
             "own_stop": own_stops(eds),
             "refused_connect": refused_connect(eds),
         }
-    out = Path(__file__).parent / "results" / "can.json"
+    out = RESULTS / "can.json"
     out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))
+
+
+# -- --part timing --------------------------------------------------------------------------
+def loop_timing(hw: HwConfig, fault: Callable[[can.BusABC], None]) -> dict:
+    """Connect a ``CanArm`` on ``hw``'s bus (the twin already serving there), run
+    :data:`PERIODS` periods at motor 1 = 5 rad/s, then ``fault(bus)`` (an EMCY of
+    :data:`FAULT_NODE`) and wait for the arm's stop. Times in ms unless named ``_s``; the
+    SYNC, TPDO and target-velocity frames as a listener bus of this process received them,
+    at their bus timestamps (``time.time()`` clock, the clock of ``CanArm.fault_time``)."""
+    bus = open_bus(hw.bus)
+    reader = can.BufferedReader()
+    notifier = can.Notifier(bus, [reader])
+    try:
+        arm = CanArm(hw)
+        t = time.perf_counter()
+        arm.connect()
+        connect_s = time.perf_counter() - t
+        try:
+            u = np.zeros(hw.n_motors)
+            u[0] = 5.0
+            loop_start, returns = time.time(), []
+            for _ in range(PERIODS):
+                arm.send_action(u)
+                returns.append(time.monotonic())
+            late = arm.late_calls
+            fault(bus)
+            wait_for_stop(arm)
+            stop, reason = arm.fault_time, arm.fault
+            # the sample: the TPDOs sent on every SYNC (transmission type 1)
+            sample_ids = {m.cob_id for n in (*arm.drives, arm.board) for m in n.tpdo.map.values()
+                          if m.enabled and m.trans_type == 1}  # fmt: skip
+            target_ids = {n.rpdo[1].cob_id for n in arm.drives}
+        finally:
+            arm.disconnect()
+    finally:
+        notifier.stop()
+        bus.shutdown()
+    frames = []
+    while (msg := reader.get_message(timeout=0)) is not None:
+        frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+    period = np.diff(returns) * 1e3
+    answer = sync_to_sample(frames, sample_ids, loop_start, stop)
+    zeros = [next((t for t, i, d in frames if i == cob and t >= stop and not any(d)), None)
+             for cob in sorted(target_ids)]  # fmt: skip
+    return {
+        "connect_s": connect_s,
+        "periods": PERIODS,
+        "period_ms": {"median": float(np.median(period)), "p99": float(np.percentile(period, 99)),
+                      "max": float(np.max(period))},
+        "late_calls": late,
+        "sync_to_sample_ms": {
+            "samples": len(answer), "tpdos_per_sample": len(sample_ids),
+            "median": float(np.median(answer)), "p99": float(np.percentile(answer, 99)),
+        },
+        "stop_reason": reason,
+        "stop_to_last_zero_ms": None if None in zeros else (max(zeros) - stop) * 1e3,
+        "drives_zeroed": sum(z is not None for z in zeros),
+    }  # fmt: skip
+
+
+def wait_for_stop(arm: CanArm, timeout: float = 2.0) -> None:
+    """Until ``arm`` has latched its fault (at most ``timeout`` s), then 0.1 s for its zero
+    commands to reach the listener."""
+    waited = time.monotonic()
+    while arm.fault is None:
+        if time.monotonic() - waited > timeout:
+            raise RuntimeError(f"CanArm did not stop within {timeout} s of the EMCY")
+        time.sleep(0.001)
+    time.sleep(0.1)
+
+
+def sync_to_sample(frames: list[tuple[float, int, bytes]], sample_ids: set[int],
+                   start: float, end: float) -> np.ndarray:  # fmt: skip
+    """[k] ms from each SYNC sent in ``[start, end)`` (s, bus timestamps) to the last of the
+    ``sample_ids`` TPDOs before the next SYNC, for the SYNCs answered by all of them."""
+    answers, sync, seen, last = [], None, set(), 0.0
+    for t, cob, _ in [*frames, (np.inf, SYNC_COB_ID, b"")]:
+        if cob == SYNC_COB_ID:
+            if sync is not None and seen == sample_ids:
+                answers.append((last - sync) * 1e3)
+            sync, seen = (t if start <= t < end else None), set()
+        elif cob in sample_ids and sync is not None:
+            seen.add(cob)
+            last = t
+    return np.array(answers)
+
+
+def send_emcy(bus: can.BusABC) -> None:
+    """Drive :data:`FAULT_NODE`'s EMCY 0x2310 (over-current; error register: generic,
+    current) as the drive sends it (CiA 301: code, register, 5 bytes)."""
+    data = struct.pack("<HB5x", 0x2310, 0x03)
+    bus.send(can.Message(arbitration_id=0x80 + FAULT_NODE, data=data, is_extended_id=False))
+
+
+def in_process() -> dict:
+    hw = load_hw_config()
+    with TwinOnBus(hw, seed=0) as twin:
+        return loop_timing(hw, lambda bus: twin.fault(FAULT_NODE))
+
+
+@contextlib.contextmanager
+def served_twin(config: Path) -> Iterator[str]:
+    """``fcra sim-can --config config`` in another process for the ``with`` block; yields
+    its first line; the process ends (SIGTERM, else SIGKILL) however the block ends."""
+    server = subprocess.Popen(
+        [sys.executable, "-m", "fcra_sim.cli", "sim-can", "--config", str(config), "--quiet",
+         "--duration", "300"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    try:
+        first = server.stdout.readline()
+        if "serving the twin" not in first:
+            server.wait(timeout=30)
+            raise RuntimeError(f"fcra sim-can did not serve: {first}{server.stdout.read()}")
+        yield first.strip()
+    finally:
+        server.terminate()
+        try:
+            server.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.communicate()
+
+
+def across_processes() -> dict:
+    """:func:`loop_timing` against ``fcra sim-can`` in another process: the shipped twin
+    config on udp_multicast (a group and a port of its own); ``{"error": ...}`` where that
+    interface does not work here."""
+    raw = storage.read_document(DEFAULT_CONFIG, "hardware config")
+    port = random.randint(20000, 60000)
+    raw["bus"] |= {"interface": "udp_multicast", "channel": "239.74.163.3",
+                   "options": {"port": port}}  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        config = Path(tmp) / "udp.toml"
+        config.write_text(tomli_w.dumps(raw))
+        hw = load_hw_config(config)
+        try:
+            open_bus(hw.bus).shutdown()
+        except Exception as e:  # python-can / OS errors opening the interface
+            return {"error": f"cannot open udp_multicast {hw.bus.channel}:{port}: {e!r}"}
+        with served_twin(config) as first:
+            return {"server": first, "bus": f"udp_multicast {hw.bus.channel} port {port}",
+                    **loop_timing(hw, send_emcy)}  # fmt: skip
+
+
+def timing_part() -> None:
+    """The ``--part timing`` of the module docstring, to benchmarks/results/can_timing.json."""
+    load_start = os.getloadavg()
+    results = {
+        "machine": {"cpus": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
+                    "platform": platform.platform()},
+        "loadavg_start": load_start,
+        "config": str(DEFAULT_CONFIG.name),
+        "in_process": in_process(),
+        "across_processes": across_processes(),
+        "loadavg_end": os.getloadavg(),
+    }  # fmt: skip
+    storage.write_json(RESULTS / "can_timing.json", results)
+    print(json.dumps(results, indent=2))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--part", choices=("drives", "timing"), default="drives",
+                        help="drives: the independent CiA 402 drives (can.json, default); "
+                        "timing: the loop against the twin (can_timing.json)")  # fmt: skip
+    if parser.parse_args().part == "drives":
+        drives_part()
+    else:
+        timing_part()
 
 
 if __name__ == "__main__":
