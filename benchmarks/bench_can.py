@@ -65,6 +65,7 @@ from fcra_sim.hardware.bus import open_bus
 from fcra_sim.hardware.can_arm import CanArm
 from fcra_sim.hardware.hw_config import PACKAGE_DIR
 from fcra_sim.hardware.timebase import SYSTEM_TIME
+from fcra_sim.parallel import machine
 
 CONNECTS = 20
 SILENCES = 5
@@ -375,10 +376,9 @@ def timing_part() -> None:
     """The ``--part timing`` of the module docstring, to benchmarks/results/can_timing.json."""
     load_start = os.getloadavg()
     results = {
-        "machine": {"cpus": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
-                    "platform": platform.platform()},
+        "machine": machine(),
         "loadavg_start": load_start,
-        "config": str(DEFAULT_CONFIG.name),
+        "config": DEFAULT_CONFIG.name,
         "in_process": in_process(),
         "across_processes": across_processes(),
         "loadavg_end": os.getloadavg(),
