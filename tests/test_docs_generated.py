@@ -131,11 +131,11 @@ def test_a_number_edited_by_hand_is_named(tmp_path_factory, data):
 
 
 def test_machine_paths_in_a_results_json_are_refused(tmp_path):
-    repo = _repo(tmp_path, ("compare-full",))
-    path = repo / docs_report.RESULTS / "compare_full.json"
+    repo = _repo(tmp_path, ("compare",))
+    path = repo / docs_report.RESULTS / "compare.json"
     doc = json.loads(path.read_text())
     path.write_text(json.dumps(doc | {"command": "fcra compare --out /work/campaign/full9"}))
-    with pytest.raises(docs_report.DocsError, match=r"compare_full\.json: names the machine "
+    with pytest.raises(docs_report.DocsError, match=r"compare\.json: names the machine "
                        r"path '/work/campaign/full9'"):  # fmt: skip
         docs_report.differences(repo)
     with pytest.raises(docs_report.DocsError, match="outside"):

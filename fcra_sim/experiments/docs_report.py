@@ -154,27 +154,6 @@ def _headline(source: str) -> Callable[[Results], str]:
     return render
 
 
-def _published(source: str) -> Callable[[Results], str]:
-    """Tables kept as a command printed them, when the run's own JSON was not kept: the
-    file holds the command, what it ran (``about``), the machine (``measured``), what was
-    kept (``kept_as``), the tables cell by cell and notes."""
-
-    def render(results: Results) -> str:
-        doc = results(source)
-        lines = [
-            f"Measured with `{doc['command']}` ({_machine(doc['measured'])}). {doc['about']} "
-            f"Kept as {doc['kept_as']}."
-        ]
-        for table in doc["tables"]:
-            lines += ["", table["title"], ""] if table.get("title") else [""]
-            lines += _table(table["columns"], table["rows"])
-        for note in doc.get("notes", ()):
-            lines += ["", note]
-        return "\n".join(lines) + "\n"
-
-    return render
-
-
 def _reproduce(results: Results) -> str:
     """``fcra reproduce``'s results.json (copied to ``reproduce.json``): the line of how it
     was made, the summary, the solve times and the five-point tracking, each the very text
@@ -509,6 +488,130 @@ def _twin_report(results: Results) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _percent(x: float) -> str:
+    return f"{100 * x:+.1f} %"
+
+
+def _predictor_totals(name: str, p: dict[str, Any]) -> str:
+    """One predictor's totals over the cells of ``fcra transfer``."""
+    return (
+        f"{name}: **{p['mae_within']} of {p['stable_cells']}** stable cells within "
+        f"({p['cells']} cells, {p['failed_predictions']} failed predictions), mean |relative MAE "
+        f"error| **{100 * p['mean_abs_relative_mae_error']:.1f} %** (median "
+        f"{100 * p['median_abs_relative_mae_error']:.1f} %, mean "
+        f"{p['mean_abs_mae_error_deg']:.3f} deg)"
+    )
+
+
+def _transfer(results: Results) -> str:
+    """`bench_transfer.py` on the stand-in: every cell's measured MAE beside the calibrated
+    and the default twin's, the totals, the ranking; then the same with the stand-in's true
+    values as the twin."""
+    t, truth = results("transfer.json"), results("transfer_truth.json")
+
+    def predicted(cell: dict[str, Any], side: str) -> str:
+        p = cell[f"{side}_prediction"]
+        if not p["stable"]:
+            return "unstable" + (" (failed prediction)" if p["failed_prediction"] else "")
+        mark = "" if p["mae_deg_within"] else " **out**"
+        return f"{cell[side]['mae_deg']:.4f} ({_percent(p['mae_deg_relative_error'])}){mark}"
+
+    rows = (
+        (c["controller"], c["task"], f"{c['payload']:g}", f"{c['arm']['mae_deg']:.4f}",
+         predicted(c, "twin"), predicted(c, "default"))
+        for c in t["cells"]
+    )  # fmt: skip
+    ranking = "holds" if t["ranking"]["holds"]["twin"] else "**does not hold**"
+    lines = [
+        f"`python benchmarks/bench_transfer.py --twin {t['twin']}` ({_machine(t)}): "
+        f"{t['samples_per_recording']} samples per recording, PID gain margin "
+        f"{t['pid_margin']:g}; the commands it ran:",
+        "",
+        *(f"- `{c['command']}`{' (reused)' if c.get('reused') else ''}" for c in t["commands"]),
+        "",
+        *_table(
+            (
+                "controller",
+                "task",
+                "kg",
+                "arm MAE",
+                "calibrated twin MAE (error)",
+                "default twin MAE (error)",
+            ),
+            rows,
+        ),
+        "",
+        f"- {_predictor_totals('calibrated twin', t['predictors']['twin'])}; ranking {ranking};",
+        f"- {_predictor_totals('default twin', t['predictors']['default'])};",
+        f"- {_predictor_totals('the true values as the twin', truth['predictors']['twin'])} "
+        f"(`--twin truth`: the best any fit could do).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _can_timing(results: Results) -> str:
+    """`bench_can.py --part timing`: the CanArm loop against the twin on the bus, in one
+    process on `virtual` and, where it ran, across processes on `udp_multicast`."""
+    c = results("can_timing.json")
+    sides = [("one process, `virtual`", c["in_process"])]
+    if isinstance(c.get("across_processes"), dict) and "period_ms" in c["across_processes"]:
+        sides.append(("two processes, `udp_multicast`", c["across_processes"]))
+
+    def row(name: str, cell: Callable[[dict[str, Any]], str]) -> tuple[str, ...]:
+        return (name, *(cell(side) for _, side in sides))
+
+    rows = [
+        row("`connect()` (identity, state, safe-stop settings with read-back, PDOs of 10 nodes "
+            "by SDO; first sample; 9 drives enabled), s", lambda t: f"{t['connect_s']:.2f}"),
+        row("period between `send_action` returns, ms: median / p99 / max",
+            lambda t: _series([t["period_ms"][k] for k in ("median", "p99", "max")], 1)),
+        row("calls late for their SYNC slot",
+            lambda t: f"{t['late_calls']} of {t['periods']}"),
+        row("SYNC sent to the sample complete (13 TPDOs), bus timestamps, ms: median / p99",
+            lambda t: _series([t["sync_to_sample_ms"][k] for k in ("median", "p99")], 1)),
+        row("stop decision (an EMCY) to the last drive's zero command on the bus, ms",
+            lambda t: "a drive got none" if t["stop_to_last_zero_ms"] is None
+            else f"{t['stop_to_last_zero_ms']:.1f} (one trial)"),
+    ]  # fmt: skip
+    load = ", ".join(f"{c[k][0]:.1f}" for k in ("loadavg_start", "loadavg_end"))
+    lines = [
+        f"`python benchmarks/bench_can.py --part timing` ({_machine(c)}; 1-minute load "
+        f"average {load} at the start and the end):",
+        "",
+        *_table(("quantity", *(name for name, _ in sides)), rows),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _arm_twin(arm: dict, twin: dict, key: str, digits: int, index: int | None = None) -> str:
+    """``arm / twin`` of a figure of ``fcra twin-report --against``, its mean over the joints
+    (``index``: at that frequency)."""
+    a, t = (float(np.mean(x[key] if index is None else x[key][index])) for x in (arm, twin))
+    return f"{a:.{digits}f} / {t:.{digits}f}"
+
+
+def _against(results: Results) -> str:
+    """`fcra twin-report --against` on the stand-in's recordings: the default and the
+    calibrated twin beside the arm, means over the joints."""
+    rows = []
+    for label, source in (("default", "against_standin_default.json"),
+                          ("calibrated", "against_standin_calibrated.json")):  # fmt: skip
+        a = results(source)
+        at_1hz = a["frequencies_hz"].index(1.0)
+        rows += [
+            (label, f"{r['payload_kg']:g}", f"{r['replay']['rmse_deg']:.3f}",
+             _arm_twin(r["arm"], r["twin"], "step_final", 3),
+             _arm_twin(r["arm"], r["twin"], "step_rise_s", 3),
+             _arm_twin(r["arm"], r["twin"], "hysteresis_width_deg", 3),
+             _arm_twin(r["arm"], r["twin"], "gain_db", 2, at_1hz),
+             _arm_twin(r["arm"], r["twin"], "phase_deg", 1, at_1hz))
+            for r in a["recordings"]
+        ]  # fmt: skip
+    columns = ("twin", "kg", "replay RMSE deg", "step final value", "63 % time s",
+               "loop width deg", "gain at 1 Hz dB", "phase at 1 Hz deg")  # fmt: skip
+    return "\n".join(_table(columns, rows)) + "\n"
+
+
 def _series(values: Sequence[float], digits: int = 2) -> str:
     return " / ".join(f"{v:.{digits}f}" for v in values)
 
@@ -517,12 +620,14 @@ BLOCKS: dict[str, Block] = {
     "demo": Block(("demo.json",), _campaign("demo.json", goals=False)),
     "demo-headline": Block(("demo.json",), _headline("demo.json")),
     "compare": Block(("compare.json",), _campaign("compare.json", goals=True)),
-    "compare-full": Block(("compare_full.json",), _published("compare_full.json")),
     "reproduce": Block(("reproduce.json",), _reproduce),
     "rl": Block(("rl.json",), _rl),
     "soak": Block(("soak.json",), _soak),
     "calibration": Block(("calibrate.json",), _calibration),
+    "transfer": Block(("transfer.json", "transfer_truth.json"), _transfer),
+    "against": Block(("against_standin_default.json", "against_standin_calibrated.json"), _against),
     "can": Block(("can.json",), _can),
+    "can-timing": Block(("can_timing.json",), _can_timing),
     "twin-report": Block(("twin_report.json",), _twin_report),
     "performance": Block(tuple(dict.fromkeys(r.source for r in PERFORMANCE_ROWS)), _performance),
 }
