@@ -227,6 +227,28 @@ def test_payload_range_and_bad_options():
         FCRAEnv(goal_range=1.0)
 
 
+@pytest.mark.parametrize("version", ["FCRA-v0", "FCRA-v1", "FCRA-v2"])
+def test_actions_are_clipped_to_the_box_and_nan_is_refused(version):
+    """Out-of-box entries (infinities too) act as the box's edge, in any dtype; a NaN never
+    reaches the motors: the step raises before a command is sent."""
+    clipped, edge = FCRAEnv(version, payload=0.5), FCRAEnv(version, payload=0.5)
+    n = clipped.action_space.shape[0]
+    wild = np.array([np.inf, -np.inf, 7.0, -0.25] + [0.5] * (n - 4))
+    for env in (clipped, edge):
+        env.reset(seed=3)
+    obs_wild = clipped.step(wild)[0]
+    obs_edge = edge.step(np.clip(wild, -1.0, 1.0).astype(np.float32))[0]
+    np.testing.assert_array_equal(obs_wild, obs_edge)
+    np.testing.assert_array_equal(clipped.step(list(np.clip(wild, -1, 1)))[0], edge.step(
+        np.clip(wild, -1.0, 1.0))[0])  # fmt: skip
+    time = clipped.arm.data.time
+    with pytest.raises(ValueError, match="action contains NaN"):
+        clipped.step(np.where(np.arange(n) == 2, np.nan, 0.0))
+    assert clipped.arm.data.time == time  # nothing ran
+    clipped.close()
+    edge.close()
+
+
 def test_make_vec_sync():
     envs = gymnasium.make_vec("FCRA-v0", num_envs=2, vectorization_mode="sync")
     obs, _ = envs.reset(seed=[0, 1])

@@ -17,7 +17,7 @@ import numpy as np
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.twin.env_parts import VERSIONS, EnvVersion, StepTotals
-from fcra_sim.twin.kernels import goal_error
+from fcra_sim.twin.kernels import goal_error, unit_clipped
 from fcra_sim.twin.sim_arm import SimArm
 
 DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
@@ -345,11 +345,16 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return self.observer.vector(reading, previous, self._goal, self._prev_action)
 
     def _clipped_action(self, action: Any) -> np.ndarray:
-        """``action`` as floats clipped to [-1, 1]; ValueError on a wrong shape."""
-        a = np.minimum(np.maximum(np.asarray(action, dtype=float), -1.0), 1.0)
+        """``action`` as floats clipped to [-1, 1]; ValueError on a wrong shape or a NaN."""
+        a = np.asarray(action)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        return a
+        if a.dtype != np.float32 and a.dtype != np.float64:
+            a = a.astype(float)
+        clipped, valid = unit_clipped(a)
+        if not valid:
+            raise ValueError(f"action contains NaN: {a.tolist()}")
+        return clipped
 
     def _measure(self, beta: np.ndarray) -> tuple[float, float, bool]:
         """Distance ||beta - goal||_2 (rad), worst joint error (rad), and whether at a limit
