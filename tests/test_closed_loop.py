@@ -119,6 +119,30 @@ def test_ddmpc_tracks_a_quintic_move_to_the_papers_start_point(data_0kg):
     assert metrics["error_eq16"] == pytest.approx(np.sum(err**2) / 6)
 
 
+def test_fixed_mpc_of_one_dataset_is_the_pool_of_one_and_the_old_names_warn(data_0kg):
+    """``fixed_mpc(d)`` and ``fixed_mpc([d])`` build the same predictor and feed-forward; a
+    pool of two datasets stacks both Hankel matrices (no window across them); the old
+    ``single_mpc`` / ``pooled_mpc`` names warn and build the same."""
+    dt = CFG.control_dt
+    one, pool_of_one = pol.fixed_mpc(data_0kg, U_MAX, dt), pol.fixed_mpc([data_0kg], U_MAX, dt)
+    np.testing.assert_array_equal(one.controller.G, pool_of_one.controller.G)
+    np.testing.assert_array_equal(one.inverse.coef, pool_of_one.inverse.coef)
+    halves = [data_0kg[:2000], data_0kg[2000:]]
+    pooled = pol.fixed_mpc(halves, U_MAX, dt)
+    assert not np.allclose(
+        pooled.controller.G, one.controller.G
+    )  # one window fewer per half boundary
+    np.testing.assert_allclose(
+        pooled.controller.G, one.controller.G, atol=0.05 * np.abs(one.controller.G).max()
+    )
+    with pytest.warns(DeprecationWarning, match="fixed_mpc"):
+        old = pol.single_mpc(data_0kg, U_MAX, dt)
+    np.testing.assert_array_equal(old.controller.G, one.controller.G)
+    with pytest.warns(DeprecationWarning, match="fixed_mpc"):
+        old_pool = pol.pooled_mpc(halves, U_MAX, dt)
+    np.testing.assert_array_equal(old_pool.controller.G, pooled.controller.G)
+
+
 def test_without_feedforward_the_papers_r_weight_holds_the_arm_back(data_0kg):
     """R = 70 on u - u_tar with u_tar = 0 penalizes motion itself: tracking is far worse; the
     velocity form's default R (a fifth) holds it back less."""

@@ -34,6 +34,7 @@ without it the matching-load data never tracked best above 0.5 kg.
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -454,6 +455,18 @@ def fixed_mpc(
     mpc = make_mpc(pairs, None, u_max, n_ini, horizon, settings=settings)
     return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, not settings.eq12))
 
+
+
+def single_mpc(dataset: Dataset, *args, **kwargs) -> MPCPolicy:
+    """Deprecated: :func:`fixed_mpc` of one dataset (the same arguments)."""
+    warnings.warn("single_mpc is fixed_mpc(dataset, ...)", DeprecationWarning, stacklevel=2)
+    return fixed_mpc(dataset, *args, **kwargs)
+
+
+def pooled_mpc(datasets: Sequence[Dataset], *args, **kwargs) -> MPCPolicy:
+    """Deprecated: :func:`fixed_mpc` of the datasets pooled (the same arguments)."""
+    warnings.warn("pooled_mpc is fixed_mpc(datasets, ...)", DeprecationWarning, stacklevel=2)
+    return fixed_mpc(datasets, *args, **kwargs)
 
 def pid_policy(gains_file: Path, dt: float, u_max: np.ndarray) -> PIDPolicy:
     """The tuned PID of ``gains_file`` (``fcra tune-pid``)."""
