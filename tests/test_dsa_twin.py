@@ -96,3 +96,12 @@ def test_tension_free_feedforward_and_the_default_r_track_loaded_data_better(dat
     assert all(np.isfinite(list(mae.values())))
     assert mae[("tension-free", 70.0)] < mae[("fit", 70.0)]
     assert mae[("tension-free", 14.0)] < 0.8 * mae[("fit", 70.0)]
+
+
+def test_tracking_by_dataset_runs_each_datasets_ddmpc_at_a_held_out_payload(datasets):
+    """The oracle check at a payload between the loads: one closed-loop run per dataset, each
+    tracking es-ee on the twin at 1.25 kg to well under a degree."""
+    rows = dsa.tracking_by_dataset([datasets[0], datasets[-1]], 1.25, task="es-ee")
+    assert [r["data_kg"] for r in rows] == [0.0, 2.5]
+    for r in rows:
+        assert r["failed_solves"] == 0 and 0.0 < r["mae_deg"] < 0.5, r

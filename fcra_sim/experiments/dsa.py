@@ -10,9 +10,8 @@ in ``control``); :func:`dsa_table` is Table II, :func:`payload_switch` measures 
 the selection follows a payload that changes during excitation. During a task the controllers
 select online from the closed loop instead (:class:`controllers.SelectingController`; its
 default criterion scores each dataset's prediction error, what the MPC needs, rather than the
-load). :func:`predictor_fit` and :func:`feedforward_ablation` measure why the dataset of the
-matching load is not always the one that tracks best (which one does, per payload, is the
-``ddmpc-<kg>`` cells of ``fcra compare``).
+load). :func:`predictor_fit`, :func:`tracking_by_dataset` and :func:`feedforward_ablation`
+measure why the dataset of the matching load is not always the one that tracks best.
 """
 
 from __future__ import annotations
@@ -22,13 +21,14 @@ import itertools
 import numpy as np
 
 from controllers.ddmpc import DDMPC
-from controllers.ddmpc_settings import DDMPCSettings
+from controllers.ddmpc_settings import DEFAULT_SETTINGS, DDMPCSettings
 from controllers.weights import MPCWeights
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import (
     MPCPolicy,
     feedforward_inverse,
+    fixed_mpc,
     io_pairs,
     make_mpc,
 )
@@ -180,6 +180,34 @@ def predictor_fit(
                 drift = [mpc.predict(zero_u, np.tile(y0, (n, 1)), zero_f)[-1] - y0 for y0 in still]
                 row["rest_drift_mdeg"] = float(np.degrees(np.mean(np.abs(drift))) * 1e3)
         out.append(row)
+    return out
+
+
+def tracking_by_dataset(
+    datasets: list[Dataset],
+    payload: float,
+    task: str = "five",
+    n_ini: int = 2,
+    settings: DDMPCSettings = DEFAULT_SETTINGS,
+    seed: int = 5,
+    cfg: ArmConfig | None = None,
+) -> list[dict]:
+    """DDMPC on each single dataset tracking ``task`` on the twin at ``payload``: which data
+    track best (the oracle an online selection is measured against), with ``settings``
+    (:meth:`~controllers.DDMPCSettings.paper`: the paper's method).
+
+    Returns one dict per dataset: ``data_kg`` and the run's
+    :meth:`~fcra_sim.loop.RunResult.metrics`.
+    """
+    cfg = cfg or ArmConfig()
+    out = []
+    for d in datasets:
+        result = episode(
+            SimArm(cfg, payload=payload, seed=seed),
+            lambda arm, d=d: fixed_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings),
+            lambda start: task_reference(task, cfg, start),
+        )
+        out.append({"data_kg": d.payload, **result.metrics()})
     return out
 
 
