@@ -37,7 +37,7 @@ from fcra_sim.identification.fit import Replayer, calibrate, held_out_errors, wr
 from fcra_sim.identification.recordings import Recording, split
 from fcra_sim.identification.replay import gains, offsets
 from fcra_sim.identification.standin import StandInArm, StandInSpec
-from fcra_sim.parallel import map_jobs
+from fcra_sim.parallel import machine, map_jobs
 
 ROOT = Path(__file__).resolve().parent.parent
 PAYLOADS = (0.0, 1.25, 2.5)
@@ -125,6 +125,7 @@ def main() -> None:
         if row["parameter"] in cal.parameters
     ]
     result = {
+        "machine": machine(),
         "arm": "fcra_sim.identification.standin.StandInArm",
         "spec": {**spec.__dict__, "physics": dict(spec.physics)},
         "samples_per_payload": args.samples,

@@ -41,7 +41,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import random
 import struct
 import subprocess
@@ -214,8 +213,8 @@ def drives_part() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         eds = vendor_eds(PACKAGE_DIR / "fcra_drive.eds", Path(tmp) / "vendor.eds")
         results = {
-            "machine": f"{platform.processor() or platform.machine()}, load "
-            f"{os.getloadavg()[0]:.1f}",
+            "machine": machine(),
+            "load_average_1min": os.getloadavg()[0],
             "connect": connects(eds),
             "pc_silence": silences(eds),
             "dry_run": dry_run(eds),

@@ -26,7 +26,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import tempfile
 import time
 from datetime import UTC, datetime
@@ -42,6 +41,7 @@ from fcra_sim.datasets.collection import (
     collect_payloads,
 )
 from fcra_sim.datasets.excitation import PRBS
+from fcra_sim.parallel import machine
 
 RESULTS = Path(__file__).parent / "results" / "bench_collect.json"
 TARGET_PERIOD_MS = 0.15
@@ -123,7 +123,7 @@ def main() -> None:
     result = {
         "benchmark": "bench_collect",
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "machine": machine(),
         "periods": args.periods,
         "repeats": args.repeats,
         **costs,

@@ -65,6 +65,7 @@ from controllers.selection import (
 )
 from controllers.trajectory import quintic_via
 from controllers.weights import MPCWeights
+from fcra_sim.parallel import machine
 
 M_IN, C_OUT, N_INI, HORIZON, WINDOW = 9, 6, 2, 6, 8
 DT = 0.02
@@ -375,8 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "datasets": 6,
             "dt": DT,
             "data": args.data or "synthetic arm-like plant",
-            "machine": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
+            "machine": machine(),
             "load_average_1min": os.getloadavg()[0],
             "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
             "python": platform.python_version(),

@@ -23,7 +23,8 @@ Prints medians and ratios and writes ``benchmarks/results/bench_mlp.json``:
   process on ``--threads`` torch threads (2 epochs), and the sequential training of before
   (:func:`sequential_epoch`: one ``nn.Sequential`` model after the other, the loop ``fit``
   ran until the models were batched; ``--baseline-models`` of them timed, scaled to 12).
-  ``--device``: where the trainings run (default cpu).
+  ``--device``: where the trainings run (default cpu). The training records its own
+  ``machine``; a run without ``--train`` keeps the file's earlier ``training`` entry.
 
 Without ``--model`` it uses a paper-size inverse model (6 -> 256 x 3 -> 9) with random
 weights and motor-radian-scale outputs; the speed does not depend on the weights.
@@ -35,7 +36,6 @@ import argparse
 import itertools
 import json
 import os
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,6 +47,7 @@ import torch
 from controllers.mlp import MLPModel
 from controllers.selection import feedforward_velocity
 from fcra_sim.control.training import TrainConfig, split_indices, to_torch, train_all
+from fcra_sim.parallel import machine
 
 RESULTS = Path(__file__).parent / "results" / "bench_mlp.json"
 
@@ -227,6 +228,7 @@ def bench_training(
     run = timed_training(data, config, device, workers)
     total = run["wall_s"] if full else run["fixed_s"] + 100 * run["epoch_s"]
     return {
+        "machine": machine(),
         "n_models": n_models,
         "n_train_per_model": run["n_train_per_model"],
         "torch_threads_one_process": torch.get_num_threads(),
@@ -277,11 +279,10 @@ def main() -> None:
     results = {
         "model": str(args.model or "random paper-size inverse model"),
         "shape": f"{model.n_inputs} -> {model.hidden} -> {model.n_outputs}",
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine(),
         "numpy": np.__version__,
         "torch": torch.__version__,
         "load_average_1min": os.getloadavg()[0],
-        "cpus": os.cpu_count(),
         **bench_inference(model, args.repeats),
     }
     single = results["single_call"]
@@ -323,6 +324,8 @@ def main() -> None:
             f"{t['paper_100_epochs_sequential_s'] / 60:.1f} min "
             f"({t['paper_100_epochs_sequential']})"
         )
+    elif RESULTS.exists() and "training" in (earlier := json.loads(RESULTS.read_text())):
+        results["training"] = earlier["training"]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")
     print(f"written {RESULTS}")

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from fcra_sim.parallel import machine
 from fcra_sim.telemetry.recording import Recorder
 
 STEPS = 5000
@@ -57,8 +57,8 @@ def main() -> None:
     flushing[BLOCK - 1 :: BLOCK] = True
     buffered_us = times[~flushing] * 1e6
     results = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"load {os.getloadavg()[0]:.1f}",
+        "machine": machine(),
+        "load_average_1min": os.getloadavg()[0],
         "steps": STEPS,
         "flush_every": BLOCK,
         "log_step_us_median": float(np.median(buffered_us)),

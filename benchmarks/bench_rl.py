@@ -63,7 +63,6 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -71,7 +70,7 @@ import gymnasium
 import numpy as np
 
 import fcra_sim  # noqa: F401  (registers FCRA-v0, FCRA-v1 and FCRA-v2)
-from fcra_sim.parallel import map_jobs
+from fcra_sim.parallel import machine, map_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "rl.json"
@@ -442,14 +441,11 @@ def main() -> None:
         args.steps, args.seeds, args.eval_every, args.goals = 2048, 1, 1024, 2
     variants = list(VARIANTS) if args.variant == "both" else [args.variant]
     results: dict = {}
-    machine = {
-        "cpu": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "load_average_1min_at_start": os.getloadavg()[0],
-    }
+    load = os.getloadavg()[0]
     if args.part in ("speed", "all"):
         results["speed"] = {
-            "machine": machine,
+            "machine": machine(),
+            "load_average_1min_at_start": load,
             "step_cost": step_cost(),
             "make_vec_steps_per_s": vector_throughput(),
         }
@@ -465,7 +461,7 @@ def main() -> None:
     if args.part == "baselines":
         update_baselines(variants, args)
     if args.part in ("learn", "report", "all"):
-        update_results(report(args.algo, variants, machine))
+        update_results(report(args.algo, variants, load))
         plot(json.loads(RESULTS.read_text()))
     update_results(results)
     print(f"wrote {RESULTS}")
@@ -485,8 +481,9 @@ def update_results(parts: dict) -> None:
     RESULTS.write_text(json.dumps(merged | parts, indent=2))
 
 
-def report(algo: str, variants: list[str], machine: dict) -> dict:
-    """The ``learn`` part from the run files of ``algo`` (finished or stopped runs)."""
+def report(algo: str, variants: list[str], load: float) -> dict:
+    """The ``learn`` part from the run files of ``algo`` (finished or stopped runs);
+    ``load``: the 1-minute load average when the command started."""
     learn = {}
     for v in variants:
         runs = [
@@ -494,7 +491,8 @@ def report(algo: str, variants: list[str], machine: dict) -> dict:
             for path in sorted(RESULTS.parent.glob(f"rl_run_{algo}_{v}_seed*.json"))
         ]
         learn[v] = {
-            "machine": machine,
+            "machine": machine(),
+            "load_average_1min_at_start": load,
             "env": ENV_ID,
             "env_kwargs": env_kwargs(v),
             "algorithm": algo,

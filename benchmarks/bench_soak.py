@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from fcra_sim import ArmConfig, SimArm
-from fcra_sim.parallel import map_jobs
+from fcra_sim.parallel import machine, map_jobs
 from fcra_sim.twin.stress import (
     KINDS,
     SLIDER_TOLERANCE,
@@ -114,7 +114,9 @@ def main() -> None:
         },
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"summary": summary, "runs": runs}, indent=2))
+    args.out.write_text(
+        json.dumps({"machine": machine(), "summary": summary, "runs": runs}, indent=2)
+    )
     plot(runs, args.figure)
     for key, value in summary.items():
         print(f"{key}: {value}")

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -32,7 +31,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from fcra_sim import storage
-from fcra_sim.parallel import available_cpus
+from fcra_sim.parallel import available_cpus, machine
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "threads.json"
@@ -109,7 +108,7 @@ def write(args: argparse.Namespace, load: float, runs: dict[str, dict]) -> None:
     result = {
         "benchmark": "bench_threads",
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {"cpus": available_cpus(), "platform": platform.platform()},
+        "machine": machine(),
         "load_average_1min_at_start": round(load, 2),
         "command": f"fcra run --controller ddmpc --task {args.task} --data {args.data}",
         "busy_processes": max(1, available_cpus() - 1),

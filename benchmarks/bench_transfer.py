@@ -34,6 +34,7 @@ from pathlib import Path
 
 from fcra_sim import storage
 from fcra_sim.cli import main as fcra
+from fcra_sim.parallel import machine
 
 ROOT = Path(__file__).resolve().parent.parent
 ARM = "fcra_sim.identification.standin:make"
@@ -133,11 +134,9 @@ def main() -> None:
             "cells": summary["cells"],
             "table": (out / "transfer.md").read_text(),
             "commands": log,
-            "machine": {
-                "cpus": os.cpu_count(),
-                "python": platform.python_version(),
-                "load_average": os.getloadavg(),
-            },
+            "machine": machine(),
+            "python": platform.python_version(),
+            "load_average": os.getloadavg(),
         },
     )
     print((out / "transfer.md").read_text())

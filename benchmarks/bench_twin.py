@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import numpy as np
 
 from fcra_sim import ArmConfig, SimArm
 from fcra_sim.experiments.twin_report import probe_excitation
+from fcra_sim.parallel import machine
 
 REPEATS = 15
 PERIODS = 500
@@ -60,8 +60,7 @@ def bare_period(arm: SimArm, u: np.ndarray) -> float:
 
 def main() -> None:
     results = {
-        "machine": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
+        "machine": machine(),
         "load_average_1min_at_start": os.getloadavg()[0],  # a shared machine slows every case
         "periods": PERIODS,
     }

@@ -99,17 +99,17 @@ def _num(x: float | None, digits: int = 3) -> str:
 
 
 def _machine(record: dict[str, Any]) -> str:
-    """The machine a benchmark ran on, from the fields benchmarks record (no load average):
-    ``machine`` and ``cpus`` at the top of the record or of its first part that has them."""
+    """The machine a benchmark ran on as ``"CPU model, N cores"``: the ``machine`` entry
+    (:func:`fcra_sim.parallel.machine`) at the top of ``record`` or of its first part that has
+    one. Entries from before every benchmark recorded it that way, which no rerun has replaced
+    (``bench_mlp.json``'s training, ``rl.json``'s learning runs), hold an architecture for
+    ``cpu`` instead of the model: it is shown as it is."""
     parts = [record, *(v for v in record.values() if isinstance(v, dict))]
-    where = next((p for p in parts if "machine" in p or "cpus" in p), {})
-    m, cpus = where.get("machine"), where.get("cpus")
-    if isinstance(m, dict):
-        cpus, m = m.get("cpus", cpus), m.get("cpu_model") or m.get("cpu")
-    if isinstance(m, str):
-        m = m.split(",")[0]
-    parts = [p for p in (m, f"{cpus} cores" if cpus else None) if p]
-    return ", ".join(parts) or "not recorded"
+    m = next((p["machine"] for p in parts if isinstance(p.get("machine"), dict)), None)
+    if m is None:
+        return "not recorded"
+    model = m.get("cpu_model") or m.get("cpu")
+    return ", ".join(p for p in (model, f"{m['cpus']} cores" if m.get("cpus") else None) if p)
 
 
 def _table(columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
@@ -309,6 +309,8 @@ class Row:
     measured: Callable[[Any], str]
     command: str
     source: str
+    part: str | None = None
+    """The entry of ``source`` the figure is from, where its parts ran apart (its machine)."""
 
 
 def _twin_row(t: dict) -> str:
@@ -416,11 +418,11 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
         "python benchmarks/bench_mlp.py", "bench_mlp.json"),
     Row("MLP training, paper settings (12 models, 100 epochs)", "<= 30 min on 2 cores",
         _mlp_training, "python benchmarks/bench_mlp.py --train --full --threads 2 "
-        "--baseline-models 2", "bench_mlp.json"),
+        "--baseline-models 2", "bench_mlp.json", "training"),
     Row("one env step over the Arm periods it spans", "<= 1.2x", _env_row,
-        "python benchmarks/bench_rl.py --part speed", "rl.json"),
+        "python benchmarks/bench_rl.py --part speed", "rl.json", "speed"),
     Row("`gymnasium.make_vec(\"FCRA-v2\")`, random actions", "-", _vec_row,
-        "python benchmarks/bench_rl.py --part speed", "rl.json"),
+        "python benchmarks/bench_rl.py --part speed", "rl.json", "speed"),
     Row("calibration on the stand-in arm, a recording per payload held out",
         "held-out RMSE <= 1.5x the true parameters', >= 5x below the default's; <= 10 min",
         lambda c: f"**x{c['fitted_over_true']:.2f}** of the true parameters', "
@@ -440,7 +442,8 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
 def _performance(results: Results) -> str:
     rows = (
         (row.what, row.target, row.measured(results(row.source)),
-         f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)", _machine(results(row.source)))
+         f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)",
+         _machine(results(row.source)[row.part] if row.part else results(row.source)))
         for row in PERFORMANCE_ROWS
     )  # fmt: skip
     header = ("what", "target", "measured (median)", "command", "machine")
