@@ -16,8 +16,6 @@ from fcra_sim.parallel import available_cpus, machine
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = sorted((ROOT / "benchmarks").glob("bench_*.py"))
-LEGACY = {("bench_mlp.json", "training")}
-"""Entries from before the benchmarks recorded the CPU model, not rerun (a 25-minute run)."""
 OTHER_RESULTS = ("transfer.json", "transfer_truth.json", "can.json", "can_timing.json")
 """Results files other docs blocks name the machine of."""
 
@@ -78,8 +76,5 @@ def test_the_docs_results_name_the_cpu_model_of_their_machine(source, part):
     parts = [entry, *(v for v in entry.values() if isinstance(v, dict))]
     m = next((p["machine"] for p in parts if "machine" in p), None)
     assert isinstance(m, dict), f"{source}: machine {m!r}, not fcra_sim.parallel.machine()'s"
-    if (source, part) in LEGACY:
-        assert "cpu_model" not in m
-        return
     assert set(m) == {"cpu_model", "cpus", "platform"}, f"{source}: machine {m}"
     assert docs_report._machine(entry) == f"{m['cpu_model']}, {m['cpus']} cores"

@@ -102,8 +102,8 @@ def _machine(record: dict[str, Any]) -> str:
     """The machine a benchmark ran on as ``"CPU model, N cores"``: the ``machine`` entry
     (:func:`fcra_sim.parallel.machine`) at the top of ``record`` or of its first part that has
     one. Entries from before every benchmark recorded it that way, which no rerun has replaced
-    (``bench_mlp.json``'s training, ``rl.json``'s learning runs), hold an architecture for
-    ``cpu`` instead of the model: it is shown as it is."""
+    (``rl.json``'s learning runs), hold an architecture for ``cpu`` instead of the model: it
+    is shown as it is."""
     parts = [record, *(v for v in record.values() if isinstance(v, dict))]
     m = next((p["machine"] for p in parts if isinstance(p.get("machine"), dict)), None)
     if m is None:
