@@ -153,11 +153,11 @@ class DDMPCSettings:
                 f"unknown DDMPC keyword(s) {unknown}; over the settings a DDMPC takes "
                 f"{list(Overrides.__annotations__)} (the rest goes in settings=DDMPCSettings(...))"
             )
-        terms = {k: overrides.pop(k) for k in list(overrides) if k not in BOUND_FIELDS}
-        if not (terms or overrides):
+        if not overrides:
             return self
-        weights = self.weights.replace(**terms) if terms else self.weights
-        return self.replace(weights=weights, **overrides)
+        terms = {k: v for k, v in overrides.items() if k not in BOUND_FIELDS}
+        bounds = {k: v for k, v in overrides.items() if k in BOUND_FIELDS}
+        return self.replace(weights=self.weights.replace(**terms), **bounds)
 
     def box(self, u_max: np.ndarray | float) -> DDMPCSettings:
         """A copy with the symmetric input box ``-u_max <= u <= u_max`` ([m] or scalar)."""

@@ -430,6 +430,14 @@ def machine() -> dict[str, Any]:
     }
 
 
+def machine_name(record: dict[str, Any]) -> str:
+    """``"CPU model, N cores"`` of a :func:`machine` record (a record from before it, with
+    ``cpu`` an architecture, gives that for the model)."""
+    model = record.get("cpu_model") or record.get("cpu")
+    cores = f"{record['cpus']} cores" if record.get("cpus") else None
+    return ", ".join(p for p in (model, cores) if p)
+
+
 def threads_per_worker(workers: int) -> int:
     """BLAS/OpenMP threads each of ``workers`` processes may use: its share of the cores,
     at least 1."""

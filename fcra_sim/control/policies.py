@@ -456,7 +456,6 @@ def fixed_mpc(
     return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, not settings.eq12))
 
 
-
 def single_mpc(dataset: Dataset, *args, **kwargs) -> MPCPolicy:
     """Deprecated: :func:`fixed_mpc` of one dataset (the same arguments)."""
     warnings.warn("single_mpc is fixed_mpc(dataset, ...)", DeprecationWarning, stacklevel=2)
@@ -467,6 +466,7 @@ def pooled_mpc(datasets: Sequence[Dataset], *args, **kwargs) -> MPCPolicy:
     """Deprecated: :func:`fixed_mpc` of the datasets pooled (the same arguments)."""
     warnings.warn("pooled_mpc is fixed_mpc(datasets, ...)", DeprecationWarning, stacklevel=2)
     return fixed_mpc(datasets, *args, **kwargs)
+
 
 def pid_policy(gains_file: Path, dt: float, u_max: np.ndarray) -> PIDPolicy:
     """The tuned PID of ``gains_file`` (``fcra tune-pid``)."""

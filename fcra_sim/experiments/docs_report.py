@@ -28,6 +28,7 @@ import numpy as np
 
 from fcra_sim import storage
 from fcra_sim.experiments import compare_report, report
+from fcra_sim.parallel import machine_name
 
 GENERATOR = "fcra report --docs"
 RESULTS = Path("benchmarks") / "results"
@@ -106,19 +107,12 @@ def _machine(record: dict[str, Any]) -> str:
     is shown as it is."""
     parts = [record, *(v for v in record.values() if isinstance(v, dict))]
     m = next((p["machine"] for p in parts if isinstance(p.get("machine"), dict)), None)
-    if m is None:
-        return "not recorded"
-    model = m.get("cpu_model") or m.get("cpu")
-    return ", ".join(p for p in (model, f"{m['cpus']} cores" if m.get("cpus") else None) if p)
+    return "not recorded" if m is None else machine_name(m)
 
 
 def _table(columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
-    """The markdown lines of a table."""
-    return [
-        "| " + " | ".join(columns) + " |",
-        "|---" * len(columns) + "|",
-        *("| " + " | ".join(str(c) for c in row) + " |" for row in rows),
-    ]
+    """The markdown lines of a table (:func:`~fcra_sim.experiments.report.markdown_table`)."""
+    return report.markdown_table(list(columns), [[str(c) for c in r] for r in rows]).splitlines()
 
 
 def _no_machine_paths(text: str, sources: Sequence[str]) -> str:

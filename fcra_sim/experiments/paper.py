@@ -25,4 +25,5 @@ PAPER = {
 }
 """The paper's numbers: the samples of each load dataset and the cycles of Table III, the
 loads the DSA selects for the three probes of Table II (kg), the solve times per step of
-Sec. V-A (ms), Table III (mm: mean, std, 3-sigma, average and per point P1..P5) and Table IV (deg: PID and DDMPC per target TT1..TT5 and their means)."""
+Sec. V-A (ms), Table III (mm: mean, std, 3-sigma, average and per point P1..P5) and Table IV
+(deg: PID and DDMPC per target TT1..TT5 and their means)."""

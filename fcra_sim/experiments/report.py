@@ -15,6 +15,7 @@ import numpy as np
 
 from fcra_sim import storage
 from fcra_sim.experiments.paper import PAPER
+from fcra_sim.parallel import machine_name
 
 
 def markdown_table(header: list[str], rows: list[list[str]], note: str | None = None) -> str:
@@ -227,11 +228,6 @@ def summary(results: dict[str, Any]) -> str:
     return markdown_table(["figure", "twin", "paper"], rows)
 
 
-def _machine(results: dict[str, Any]) -> str:
-    m = results.get("machine")
-    return f"{m['cpu_model']}, {m['cpus']} cores" if m else "machine not recorded"
-
-
 def measured(results: dict[str, Any]) -> str:
     """How the results were made, in one line: the command, the machine, the scale (named a
     quick run when smaller than the paper's) and the total time."""
@@ -243,8 +239,9 @@ def measured(results: dict[str, Any]) -> str:
         else f"a quick run: the paper's is {paper[0]} samples per load and {paper[1]} cycles"
     )
     command = results.get("command") or "fcra reproduce"
+    where = machine_name(results["machine"]) if results.get("machine") else "machine not recorded"
     return (
-        f"Measured with `{command}` ({_machine(results)}): {len(results['loads_kg'])} loads x "
+        f"Measured with `{command}` ({where}): {len(results['loads_kg'])} loads x "
         f"{s['samples']} samples, {s['cycles']} repeatability cycles ({scale}); "
         f"{results['seconds']['total']:.0f} s in all.\n"
     )

@@ -17,7 +17,7 @@ import numpy as np
 from fcra_sim.arm import ArmError, Observation
 from fcra_sim.config import ArmConfig
 from fcra_sim.twin.env_parts import VERSIONS, EnvVersion, StepTotals
-from fcra_sim.twin.kernels import goal_error, unit_clipped
+from fcra_sim.twin.kernels import goal_error, unit_clip
 from fcra_sim.twin.sim_arm import SimArm
 
 DEFAULT_CAMERA_CONFIG: dict[str, Any] = {
@@ -351,8 +351,8 @@ class FCRAEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         if a.dtype != np.float32 and a.dtype != np.float64:
             a = a.astype(float)
-        clipped, valid = unit_clipped(a)
-        if not valid:
+        clipped = np.empty(a.shape)  # a new array: the step keeps it as the previous action
+        if not unit_clip(a, clipped):
             raise ValueError(f"action contains NaN: {a.tolist()}")
         return clipped
 

@@ -203,16 +203,15 @@ def goal_error(
 
 
 @numba.njit(cache=True)
-def unit_clipped(action: np.ndarray) -> tuple[np.ndarray, bool]:
-    """An env action clipped to [-1, 1] as a new float64 array (infinities to the bounds),
-    and whether it holds no NaN."""
-    out = np.empty(action.shape[0])
+def unit_clip(action: np.ndarray, out: np.ndarray) -> bool:
+    """An env action clipped to [-1, 1] into ``out`` (float64; infinities to the bounds);
+    whether it holds no NaN."""
     valid = True
     for i in range(action.shape[0]):
         x = float(action[i])
         valid = valid and x == x
         out[i] = min(max(x, -1.0), 1.0)
-    return out, valid
+    return valid
 
 
 @numba.njit(cache=True)
@@ -286,7 +285,7 @@ def load() -> None:
     creep_strains(one, 1.0, 0.0, 1.0, 0.0, 1.0, np.zeros(1), np.zeros(1))
     joint_loop_command(one, one, 1.0, 1.0, square, np.zeros(1))
     goal_error(one, one, 1.0, 1.0)
-    unit_clipped(one)
-    unit_clipped(one.astype(np.float32))
+    unit_clip(one, np.zeros(1))
+    unit_clip(one.astype(np.float32), np.zeros(1))
     joint_goal_observation(one, one, one, one, one, 1.0, 1.0, one, one, np.zeros(5))
     motor_goal_observation(one, one, one, one, one, np.zeros(3))
