@@ -299,15 +299,14 @@ def twin_step(folder: str, payloads: Sequence[float] = TWIN_PAYLOADS, task: str 
 
 
 def print_twin(r: dict) -> None:
-    loads = ", ".join(
-        f"{p} kg {v['step_ms_median']:.3f} ms (MAE {v['mae_deg']:.3f} deg)"
-        for p, v in r["per_payload"].items()
-    )
+    """The twin episodes' step times, over all and one line per payload."""
     print(
-        f"ddmpc-online step on twin episodes ({r['task']}): {r['step_ms_median']:.3f} ms median "
-        f"(p99 {r['step_ms_p99']:.3f})   [target 0.25 ms]; {loads}; load average "
-        f"{r['load_average_1min']:.2f}"
+        f"ddmpc-online step on twin episodes ({r['task']}, load average "
+        f"{r['load_average_1min']:.2f}): {r['step_ms_median']:.3f} ms median, p99 "
+        f"{r['step_ms_p99']:.3f}   [target 0.25 ms]"
     )
+    for payload, v in r["per_payload"].items():
+        print(f"  {payload} kg: {v['step_ms_median']:.3f} ms, MAE {v['mae_deg']:.3f} deg")
 
 
 # ---------------------------------------------------------------- main

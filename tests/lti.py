@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -18,18 +18,20 @@ class LTI:
     B: np.ndarray
     C: np.ndarray
     D: np.ndarray
+    h: int = field(init=False)
+    m: int = field(init=False)
+    c: int = field(init=False)
 
-    @property
-    def h(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def m(self) -> int:
-        return self.B.shape[1]
-
-    @property
-    def c(self) -> int:
-        return self.C.shape[0]
+    def __post_init__(self) -> None:
+        (h, m), c = self.B.shape, self.C.shape[0]
+        if self.A.shape != (h, h) or self.C.shape != (c, h) or self.D.shape != (c, m):
+            raise ValueError(
+                f"LTI: A {self.A.shape}, B {self.B.shape}, C {self.C.shape} and D "
+                f"{self.D.shape} are not [h,h], [h,m], [c,h] and [c,m]"
+            )
+        object.__setattr__(self, "h", h)
+        object.__setattr__(self, "m", m)
+        object.__setattr__(self, "c", c)
 
     def simulate(
         self, u: np.ndarray, x0: np.ndarray | None = None

@@ -301,10 +301,16 @@ class Row:
     what: str
     target: str
     measured: Callable[[Any], str]
+    """The measured cell from :meth:`record`."""
     command: str
     source: str
     part: str | None = None
     """The entry of ``source`` the figure is from, where its parts ran apart (its machine)."""
+
+    def record(self, results: Results) -> dict:
+        """The figure's results: ``source``'s record, or its ``part``."""
+        record = results(self.source)
+        return record[self.part] if self.part else record
 
 
 def _twin_row(t: dict) -> str:
@@ -318,16 +324,7 @@ def _twin_row(t: dict) -> str:
     )
 
 
-def _mlp_inference(m: dict) -> str:
-    s = m["single_call"]
-    return (
-        f"**{s['numpy_float32']['median_us']:.0f} us** (torch {s['torch_float32']['median_us']:.0f}"
-        f" us); equal to torch float32 to {m['equality']['numpy32_vs_torch32_max_abs']:.1e} rad"
-    )
-
-
-def _mlp_training(m: dict) -> str:
-    t = m["training"]
+def _mlp_training(t: dict) -> str:
     return (
         f"**{t['paper_100_epochs_batched_s'] / 60:.1f} min** for 100 epochs "
         f"({t['batched']['workers']} processes, {t['batched']['epoch_s']:.1f} s per epoch); one "
@@ -364,19 +361,6 @@ def _qp_row(c: dict) -> str:
     )
 
 
-def _env_row(r: dict) -> str:
-    s = r["speed"]["step_cost"]
-    return (
-        f"`FCRA-v2` **x{s['v2_over_arm']:.2f}** (v1 x{s['v1_over_arm']:.2f}, v0 "
-        f"x{s['v0_over_arm']:.2f})"
-    )
-
-
-def _vec_row(r: dict) -> str:
-    v = r["speed"]["make_vec_steps_per_s"]
-    return " / ".join(f"{x:.0f}" for x in v.values()) + " steps/s (" + " / ".join(v) + ")"
-
-
 def _threads_row(run: dict) -> str:
     return (
         f"idle {run['idle_s_median']:.1f} s, busy {run['busy_s_median']:.1f} s "
@@ -408,14 +392,21 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
         "python benchmarks/bench_controllers.py --quick", "controllers.json"),
     Row("the same QP in CVXPY, and DeePC (K as decision variables)", "-", _qp_row,
         "python benchmarks/bench_controllers.py --quick", "controllers.json"),
-    Row("MLP inference, one call (6 -> 3x256 -> 9), numpy float32", "<= 20 us", _mlp_inference,
+    Row("MLP inference, one call (6 -> 3x256 -> 9), numpy float32", "<= 20 us",
+        lambda m: f"**{m['single_call']['numpy_float32']['median_us']:.0f} us** (torch "
+        f"{m['single_call']['torch_float32']['median_us']:.0f} us); equal to torch float32 to "
+        f"{m['equality']['numpy32_vs_torch32_max_abs']:.1e} rad",
         "python benchmarks/bench_mlp.py", "bench_mlp.json"),
     Row("MLP training, paper settings (12 models, 100 epochs)", "<= 30 min on 2 cores",
         _mlp_training, "python benchmarks/bench_mlp.py --train --full --threads 2 "
         "--baseline-models 2", "bench_mlp.json", "training"),
-    Row("one env step over the Arm periods it spans", "<= 1.2x", _env_row,
+    Row("one env step over the Arm periods it spans", "<= 1.2x",
+        lambda r: f"`FCRA-v2` **x{r['step_cost']['v2_over_arm']:.2f}** (v1 "
+        f"x{r['step_cost']['v1_over_arm']:.2f}, v0 x{r['step_cost']['v0_over_arm']:.2f})",
         "python benchmarks/bench_rl.py --part speed", "rl.json", "speed"),
-    Row("`gymnasium.make_vec(\"FCRA-v2\")`, random actions", "-", _vec_row,
+    Row("`gymnasium.make_vec(\"FCRA-v2\")`, random actions", "-",
+        lambda r: " / ".join(f"{x:.0f}" for x in r["make_vec_steps_per_s"].values())
+        + " steps/s (" + " / ".join(r["make_vec_steps_per_s"]) + ")",
         "python benchmarks/bench_rl.py --part speed", "rl.json", "speed"),
     Row("calibration on the stand-in arm, a recording per payload held out",
         "held-out RMSE <= 1.5x the true parameters', >= 5x below the default's; <= 10 min",
@@ -435,10 +426,10 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
 
 def _performance(results: Results) -> str:
     rows = (
-        (row.what, row.target, row.measured(results(row.source)),
-         f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)",
-         _machine(results(row.source)[row.part] if row.part else results(row.source)))
+        (row.what, row.target, row.measured(record),
+         f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)", _machine(record))
         for row in PERFORMANCE_ROWS
+        for record in (row.record(results),)
     )  # fmt: skip
     header = ("what", "target", "measured (median)", "command", "machine")
     return "\n".join(_table(header, rows)) + "\n"
