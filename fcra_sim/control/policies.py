@@ -445,15 +445,18 @@ def fixed_mpc(
     horizon: int = 6,
     *,
     settings: DDMPCSettings = DEFAULT_SETTINGS,
+    tension_free: bool | None = None,
 ) -> MPCPolicy:
     """DDMPC on fixed data, no selection: one dataset, or several pooled into one G (the
     paper's "all data" case, no window spanning two datasets). The feed-forward u_tar is
-    :func:`feedforward_inverse` of the same data (tension-free unless ``settings.eq12``).
-    Args as :func:`selecting_mpc`."""
+    :func:`feedforward_inverse` of the same data, tension-free as ``tension_free`` says (None:
+    unless ``settings.eq12``). The other args as :func:`selecting_mpc`."""
     used = [limit(d, samples) for d in ([data] if isinstance(data, Dataset) else data)]
     pairs = [io_pairs(d.u, d.y) for d in used]
     mpc = make_mpc(pairs, None, u_max, n_ini, horizon, settings=settings)
-    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, not settings.eq12))
+    if tension_free is None:
+        tension_free = not settings.eq12
+    return MPCPolicy(mpc, dt, u_max, inverse=feedforward_inverse(used, tension_free))
 
 
 def single_mpc(dataset: Dataset, *args, **kwargs) -> MPCPolicy:

@@ -26,11 +26,8 @@ from controllers.weights import MPCWeights
 from fcra_sim.config import ArmConfig
 from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import (
-    MPCPolicy,
-    feedforward_inverse,
     fixed_mpc,
     io_pairs,
-    make_mpc,
 )
 from fcra_sim.control.probe import guard_for, probe, selector_for, window_scores
 from fcra_sim.control.tasks import task_reference
@@ -191,68 +188,59 @@ def tracking_by_dataset(
     settings: DDMPCSettings = DEFAULT_SETTINGS,
     seed: int = 5,
     cfg: ArmConfig | None = None,
+    *,
+    tension_free: bool | None = None,
 ) -> list[dict]:
     """DDMPC on each single dataset tracking ``task`` on the twin at ``payload``: which data
     track best (the oracle an online selection is measured against), with ``settings``
-    (:meth:`~controllers.DDMPCSettings.paper`: the paper's method).
+    (:meth:`~controllers.DDMPCSettings.paper`: the paper's method) and the feed-forward
+    tension-free as ``tension_free`` says (None: unless ``settings.eq12``; see
+    :func:`~fcra_sim.control.policies.fixed_mpc`).
 
     Returns one dict per dataset: ``data_kg`` and the run's
     :meth:`~fcra_sim.loop.RunResult.metrics`.
     """
     cfg = cfg or ArmConfig()
-    out = []
-    for d in datasets:
-        result = episode(
+    runs = (
+        episode(
             SimArm(cfg, payload=payload, seed=seed),
-            lambda arm, d=d: fixed_mpc(d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings),
+            lambda arm, d=d: fixed_mpc(
+                d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings, tension_free=tension_free
+            ),
             lambda start: task_reference(task, cfg, start),
         )
-        out.append({"data_kg": d.payload, **result.metrics()})
-    return out
+        for d in datasets
+    )
+    return [{"data_kg": d.payload, **run.metrics()} for d, run in zip(datasets, runs, strict=True)]
 
 
 def feedforward_ablation(
     datasets: list[Dataset],
     payload: float,
+    *,
     task: str = "five",
     seed: int = 5,
     cfg: ArmConfig | None = None,
 ) -> list[dict]:
     """What the feed-forward and the R weight do to each dataset's DDMPC at ``payload``.
 
-    For every dataset, the velocity-form DDMPC on it alone tracks ``task`` four ways: the
-    inverse model's least-squares fit as is (the paper's feed-forward) or tension-free
-    (:func:`~fcra_sim.control.policies.feedforward_inverse`, the default), each with the
-    paper's weights (R = 70) and with :meth:`~controllers.weights.MPCWeights.velocity_form`
-    (R = 14, the default).
+    For every dataset, the velocity-form DDMPC on it alone tracks ``task`` four ways
+    (:func:`tracking_by_dataset`): the inverse model's least-squares fit as is (the paper's
+    feed-forward) or tension-free (:func:`~fcra_sim.control.policies.feedforward_inverse`,
+    the default), each with the paper's weights (R = 70) and with
+    :meth:`~controllers.weights.MPCWeights.velocity_form` (R = 14, the default).
 
-    Returns one dict per dataset and variant: ``data_kg``, ``feedforward`` ("fit" or
-    "tension-free"), ``R`` and the run's :meth:`~fcra_sim.loop.RunResult.metrics`.
+    Returns one dict per variant and dataset: ``feedforward`` ("fit" or "tension-free"),
+    ``R``, ``data_kg`` and the run's :meth:`~fcra_sim.loop.RunResult.metrics`.
     """
-    cfg = cfg or ArmConfig()
     out = []
-    for d in datasets:
-        for tension_free, weights in itertools.product(
-            (False, True), (MPCWeights.paper(), MPCWeights.velocity_form())
-        ):
-
-            def policy(arm: SimArm, d=d, tension_free=tension_free, weights=weights) -> MPCPolicy:
-                settings = DDMPCSettings(weights=weights)
-                mpc = make_mpc(*io_pairs(d.u, d.y), arm.u_max, settings=settings)
-                inverse = feedforward_inverse(d, tension_free)
-                return MPCPolicy(mpc, arm.dt, arm.u_max, inverse)
-
-            result = episode(
-                SimArm(cfg, payload=payload, seed=seed),
-                policy,
-                lambda start: task_reference(task, cfg, start),
-            )
-            out.append(
-                {
-                    "data_kg": d.payload,
-                    "feedforward": "tension-free" if tension_free else "fit",
-                    "R": float(weights.R),
-                    **result.metrics(),
-                }
-            )
+    for tension_free, weights in itertools.product(
+        (False, True), (MPCWeights.paper(), MPCWeights.velocity_form())
+    ):
+        runs = tracking_by_dataset(
+            datasets, payload, task, settings=DDMPCSettings(weights=weights), seed=seed,
+            cfg=cfg, tension_free=tension_free,
+        )  # fmt: skip
+        feedforward = "tension-free" if tension_free else "fit"
+        out += [{"feedforward": feedforward, "R": float(weights.R), **run} for run in runs]
     return out
