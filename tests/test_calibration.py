@@ -160,6 +160,23 @@ def test_structure_names_what_the_residual_follows():
     assert [(p["a"], p["b"]) for p in pairs] == [("a", "b")]
 
 
+def test_spread_flags_free_parameters_at_a_bound_undetermined_or_correlated():
+    """Known covariance: standard errors from its diagonal, a free parameter at its bound and
+    one with a 40 % error flagged, a fixed one never, a 0.98 pair listed."""
+    names = ["a", "b", "c", "d"]
+    x = np.array([0.0, 1.0 - 1e-4, 0.5, -1.0])
+    lower, upper = np.full(4, -1.0), np.full(4, 1.0)
+    free = np.array([True, True, True, False])
+    cov = np.diag([0.01, 0.0004, 0.16, 0.0])
+    cov[0, 1] = cov[1, 0] = 0.98 * 0.1 * 0.02
+    s = uncertainty.spread(names, x, lower, upper, free, cov)
+    np.testing.assert_allclose(s["log_std"], [0.1, 0.02, 0.4, 0.0])
+    assert s["correlation"][0, 1] == pytest.approx(0.98)
+    assert s["at_bound"] == ["b"]  # d sits on its bound too, but the fit did not move it
+    assert s["undetermined"] == ["c"]
+    assert [(p["a"], p["b"]) for p in s["correlated"]] == [("a", "b")]
+
+
 def _rec(name: str, payload: float, n: int = 400) -> Recording:
     m, c = 9, 6
     rng = np.random.default_rng(len(name))

@@ -501,18 +501,6 @@ def calibrate(
     if z.size:
         jac = solve.jacobian(z, delay)
         cov[np.ix_(free, free)] = uncertainty.hac_covariance(jac, best.vector, best.rows)
-    log_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    corr = uncertainty.correlation(cov)
-    at_bound = [
-        n
-        for n, xi, lo, hi, f in zip(names, x, lower, upper, free, strict=True)
-        if f and min(xi - lo, hi - xi) < uncertainty.AT_BOUND
-    ]
-    undetermined = [
-        n
-        for n, sd, f in zip(names, log_std, free, strict=True)
-        if f and sd > uncertainty.UNDETERMINED
-    ]
     fitted_runs = replays([fitted], fitted_segments)[0]
     velocities = [
         np.gradient(y[s.scored_from : s.stop : stride], stride * start.control_dt, axis=0)
@@ -535,11 +523,7 @@ def calibrate(
         start=start,
         fitted=fitted,
         parameters=parameters,
-        log_std=log_std,
-        correlation=corr,
-        at_bound=at_bound,
-        correlated=uncertainty.correlated_pairs(names, corr),
-        undetermined=undetermined,
+        **uncertainty.spread(names, x, lower, upper, free, cov),
         structure=structure,
         delay_costs=delay_costs,
         converged=converged,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 
@@ -97,6 +98,46 @@ def correlated_pairs(names: Sequence[str], corr: np.ndarray) -> list[dict]:
             if abs(corr[i, j]) > CORRELATED:
                 out.append({"a": names[i], "b": names[j], "correlation": float(corr[i, j])})
     return out
+
+
+class Spread(TypedDict):
+    """What the covariance of the fitted log-parameters says (:func:`spread`)."""
+
+    log_std: np.ndarray
+    """[p] standard error of each log-parameter: its relative standard error."""
+    correlation: np.ndarray
+    """[p, p] their correlations."""
+    at_bound: list[str]
+    """The free parameters within :data:`AT_BOUND` of a bound."""
+    correlated: list[dict]
+    """:func:`correlated_pairs`."""
+    undetermined: list[str]
+    """The free parameters with a standard error over :data:`UNDETERMINED`."""
+
+
+def spread(
+    names: Sequence[str],
+    x: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    free: np.ndarray,
+    cov: np.ndarray,
+) -> Spread:
+    """The standard errors and flags of the fitted log-parameters ``x`` [p] (bounds
+    ``lower``, ``upper`` [p]; ``free`` [p] bool, the ones the fit moved) from their
+    covariance ``cov`` [p, p] (:func:`hac_covariance`, zero for the fixed ones)."""
+    log_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    corr = correlation(cov)
+    bounded = np.minimum(x - lower, upper - x) < AT_BOUND
+    return {
+        "log_std": log_std,
+        "correlation": corr,
+        "at_bound": [n for n, f, b in zip(names, free, bounded, strict=True) if f and b],
+        "correlated": correlated_pairs(names, corr),
+        "undetermined": [
+            n for n, f, sd in zip(names, free, log_std, strict=True) if f and sd > UNDETERMINED
+        ],
+    }
 
 
 @dataclass(frozen=True)
