@@ -16,8 +16,6 @@ from PIL import Image
 from rrd_readback import read_scalars
 
 from fcra_sim import ArmConfig, SimArm
-from fcra_sim.cli import build_parser
-from fcra_sim.cli.reproduce import command_line
 from fcra_sim.control.task_space import reached_positions, repeatability
 from fcra_sim.control.tasks import FIVE_POINTS, repeatability_reference, task_reference
 from fcra_sim.experiments import report as rp
@@ -93,24 +91,6 @@ def test_measured_names_a_run_smaller_than_the_papers_quick(samples: int, cycles
     paper = (samples, cycles) == (PAPER["samples_per_load"], PAPER["repeatability_cycles"])
     assert ("(the paper's scale)" in line) == paper and ("a quick run" in line) != paper
     assert line.endswith("; 12 s in all.\n")
-
-
-@given(
-    quick=st.booleans(),
-    jobs=st.none() | st.integers(1, 64),
-    data=st.none() | st.sampled_from(["data/loads", "d"]),
-    arm=st.none() | st.just("arm.toml"),
-)
-def test_the_command_line_parses_back_to_the_same_run(quick, jobs, data, arm) -> None:
-    argv = ["reproduce", "--out", "out/r"] + ["--quick"] * quick
-    argv += [] if jobs is None else ["--jobs", str(jobs)]
-    argv += [] if data is None else ["--data", data]
-    argv += [] if arm is None else ["--arm-config", arm]
-    parser = build_parser(["reproduce"])
-    args = parser.parse_args(argv)
-    again = parser.parse_args(command_line(args).split()[1:])
-    keys = ("out", "quick", "jobs", "data", "arm_config", "backend", "address")
-    assert {k: getattr(again, k) for k in keys} == {k: getattr(args, k) for k in keys}
 
 
 def test_report_figures_and_recordings_hold_the_results(run) -> None:

@@ -18,8 +18,10 @@ import ast
 import importlib
 import importlib.util
 import re
+import shlex
 import sys
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
+from pathlib import PurePath
 from typing import NamedTuple
 
 from fcra_sim.parallel import limit_blas_threads
@@ -87,8 +89,45 @@ def add_command(
     """
     name, help_line, description = summary(doc, run.__module__)
     parser = subparsers.add_parser(name, help=help_line, description=description)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, command_parser=parser)
     return parser
+
+
+def command_line(
+    args: argparse.Namespace,
+    shown: Mapping[str, object] | None = None,
+    skip: Collection[str] = (),
+) -> str:
+    """The command line that runs ``args`` again (for a results file): ``fcra NAME`` and
+    every option whose value is not its default, as ``--dest-with-dashes VALUE`` (a set
+    flag alone, a list as its values), shell-quoted. ``shown`` gives options a value to
+    show whatever it is (e.g. a folder as the reader should type it); ``skip`` names the
+    options that change nothing in the results (progress, live views).
+
+    ``args`` come from a parser :func:`add_command` made (it knows its defaults)."""
+    parser: argparse.ArgumentParser = args.command_parser
+    shown = shown or {}
+    words = parser.prog.split()
+    for dest, value in vars(args).items():
+        if dest in ("func", "command", "command_parser") or dest in skip:
+            continue
+        if dest in shown:
+            value = shown[dest]
+        elif value == parser.get_default(dest) or value is None or value is False:
+            continue
+        words.append("--" + dest.replace("_", "-"))
+        if value is not True:
+            words += [_word(v) for v in (value if isinstance(value, list) else [value])]
+    return shlex.join(words)
+
+
+def _word(value: object) -> str:
+    """A value as typed: floats without a needless ``.0``, paths with forward slashes."""
+    if isinstance(value, float) and float(f"{value:g}") == value:
+        return f"{value:g}"
+    if isinstance(value, PurePath):
+        return value.as_posix()
+    return str(value)
 
 
 def add_recollect_argument(parser: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command, add_recollect_argument
+from fcra_sim.cli import add_command, add_recollect_argument, command_line
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import CollectError
 from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
@@ -39,25 +39,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_rerun_arguments(p)
 
 
-def command_line(args: argparse.Namespace) -> str:
-    """The command line that reproduces this run's results (for ``results.json``): the
-    output and data folders as given, the scale, the parallel runs and the twin."""
-    parts = ["fcra reproduce", f"--out {args.out}"]
-    if args.quick:
-        parts.append("--quick")
-    if args.data is not None:
-        parts.append(f"--data {args.data}")
-    if args.backend != "process":
-        parts.append(f"--backend {args.backend}")
-    if args.address is not None:
-        parts.append(f"--address {args.address}")
-    if args.jobs is not None:
-        parts.append(f"--jobs {args.jobs}")
-    if args.arm_config is not None:
-        parts.append(f"--arm-config {args.arm_config}")
-    return " ".join(parts)
-
-
 def run(args: argparse.Namespace) -> int:
     parallel = backend_options(args)
     try:
@@ -71,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             recorder=recorder_factory(args),
             cfg=arm_config_from_args(args),
             overwrite=args.overwrite,
-            command=command_line(args),
+            command=command_line(args, skip=("overwrite", "rerun_spawn", "rerun_connect")),
         )
     except CollectError as exc:
         print(f"fcra reproduce: error: {exc}", file=sys.stderr)
