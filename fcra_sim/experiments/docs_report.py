@@ -411,7 +411,8 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
     Row("calibration on the stand-in arm, a recording per payload held out",
         "held-out RMSE <= 1.5x the true parameters', >= 5x below the default's; <= 10 min",
         lambda c: f"**x{c['fitted_over_true']:.2f}** of the true parameters', "
-        f"x{c['default_over_fitted']:.1f} below the default's; {c['calibrate_s']:.0f} s",
+        f"x{c['default_over_fitted']:.1f} below the default's; {c['calibrate_s']:.0f} s"
+        + ("" if c["calibration"]["converged"] else " (the solver stopped at its iteration limit)"),
         "python benchmarks/bench_calibrate.py --samples 6000 --jobs 2", "calibrate.json"),
     Row("`fcra run --controller ddmpc` with the other core busy vs idle", "busy <= 1.5x idle",
         lambda t: _threads_row(t["runs"]["this tree"]),
