@@ -68,7 +68,7 @@ from fcra_sim.experiments.sweep import (
     sweep_point,
 )
 from fcra_sim.loop import RunResult
-from fcra_sim.parallel import Backend, machine
+from fcra_sim.parallel import Backend, JobOptions, machine
 from fcra_sim.telemetry.recording import Recorder
 from fcra_sim.twin.kinematics import Kinematics
 from fcra_sim.twin.sim_arm import SimArm
@@ -129,9 +129,8 @@ class Context:
     data: list[Dataset]
     scale: Scale
     cfg: ArmConfig = field(default_factory=ArmConfig)
-    jobs: int | None = None
-    backend: Backend = "process"
-    address: str | None = None
+    parallel: JobOptions = field(default_factory=dict)
+    """Where the parallel parts run (:func:`fcra_sim.parallel.run_jobs`'s options)."""
     recorder: Callable[..., Recorder] = Recorder
     """Makes the recordings (:func:`fcra_sim.telemetry.recording.recorder_factory`: file and
     live view)."""
@@ -287,9 +286,7 @@ def sweep(ctx: Context) -> dict:
         s.sweep_horizons,
         PAYLOAD,
         seed=SEED,
-        jobs=ctx.jobs,
-        backend=ctx.backend,
-        address=ctx.address,
+        parallel=ctx.parallel,
     )
     plot_sweep(result, ctx.out / "sweep.png")
     l_max = max(s.sweep_horizons)
@@ -446,17 +443,9 @@ def reproduce(
         )  # fmt: skip
     data_dir = Path(data_dir)
     data = [d[: scale.samples] for d in load_all(data_dir)]
+    parallel: JobOptions = {"backend": backend, "address": address, "workers": jobs}
     ctx = Context(
-        out,
-        data_dir,
-        data,
-        scale,
-        cfg=cfg,
-        jobs=jobs,
-        backend=backend,
-        address=address,
-        log=log,
-        recorder=recorder,
+        out, data_dir, data, scale, cfg=cfg, parallel=parallel, recorder=recorder, log=log
     )
     identify(ctx)
     log(f"DSA probe at {PAYLOAD} kg picks dataset {ctx.index} ({ctx.selected.payload:g} kg)")

@@ -26,7 +26,7 @@ from fcra_sim.arm import ArmError
 from fcra_sim.control.episode import episode
 from fcra_sim.control.policies import MPCPolicy, feedforward_inverse, io_pairs, make_mpc
 from fcra_sim.datasets.dataset import Dataset, load
-from fcra_sim.parallel import Backend, map_jobs
+from fcra_sim.parallel import JobOptions, map_jobs
 from fcra_sim.reference import Reference
 from fcra_sim.telemetry.recording import Recorder
 from fcra_sim.twin.kinematics import E_E, E_S, Kinematics
@@ -118,11 +118,9 @@ def run_sweep(
     horizons: tuple[int, ...],
     payload: float,
     seed: int = 0,
-    jobs: int | None = None,
     n_ini_at_n: int = N_INI_AT_N,
     n_at_n_ini: int = N_AT_N_INI,
-    backend: Backend = "process",
-    address: str | None = None,
+    parallel: JobOptions | None = None,
 ) -> dict:
     """Both panels of Fig. 7, the points in parallel.
 
@@ -133,9 +131,9 @@ def run_sweep(
         horizons: prediction horizons l.
         payload: payload of the runs, kg.
         seed: seed of every run's noise.
-        jobs: points run at a time (default: the CPU count, of the Ray cluster with
-            ``backend="ray"``).
-        backend, address: where the points run, see :func:`fcra_sim.parallel.run_jobs`.
+        parallel: where and how many points run at a time (``backend``, ``address``,
+            ``workers``; :func:`fcra_sim.parallel.run_jobs`; default: local processes, one per
+            CPU).
 
     Returns:
         ``{"over_N": {"n_ini", "N": [...], "error_eq16": {l: [...]}, "status": {l: [...]},
@@ -151,9 +149,7 @@ def run_sweep(
     grid_b = [
         SweepPoint(str(path), n_at_n_ini, k, l, payload, seed) for l in horizons for k in n_inis
     ]
-    done = map_jobs(
-        _sweep_job, grid_a + grid_b, backend=backend, address=address, workers=jobs, shared=ds
-    )
+    done = map_jobs(_sweep_job, grid_a + grid_b, **(parallel or {}), shared=ds)
     values, status = [v for v, _ in done], [st for _, st in done]
 
     def per_l(items: list, grid_len: int, offset: int = 0) -> dict[str, list]:
