@@ -125,7 +125,9 @@ def test_tune_pid_takes_the_arm_config_and_run_takes_a_factory_arm(tmp_path, cap
     tune = ["tune-pid", "--data", str(rec), "--evaluations", "2", "--margin", "1", "--jobs", "1",
             "--out", str(gains)]  # fmt: skip
     assert main(tune) == 2
-    assert "record no twin (meta arm_config): pass --arm-config FILE" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert err.startswith("fcra tune-pid: error: ")
+    assert "record no twin (meta arm_config): pass --arm-config FILE" in err
     scores = {}
     for name, cfg in (
         ("default", ArmConfig()),

@@ -254,7 +254,8 @@ def test_cli_names_a_bad_file_and_keeps_what_was_written(tmp_path: Path, capsys)
     (out / "arm.toml").write_text("# an earlier calibration\n")
     code = main(["calibrate", str(tmp_path / "data"), "--out", str(out), "--quiet"])
     assert code == 2
-    message = capsys.readouterr().out
+    message = capsys.readouterr().err
+    assert message.startswith("fcra calibrate: error: ")
     assert "nan.npz" in message and "NaN" in message
     assert (out / "arm.toml").read_text() == "# an earlier calibration\n"
     assert sorted(p.name for p in out.iterdir()) == ["arm.toml"]

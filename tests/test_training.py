@@ -300,12 +300,12 @@ def test_fcra_train_writes_models_table_and_json(tmp_path: Path, capsys):
 
 def test_fcra_train_bad_device(tmp_path: Path, capsys):
     assert _run_cli("--data", str(tmp_path), "--device", "nonsense") == 2
-    assert "--device nonsense is not usable" in capsys.readouterr().out
+    assert "--device nonsense is not usable" in capsys.readouterr().err
 
 
 def test_fcra_train_bad_folder(tmp_path: Path, capsys):
     assert _run_cli("--data", str(tmp_path), "--out", str(tmp_path / "o")) == 2
-    assert "no .npz dataset files" in capsys.readouterr().out
+    assert "no .npz dataset files" in capsys.readouterr().err
     (tmp_path / "broken.npz").write_text("x")
     assert _run_cli("--data", str(tmp_path), "--out", str(tmp_path / "o")) == 2
-    assert "broken.npz" in capsys.readouterr().out
+    assert "broken.npz" in capsys.readouterr().err

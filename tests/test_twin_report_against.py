@@ -137,4 +137,5 @@ def test_the_cli_writes_the_report_per_payload(tmp_path, own, standin, capsys):
     short = tmp_path / "short"
     datasets.save(own.data[:100], short / "short.npz")
     assert main(["twin-report", "--against", str(short), "--out", str(out)]) == 2
-    assert f"{short / 'short.npz'}: too short: 100 samples" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert err.startswith(f"fcra twin-report: error: {short / 'short.npz'}: too short: 100 samples")

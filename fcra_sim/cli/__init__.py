@@ -93,6 +93,18 @@ def add_command(
     return parser
 
 
+def fail(args: argparse.Namespace, message: object, code: int = 2) -> int:
+    """Say ``fcra NAME: error: MESSAGE`` on stderr, as argparse says its own errors; returns
+    the exit code ``code`` (2: a wrong option or input, as argparse's; 1: the run failed)."""
+    print(f"{args.command_parser.prog}: error: {message}", file=sys.stderr)
+    return code
+
+
+def no_datasets(err: object, folder: object) -> str:
+    """The error of a ``--data`` folder without datasets, with the command that makes them."""
+    return f"{err}: make the datasets with `fcra collect --out {folder}` (or point --data at them)"
+
+
 def command_line(
     args: argparse.Namespace,
     shown: Mapping[str, object] | None = None,

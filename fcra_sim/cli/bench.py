@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 
 BENCHMARKS = {
     "twin": "bench_twin.py",
@@ -33,12 +33,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not BENCH_DIR.is_dir():
-        print(f"{BENCH_DIR} not found: `fcra bench` runs from a source checkout of fcra-sim")
-        return 2
+        return fail(args, f"{BENCH_DIR} not found: `fcra bench` runs from a source checkout")
     unknown = sorted(set(args.names) - set(BENCHMARKS))
     if unknown:
-        print(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
-        return 2
+        return fail(args, f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
     failed = []
     for name in args.names or list(BENCHMARKS):
         script = BENCH_DIR / BENCHMARKS[name]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE, calibrate, write_outputs
 from fcra_sim.identification.recordings import Recording, load_recordings
@@ -76,8 +76,7 @@ def run(args: argparse.Namespace) -> int:
             show_progress=not args.quiet,
         )
     except (ValueError, ParallelError) as err:
-        print(err)
-        return 2
+        return fail(args, err)
     files = write_outputs(cal, args.out)
     print(f"{'parameter':<26} {'start':>12} {'fitted':>12} {'change':>9} {'std':>8}")
     for row in cal.table():

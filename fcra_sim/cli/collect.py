@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from fcra_sim.arm import ArmError
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import (
     PAPER_PAYLOADS,
@@ -95,8 +95,7 @@ def run(args: argparse.Namespace) -> int:
             cfg=arm_config_from_args(args), overwrite=args.overwrite, show_progress=not args.quiet,
         )  # fmt: skip
     except (CollectError, ValueError, ArmError, ParallelError) as exc:
-        print(f"fcra collect: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(args, exc, 1)
     except KeyboardInterrupt:
         print(
             f"fcra collect: interrupted; the finished files in {args.out} are complete, "

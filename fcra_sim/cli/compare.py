@@ -9,10 +9,15 @@ OUT/compare.md, compare.json, compare_heatmap.png, compare_load_change.png.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_campaign_tasks_argument, add_command, command_line
+from fcra_sim.cli import (
+    add_campaign_tasks_argument,
+    add_command,
+    command_line,
+    fail,
+    no_datasets,
+)
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets import dataset as datasets
 from fcra_sim.datasets.dataset import Dataset
@@ -98,18 +103,12 @@ def run(args: argparse.Namespace) -> int:
             root = docs_report.root_of(args.readme)
             data_shown, out_shown = (docs_report.repo_path(p, root) for p in (args.data, args.out))
         except docs_report.DocsError as err:
-            print(f"fcra compare: error: {err}", file=sys.stderr)
-            return 2
+            return fail(args, err)
     cfg = arm_config_from_args(args)
     try:
         data = datasets.load_all(args.data)
     except datasets.DatasetError as err:
-        print(
-            f"fcra compare: error: {err}: make the datasets with `fcra collect --out "
-            f"{args.data}` (or point --data at them)",
-            file=sys.stderr,
-        )
-        return 2
+        return fail(args, no_datasets(err, args.data))
     stale = [d for d in data if _recorded_config(d, cfg.payload) != cfg]
     if stale:
         print(
@@ -148,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
             run_cells=not args.report_only,
         )
     except ValueError as err:  # a controller, plug-in or task, named before any cell runs
-        print(f"fcra compare: error: {err}", file=sys.stderr)
-        return 2
+        return fail(args, err)
     files = compare_report.write_outputs(
         camp, command_line(args, {"data": data_shown, "out": out_shown}, _NOT_IN_RESULTS)
     )

@@ -10,13 +10,12 @@ a light, a held-out and a heavy payload and through a mid-task pick-up; one tabl
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from fcra_sim import storage
-from fcra_sim.cli import add_campaign_tasks_argument, add_command, add_recollect_argument
+from fcra_sim.cli import add_campaign_tasks_argument, add_command, add_recollect_argument, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.control import plugins
 from fcra_sim.control.tasks import check_task
@@ -71,8 +70,7 @@ def run(args: argparse.Namespace) -> int:
     try:  # the docs print the output folder from the repository root
         shown = docs_report.repo_path(out, docs_report.root_of(args.readme)) if args.readme else out
     except docs_report.DocsError as exc:
-        print(f"fcra demo: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
     cfg = arm_config_from_args(args)
     backend = backend_options(args)
     extra = tuple(args.controllers or ())
@@ -83,8 +81,7 @@ def run(args: argparse.Namespace) -> int:
             if plugins.is_reference(name):
                 plugins.resolve(name)
     except ValueError as exc:
-        print(f"fcra demo: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
     print(
         f"1/3 collecting {len(PAPER_PAYLOADS)} datasets of {args.samples} samples "
         f"({', '.join(f'{p:g}' for p in PAPER_PAYLOADS)} kg) into {out / 'data'}"
@@ -103,8 +100,7 @@ def run(args: argparse.Namespace) -> int:
             show_progress=not args.quiet,
         )
     except CollectError as exc:
-        print(f"fcra demo: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(args, exc, 1)
     data = datasets.load_all(out / "data")
     spec = cp.Spec(
         payloads=tuple(args.payloads),
@@ -122,8 +118,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         camp = cp.compare(spec, data, out, cfg=cfg, backend=backend, progress=not args.quiet)
     except ValueError as exc:  # e.g. a controller name the campaign does not know
-        print(f"fcra demo: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
     summary = compare_report.summarize(camp)
     command = (
         f"fcra demo --out {shown} --samples {args.samples} --seed {args.seed} "

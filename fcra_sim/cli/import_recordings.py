@@ -10,10 +10,9 @@ any is written; each is written atomically. docs/identification.md states the fo
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.identification.recordings_import import RecordingImportError, import_tables
 
@@ -46,8 +45,7 @@ def run(args: argparse.Namespace) -> int:
             args.files, args.out, args.payload, args.dt, cfg, overwrite=args.overwrite
         )
     except (RecordingImportError, ValueError) as err:
-        print(f"fcra import: error: {err}", file=sys.stderr)
-        return 1
+        return fail(args, err, 1)
     for source, path in zip(args.files, written, strict=True):
         print(f"{source} -> {path}")
     return 0

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.experiments import docs_report
 
 
@@ -39,7 +39,6 @@ def run(args: argparse.Namespace) -> int:
             return 1 if differ else 0
         changed = docs_report.update(args.root)
     except docs_report.DocsError as err:
-        print(f"fcra report: error: {err}", file=sys.stderr)
-        return 2
+        return fail(args, err)
     print("updated " + ", ".join(str(p) for p in changed) if changed else "nothing to update")
     return 0

@@ -7,10 +7,9 @@ figures and Rerun recordings.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from fcra_sim.cli import add_command, add_recollect_argument, command_line
+from fcra_sim.cli import add_command, add_recollect_argument, command_line, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import CollectError
 from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
@@ -55,8 +54,7 @@ def run(args: argparse.Namespace) -> int:
             command=command_line(args, skip=("overwrite", "rerun_spawn", "rerun_connect")),
         )
     except CollectError as exc:
-        print(f"fcra reproduce: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(args, exc, 1)
     print(f"\n{(args.out / 'REPORT.md').read_text()}")
     print(
         f"wrote {args.out / 'REPORT.md'}, {args.out / 'results.json'}, tables, figures and "

@@ -9,13 +9,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from fcra_sim.arm import ArmError
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail, no_datasets
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.control import metrics, plugins, probe
 from fcra_sim.control import task_space as ts
@@ -99,45 +98,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for run.json")
 
 
-def _error(message: str) -> int:
-    print(f"fcra run: error: {message}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
     plugin = args.controller not in BUILT_IN
     if plugin:
         try:
             args.factory = plugins.resolve(args.controller)
         except plugins.PluginError as exc:
-            return _error(f"--controller: {exc}")
+            return fail(args, f"--controller: {exc}")
     if args.task == "letters":
         try:
             letters(args.text)
         except ValueError as exc:
-            print(f"fcra run: error: --text: {exc}", file=sys.stderr)
-            return 2
+            return fail(args, f"--text: {exc}")
     if args.task == "repeatability" and args.cycles < 2:
-        print(
-            f"fcra run: error: --cycles must be >= 2 (a spread needs two visits), got "
-            f"{args.cycles}",
-            file=sys.stderr,
-        )
-        return 2
+        return fail(args, f"--cycles must be >= 2 (a spread needs two visits), got {args.cycles}")
     try:
         check_task(args.task, 2 * arm_config_from_args(args).n_segments)
     except TrajectoryError as exc:
-        return _error(f"--task: {exc}")
+        return fail(args, f"--task: {exc}")
     data: list = []
     if args.controller != "pid":
         try:
             data = datasets.load_all(args.data)
         except datasets.DatasetError as exc:
             if not plugin:
-                return _error(
-                    f"{exc}: make the datasets with `fcra collect --out {args.data}` "
-                    "(or point --data at them)"
-                )
+                return fail(args, no_datasets(exc, args.data))
             print(f"note: {exc}; the plug-in gets no datasets")
     if args.controller == "pid":
         if args.pid_gains is None:
@@ -148,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
                     f"(writes {USER_GAINS})"
                 )
         if not args.pid_gains.exists():
-            return _error(f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
+            return fail(args, f"{args.pid_gains} not found: tune the PID with `fcra tune-pid`")
         mismatch = gains_arm_mismatch(args.pid_gains, arm_config_from_args(args))
         if mismatch:
             print(f"warning: {mismatch}")
@@ -160,20 +145,15 @@ def run(args: argparse.Namespace) -> int:
             cfg=None if args.arm_config is None else arm_config_from_args(args),
         )  # fmt: skip
     except ValueError as exc:
-        print(f"fcra run: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
     # the payload is known on the twin and a factory's arm; on the real arm it is what hangs on it
     payload = args.payload if payload_known(args.arm, args.config) else None
     try:
         result, info = _run_on(arm, args, data, payload)
     except ArmError as exc:  # the arm has stopped and disconnected: drives at zero, holding
-        print(
-            f"fcra run: error: {exc}; the drives were stopped (zero velocity, holding)",
-            file=sys.stderr,
-        )
-        return 1
+        return fail(args, f"{exc}; the drives were stopped (zero velocity, holding)", 1)
     except (TrajectoryError, plugins.PluginError) as exc:
-        return _error(str(exc))
+        return fail(args, exc)
     metrics = info.pop("metrics")
     drawn = info.pop("letters", None)
     if drawn is not None:

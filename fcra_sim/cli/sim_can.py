@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import time
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.hardware import HwConfigError, TwinOnBus, load_hw_config
 
@@ -50,14 +49,11 @@ def run(args: argparse.Namespace) -> int:
             )
         twin = TwinOnBus(hw, payload=args.payload, seed=args.seed, cfg=arm_config_from_args(args))
     except (HwConfigError, ValueError) as exc:
-        print(f"fcra sim-can: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(args, exc, 1)
     try:
         twin.start()
     except Exception as exc:  # python-can / OS errors opening the interface
-        print(f"fcra sim-can: error: cannot open {hw.bus.interface} {hw.bus.channel}: {exc}",
-              file=sys.stderr)  # fmt: skip
-        return 1
+        return fail(args, f"cannot open {hw.bus.interface} {hw.bus.channel}: {exc}", 1)
     ids = ", ".join(str(i) for i in hw.node_ids())
     print(f"serving the twin (payload {args.payload} kg) as nodes {ids} on "
           f"{hw.bus.interface} {hw.bus.channel}; Ctrl-C stops", flush=True)  # fmt: skip

@@ -22,7 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 from fcra_sim import storage
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.datasets import dataset as datasets
 
 
@@ -56,32 +56,27 @@ def run(args: argparse.Namespace) -> int:
     try:  # here, not at import: training needs the [train] extra (torch), --help does not
         from fcra_sim.control.training import TrainConfig, train_all
     except ModuleNotFoundError as exc:
-        print(f"fcra train: {exc}")
-        return 2
+        return fail(args, exc)
     import torch  # there: training imported it
 
     config = TrainConfig(epochs=args.epochs, seed=args.seed)
     jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
     if jobs < 1:
-        print(f"fcra train: --jobs must be >= 1, got {jobs}")
-        return 2
+        return fail(args, f"--jobs must be >= 1, got {jobs}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     try:
         torch.empty(0, device=device)
     except (RuntimeError, AssertionError) as e:
-        print(f"fcra train: --device {device} is not usable here: {e}")
-        return 2
+        return fail(args, f"--device {device} is not usable here: {e}")
     paths = sorted(Path(args.data).glob("*.npz"))
     if not paths:
-        print(f"fcra train: no .npz dataset files in {args.data}")
-        return 2
+        return fail(args, f"no .npz dataset files in {args.data}")
     try:
         loaded = [(datasets.load(p), p) for p in paths]
     except datasets.DatasetError as e:
-        print(f"fcra train: {e}")
-        return 2
+        return fail(args, e)
     loaded.sort(key=lambda dp: (dp[0].payload, dp[1]))
     out = Path(args.out)
     rows: list[dict[str, Any]] = []

@@ -11,13 +11,12 @@ closed-loop errors, cell by cell, and whether the ranking of the controllers hol
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
 from fcra_sim import storage
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.control.policies import load_pid
 from fcra_sim.control.tasks import TASKS
@@ -58,12 +57,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     unknown = [t for t in args.tasks if t not in TASKS]
     if unknown:
-        print(f"fcra transfer: error: unknown --tasks {unknown}; choose from {TASKS}",
-              file=sys.stderr)  # fmt: skip
-        return 2
+        return fail(args, f"unknown --tasks {unknown}; choose from {TASKS}")
     if len(args.seeds) < 3:
-        print(f"fcra transfer: error: give at least 3 --seeds, got {args.seeds}", file=sys.stderr)
-        return 2
+        return fail(args, f"give at least 3 --seeds, got {args.seeds}")
     try:
         twin = arm_config_from_args(args)
         data = datasets.load_all(args.data)
@@ -81,8 +77,7 @@ def run(args: argparse.Namespace) -> int:
                 progress=bar.update, **backend_options(args),
             )  # fmt: skip
     except (ValueError, ParallelError) as err:
-        print(f"fcra transfer: error: {err}", file=sys.stderr)
-        return 2
+        return fail(args, err)
     table = markdown(result.summary)
     storage.write_json(args.out / "transfer.json", result.to_dict())
     storage.write_text(args.out / "transfer.md", table)

@@ -12,7 +12,7 @@ from functools import partial
 from pathlib import Path
 
 from fcra_sim import storage
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail, no_datasets
 from fcra_sim.config import ArmConfig, add_arm_config_argument, arm_config_from_args
 from fcra_sim.control.policies import nearest
 from fcra_sim.datasets import dataset as datasets
@@ -69,16 +69,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         data = datasets.load_all(args.data)
     except datasets.DatasetError as err:
-        print(
-            f"fcra tune-pid: error: {err}: make the datasets with `fcra collect --out "
-            f"{args.data}` (or point --data at them)"
-        )
-        return 2
+        return fail(args, no_datasets(err, args.data))
     try:
         cfg = _tuning_config(args, data)
     except ValueError as err:
-        print(f"fcra tune-pid: error: {err}")
-        return 2
+        return fail(args, err)
     ds = data[nearest(data, args.payload)][: args.samples]
     mapper = partial(map_jobs, **backend_options(args))
     try:

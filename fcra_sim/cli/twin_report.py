@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.experiments.twin_report import run_report
 from fcra_sim.identification.against import report
@@ -36,8 +36,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = arm_config_from_args(args, **segments)
     except ValueError as err:
-        print(f"fcra twin-report: error: {err}")
-        return 2
+        return fail(args, err)
     if args.against is not None:
         return _against(args, cfg)
     numbers = run_report(args.out, cfg)
@@ -90,8 +89,7 @@ def _against(args: argparse.Namespace, cfg) -> int:
     try:
         numbers = report(load_recordings(args.against), cfg, args.out, twin)
     except RecordingError as err:
-        print(f"fcra twin-report: error: {err}")
-        return 2
+        return fail(args, err)
     print(f"the twin ({twin}) against {len(numbers['recordings'])} recording(s):")
     print("  payload kg: replay RMSE deg, all joints and per joint")
     for kg, p in numbers["by_payload"].items():

@@ -10,7 +10,7 @@ import os
 import time
 
 from fcra_sim import SimArm
-from fcra_sim.cli import add_command
+from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.experiments.twin_report import probe_excitation
 
@@ -28,11 +28,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        print(
-            "fcra view needs a display (DISPLAY is not set). Headless, use `fcra twin-report` "
-            "for plots, or FCRA-v0 with render_mode='rgb_array' for images."
+        return fail(
+            args,
+            "no display (DISPLAY is not set): headless, use `fcra twin-report` for plots, or "
+            "FCRA-v2 with render_mode='rgb_array' for images",
         )
-        return 2
     import mujoco.viewer
 
     cfg = arm_config_from_args(
