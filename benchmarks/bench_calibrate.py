@@ -33,7 +33,13 @@ from fcra_sim import storage
 from fcra_sim.config import ArmConfig
 from fcra_sim.datasets.collection import collect_dataset
 from fcra_sim.datasets.excitation import make_excitation
-from fcra_sim.identification.fit import Replayer, calibrate, held_out_errors, write_outputs
+from fcra_sim.identification.fit import (
+    MAX_ITERATIONS,
+    Replayer,
+    calibrate,
+    held_out_errors,
+    write_outputs,
+)
 from fcra_sim.identification.recordings import Recording, split
 from fcra_sim.identification.replay import gains, offsets
 from fcra_sim.identification.standin import StandInArm, StandInSpec
@@ -63,7 +69,7 @@ def main() -> None:
         help="samples of the held-out recording of each payload",
     )
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--iterations", type=int, default=12)
+    parser.add_argument("--iterations", type=int, default=MAX_ITERATIONS)
     parser.add_argument("--gain-error", type=float, default=StandInSpec.gain_error)
     parser.add_argument(
         "--extra-delay",

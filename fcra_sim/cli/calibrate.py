@@ -18,7 +18,13 @@ from pathlib import Path
 
 from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.identification.fit import DEFAULT_PARAMETERS, FITTABLE, calibrate, write_outputs
+from fcra_sim.identification.fit import (
+    DEFAULT_PARAMETERS,
+    FITTABLE,
+    MAX_ITERATIONS,
+    calibrate,
+    write_outputs,
+)
 from fcra_sim.identification.recordings import Recording, load_recordings
 from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
@@ -50,7 +56,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-gains", action="store_true", help="keep the drive gains as they are")
     p.add_argument("--no-delay", action="store_true", help="keep the command delay as it is")
     p.add_argument("--samples", type=int, default=None, help="use the first N of each recording")
-    p.add_argument("--iterations", type=int, default=12, help="solver iterations at most (12)")
+    p.add_argument(
+        "--iterations", type=int, default=MAX_ITERATIONS,
+        help=f"solver iterations at most ({MAX_ITERATIONS})",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, default=Path("out/calibrate"), help="output folder")
     add_arm_config_argument(p)

@@ -94,6 +94,9 @@ through the stick-slip of dry friction, small against the parameters' uncertaint
 GAIN_STEP = 0.005
 """Forward-difference step on the log of a drive gain (0.5 %): replays are nearly linear in
 it, and it must be found to 2 %."""
+MAX_ITERATIONS = 20
+"""Jacobian evaluations of a least-squares solve at most, by default: the stand-in arm's fit
+(``benchmarks/bench_calibrate.py``) converges in 13."""
 TOLERANCE = 1e-6
 """The solver stops when the cost or the log-parameters change by less than this (relative):
 far below what the data determine, and it saves iterations that change nothing."""
@@ -384,7 +387,7 @@ def calibrate(
     fit_gains: bool = True,
     fit_delay: bool = True,
     stride: int = 2,
-    max_iterations: int = 12,
+    max_iterations: int = MAX_ITERATIONS,
     parallel: dict[str, Any] | None = None,
     show_progress: bool = True,
 ) -> Calibration:
