@@ -102,7 +102,7 @@ try:
 except ModuleNotFoundError as exc:
     report["training"] = str(exc)
 out = io.StringIO()
-with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(out):
+with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(out):
     report["fcra train"] = main(["train", "--data", tmp, "--out", tmp])
 report["fcra train says"] = out.getvalue()
 print(json.dumps(report))
@@ -120,6 +120,7 @@ def test_env_mlp_arm_and_cli_run_without_torch_and_training_names_the_extra() ->
     assert report["mlp_arm"] == report["mlp"] and len(report["mlp"]) == 6
     assert hint in report["training"]
     assert report["fcra train"] == 2 and hint in report["fcra train says"]
+    assert report["fcra train says"].startswith("fcra train: error: ")
 
 
 DEPENDENCIES = ("osqp", "rerun", "gymnasium", "canopen", "can", "tqdm", "threadpoolctl")
