@@ -18,13 +18,7 @@ from pathlib import Path
 
 from fcra_sim.cli import add_command, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
-from fcra_sim.identification.fit import (
-    DEFAULT_PARAMETERS,
-    FITTABLE,
-    MAX_ITERATIONS,
-    calibrate,
-    write_outputs,
-)
+from fcra_sim.identification import fit
 from fcra_sim.identification.recordings import Recording, load_recordings
 from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
@@ -36,9 +30,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--params",
-        default=",".join(DEFAULT_PARAMETERS),
-        help=f"comma-separated physics to fit (default {','.join(DEFAULT_PARAMETERS)}; "
-        f"fittable: {','.join(FITTABLE)}; empty: none)",
+        default=",".join(fit.DEFAULT_PARAMETERS),
+        help=f"comma-separated physics to fit (default {','.join(fit.DEFAULT_PARAMETERS)}; "
+        f"fittable: {','.join(fit.FITTABLE)}; empty: none)",
     )
     p.add_argument(
         "--holdout-files",
@@ -57,8 +51,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-delay", action="store_true", help="keep the command delay as it is")
     p.add_argument("--samples", type=int, default=None, help="use the first N of each recording")
     p.add_argument(
-        "--iterations", type=int, default=MAX_ITERATIONS,
-        help=f"solver iterations at most ({MAX_ITERATIONS})",
+        "--iterations", type=int, default=fit.MAX_ITERATIONS,
+        help=f"solver iterations at most ({fit.MAX_ITERATIONS})",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, default=Path("out/calibrate"), help="output folder")
@@ -72,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         recordings = load_recordings(args.data)
         if args.samples is not None:
             recordings = [Recording(r.name, r.data[: args.samples]) for r in recordings]
-        cal = calibrate(
+        cal = fit.calibrate(
             recordings,
             arm_config_from_args(args),
             params,
@@ -86,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except (ValueError, ParallelError) as err:
         return fail(args, err)
-    files = write_outputs(cal, args.out)
+    files = fit.write_outputs(cal, args.out)
     print(f"{'parameter':<26} {'start':>12} {'fitted':>12} {'change':>9} {'std':>8}")
     for row in cal.table():
         if "std_pct" in row:
