@@ -482,9 +482,10 @@ def update_results(parts: dict) -> None:
 
 
 def report(algo: str, variants: list[str], load: float) -> dict:
-    """The ``learn`` part from the run files of ``algo`` (finished or stopped runs);
-    ``load``: the 1-minute load average when the command started."""
-    learn = {}
+    """The ``learn`` part from the run files of ``algo`` (finished or stopped runs) for
+    ``variants``, over the results file's other variants (``--variant fixed`` then ``--variant
+    range`` keep both); ``load``: the 1-minute load average when the command started."""
+    learn = json.loads(RESULTS.read_text()).get("learn", {}) if RESULTS.exists() else {}
     for v in variants:
         runs = [
             json.loads(path.read_text())
