@@ -394,7 +394,7 @@ def plot(results: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    learn = results["learn"]
+    learn = {v: results["learn"][v] for v in VARIANTS if v in results["learn"]}
     fig, axes = plt.subplots(1, len(learn), figsize=(5.5 * len(learn), 4), sharey=True)
     for ax, (variant, res) in zip(np.atleast_1d(axes), learn.items(), strict=True):
         for run in res["runs"]:
@@ -500,7 +500,7 @@ def report(algo: str, variants: list[str], load: float) -> dict:
             "hyper_parameters": HYPER_PARAMETERS[algo],
             "runs": runs,
         }
-    return {"learn": learn}
+    return {"learn": {v: learn[v] for v in VARIANTS if v in learn}}
 
 
 if __name__ == "__main__":
