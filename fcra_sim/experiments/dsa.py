@@ -217,7 +217,6 @@ def tracking_by_dataset(
 def feedforward_ablation(
     datasets: list[Dataset],
     payload: float,
-    *,
     task: str = "five",
     seed: int = 5,
     cfg: ArmConfig | None = None,
