@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fcra_sim.cli import add_command, build_parser, command_line
+from fcra_sim.cli.reproduce import command_line as reproduce_command_line
 
 DOC = """`fcra hold`: hold the arm where it is, for
 a while.
@@ -89,13 +90,18 @@ def _argv(draw, command: str, options: dict[str, list[list[str]]]) -> list[str]:
 def test_the_recorded_command_line_parses_back_to_the_same_run(argv, quiet):
     """Every option that makes a campaign's results (the twin's --arm-config too) comes back
     from the command line recorded with them; progress and live-view options are left out."""
-    skip = {"compare": ("quiet", "readme", "report_only"), "reproduce": ("overwrite",)}
+    skip = {
+        "compare": ("quiet", "readme", "report_only"),
+        "reproduce": ("overwrite", "rerun_spawn", "rerun_connect"),
+    }
     command = argv[0]
     if quiet and command == "compare":
         argv = [*argv, "--quiet"]
     parser = build_parser([command])
     args = parser.parse_args(argv)
     line = command_line(args, skip=skip[command])
+    if command == "reproduce":  # what `fcra reproduce` records
+        assert reproduce_command_line(args) == line
     assert line.startswith(f"fcra {command} ") and "--quiet" not in line
     again = parser.parse_args(shlex.split(line)[1:])
     same = {k for k in vars(args) if k not in ("command_parser", *skip[command])}

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fcra_sim.cli import add_command, add_recollect_argument, command_line, fail
+from fcra_sim import cli
+from fcra_sim.cli import add_command, add_recollect_argument, fail
 from fcra_sim.config import add_arm_config_argument, arm_config_from_args
 from fcra_sim.datasets.collection import CollectError
 from fcra_sim.experiments.reproduce import FULL, QUICK, reproduce
@@ -38,6 +39,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_rerun_arguments(p)
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The command line that reproduces this run's results (for ``results.json``): every
+    option given but ``--overwrite`` and the live viewer's (:func:`fcra_sim.cli.command_line`)."""
+    return cli.command_line(args, skip=("overwrite", "rerun_spawn", "rerun_connect"))
+
+
 def run(args: argparse.Namespace) -> int:
     parallel = backend_options(args)
     try:
@@ -51,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
             recorder=recorder_factory(args),
             cfg=arm_config_from_args(args),
             overwrite=args.overwrite,
-            command=command_line(args, skip=("overwrite", "rerun_spawn", "rerun_connect")),
+            command=command_line(args),
         )
     except CollectError as exc:
         return fail(args, exc, 1)
