@@ -116,7 +116,9 @@ def command_line(
     show whatever it is (e.g. a folder as the reader should type it); ``skip`` names the
     options that change nothing in the results (progress, live views).
 
-    ``args`` come from a parser :func:`add_command` made (it knows its defaults)."""
+    ``args`` come from a parser :func:`add_command` made (it knows its defaults) of a
+    command whose arguments are all options named after their destinations (``--n-ini`` for
+    ``n_ini``), as compare's and reproduce's are."""
     parser: argparse.ArgumentParser = args.command_parser
     shown = shown or {}
     words = parser.prog.split()
