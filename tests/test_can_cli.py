@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from test_can_arm import bench_config
 
-import fcra_sim.cli.run
+import fcra_sim.hardware.arms
 from fcra_sim.cli import main
 from fcra_sim.hardware.can_arm import CanArm
 
@@ -18,7 +18,7 @@ def test_run_on_a_bus_without_drives_exits_with_the_reason(tmp_path, monkeypatch
         made.update(options)
         return CanArm(bench_config(), dry_run=options["dry_run"])  # nobody on this channel
 
-    monkeypatch.setattr(fcra_sim.cli.run, "make_arm", make_arm)  # the name `fcra run` calls
+    monkeypatch.setattr(fcra_sim.hardware.arms, "make_arm", make_arm)  # what arm_from_args calls
     code = main(["run", "--arm", "can", "--controller", "pid", "--pid-gains", str(gains),
                  "--dry-run", "--reset-faults", "--out", str(tmp_path / "out")])  # fmt: skip
     assert code == 1

@@ -29,7 +29,7 @@ from fcra_sim.datasets.collection import (
 )
 from fcra_sim.datasets.dataset import save
 from fcra_sim.datasets.excitation import EXCITATIONS, make_excitation
-from fcra_sim.hardware import make_arm
+from fcra_sim.hardware import add_arm_arguments, arm_from_args
 from fcra_sim.parallel import ParallelError, add_backend_arguments, backend_options
 
 
@@ -59,25 +59,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--overwrite", action="store_true", help="replace files made with other settings"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--arm", default="sim", metavar="sim|can|MODULE:FACTORY",
-        help="sim: the twin, one process per payload (default); can: the arm on the CAN bus "
-        "of --config, one dataset labelled with the single --payloads value; MODULE:FACTORY: "
-        "your arm, factory(payload, seed) -> fcra_sim.Arm, one dataset per payload in turn",
-    )  # fmt: skip
-    p.add_argument(
-        "--config", default=None, metavar="TOML",
-        help="hardware config for --arm can (default: the shipped twin on `virtual`)",
-    )  # fmt: skip
-    p.add_argument(
-        "--dry-run", action="store_true",
-        help="--arm can: read the sensors for --samples periods with the drives left "
-        "disabled; report the ranges, write no dataset",
-    )  # fmt: skip
-    p.add_argument(
-        "--reset-faults", action="store_true",
-        help="--arm can: reset drives found in FAULT at connect (after reporting why)",
-    )  # fmt: skip
+    add_arm_arguments(
+        p,
+        "sim: the twin, one process per payload (default); can: the arm on the CAN bus of "
+        "--config, one dataset labelled with the single --payloads value; MODULE:FACTORY: your "
+        "arm, factory(payload, seed) -> fcra_sim.Arm, one dataset per payload in turn",
+        "--arm can: read the sensors for --samples periods with the drives left disabled; "
+        "report the ranges, write no dataset",
+    )
     add_backend_arguments(p)
     add_arm_config_argument(p)
 
@@ -125,8 +114,7 @@ def _collect_on_arm(args: argparse.Namespace, excitation) -> int:
         if path.exists() and not args.overwrite and not args.dry_run:
             raise ValueError(f"{path} exists; pass --overwrite to replace it")
         seed = payload_seed(args.seed, payload)
-        arm = make_arm(args.arm, args.config, payload=payload, seed=args.seed,
-                       dry_run=args.dry_run, reset_faults=args.reset_faults, cfg=cfg)  # fmt: skip
+        arm = arm_from_args(args, payload, args.seed, cfg)
         meta = {"source": args.arm, "seed": args.seed, "payload_seed": seed,
                 "hw_config": None if args.config is None else str(args.config)}  # fmt: skip
         with arm, tqdm(total=args.samples, unit="sample", disable=args.quiet) as bar:

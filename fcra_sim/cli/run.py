@@ -31,7 +31,7 @@ from fcra_sim.control.tasks import (
 )
 from fcra_sim.control.trajectory_files import TrajectoryError
 from fcra_sim.datasets import dataset as datasets
-from fcra_sim.hardware import make_arm, payload_known
+from fcra_sim.hardware import add_arm_arguments, arm_from_args, payload_known
 from fcra_sim.telemetry.recording import Recorder, add_rerun_arguments, recorder_factory
 from fcra_sim.twin.kinematics import Kinematics
 
@@ -78,19 +78,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=None, help="use the first N samples per set")
     p.add_argument("--n-ini", type=int, default=2, help="DDMPC past window (paper: 2)")
     p.add_argument("--horizon", type=int, default=6, help="DDMPC horizon l (paper: 6)")
-    p.add_argument(
-        "--arm", default="sim", metavar="sim|can|MODULE:FACTORY",
-        help="the twin (default), the CAN arm, or your arm: factory(payload, seed) -> fcra_sim.Arm",
-    )  # fmt: skip
-    p.add_argument("--config", type=Path, default=None, help="hardware config TOML (--arm can)")
-    p.add_argument(
-        "--dry-run", action="store_true",
-        help="--arm can: read the sensors, leave the drives disabled, send no command",
-    )  # fmt: skip
-    p.add_argument(
-        "--reset-faults", action="store_true",
-        help="--arm can: reset drives found in FAULT at connect (after reporting why)",
-    )  # fmt: skip
+    add_arm_arguments(
+        p,
+        "the twin (default), the CAN arm, or your arm: factory(payload, seed) -> fcra_sim.Arm",
+        "--arm can: read the sensors, leave the drives disabled, send no command",
+    )
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the twin")
     add_arm_config_argument(p)
     p.add_argument("--rerun", type=Path, default=None, help="save a Rerun recording (.rrd)")
@@ -139,11 +131,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"warning: {mismatch}")
 
     try:
-        arm = make_arm(
-            args.arm, args.config, payload=args.payload, seed=args.seed,
-            dry_run=args.dry_run, reset_faults=args.reset_faults,
-            cfg=None if args.arm_config is None else arm_config_from_args(args),
-        )  # fmt: skip
+        cfg = None if args.arm_config is None else arm_config_from_args(args)
+        arm = arm_from_args(args, args.payload, args.seed, cfg)
     except ValueError as exc:
         return fail(args, exc)
     # the payload is known on the twin and a factory's arm; on the real arm it is what hangs on it

@@ -17,6 +17,8 @@ from __future__ import annotations
 from fcra_sim.hardware.arms import (
     ARM_KINDS,
     ArmSourceError,
+    add_arm_arguments,
+    arm_from_args,
     make_arm,
     make_factory_arm,
     payload_known,
@@ -28,6 +30,6 @@ from fcra_sim.hardware.twin_on_bus import TwinCanArm, TwinOnBus
 
 __all__ = [
     "ARM_KINDS", "DEFAULT_CONFIG", "ArmSourceError", "CanArm", "HwConfig", "HwConfigError",
-    "TwinCanArm", "TwinOnBus", "load_hw_config", "make_arm", "make_factory_arm",
-    "payload_known", "twin_answers",
+    "TwinCanArm", "TwinOnBus", "add_arm_arguments", "arm_from_args", "load_hw_config",
+    "make_arm", "make_factory_arm", "payload_known", "twin_answers",
 ]  # fmt: skip

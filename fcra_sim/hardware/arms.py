@@ -16,6 +16,7 @@ draws (sensor noise). It returns the arm unconnected; the command connects it (`
 
 from __future__ import annotations
 
+import argparse
 import inspect
 from collections.abc import Callable
 from pathlib import Path
@@ -147,3 +148,32 @@ def make_arm(
             f"make_arm: --arm-config is the twin's; the arm of --arm {kind} is its factory's own"
         )
     return make_factory_arm(kind, 0.0 if payload is None else payload, 0 if seed is None else seed)
+
+
+# -- command-line flags ---------------------------------------------------------------------
+def add_arm_arguments(parser: argparse.ArgumentParser, arm_help: str, dry_run_help: str) -> None:
+    """Add ``--arm sim|can|MODULE:FACTORY`` (help ``arm_help``) and, for ``--arm can``,
+    ``--config TOML``, ``--dry-run`` (help ``dry_run_help``) and ``--reset-faults``: the
+    flags of :func:`arm_from_args`."""
+    group = parser.add_argument_group("the arm")
+    group.add_argument("--arm", default="sim", metavar="|".join(ARM_KINDS), help=arm_help)
+    group.add_argument(
+        "--config", type=Path, default=None, metavar="TOML",
+        help="hardware config for --arm can (default: the shipped twin on `virtual`)",
+    )  # fmt: skip
+    group.add_argument("--dry-run", action="store_true", help=dry_run_help)
+    group.add_argument(
+        "--reset-faults", action="store_true",
+        help="--arm can: reset drives found in FAULT at connect (after reporting why)",
+    )  # fmt: skip
+
+
+def arm_from_args(
+    args: argparse.Namespace, payload: float | None, seed: int | None, cfg: ArmConfig | None
+) -> Arm:
+    """:func:`make_arm` of :func:`add_arm_arguments`'s flags, with ``payload``, ``seed`` and
+    the twin's physics ``cfg``."""
+    return make_arm(
+        args.arm, args.config, payload=payload, seed=seed, dry_run=args.dry_run,
+        reset_faults=args.reset_faults, cfg=cfg,
+    )  # fmt: skip
