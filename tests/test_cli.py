@@ -176,6 +176,10 @@ def test_demo_runs_the_story_and_fills_the_readme_without_torch(tmp_path):
             "--readme", str(readme)]  # fmt: skip
     done = run_without_torch(f"from fcra_sim.cli import main; raise SystemExit(main({argv!r}))")
     report = json.loads((out / "demo.json").read_text())
+    assert report["command"] == (  # what reruns it: every option that made the results
+        "fcra demo --out demo --samples 2500 --payloads 1.25 --seed 0 --tasks five "
+        "--pid-evaluations 1 --jobs 1"
+    )
     assert report["controllers"] == ["ddmpc-online", "pid-nominal", "pid-range", "pid-scheduled"]
     assert {c["load"] for c in report["cells"]} == {"1.25", "0->2"}
     online = [c for c in report["cells"] if c["controller"] == "ddmpc-online"]
