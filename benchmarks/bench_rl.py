@@ -394,7 +394,7 @@ def plot(results: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    learn = {v: results["learn"][v] for v in VARIANTS if v in results["learn"]}
+    learn = results["learn"]  # in the variants' order (report)
     fig, axes = plt.subplots(1, len(learn), figsize=(5.5 * len(learn), 4), sharey=True)
     for ax, (variant, res) in zip(np.atleast_1d(axes), learn.items(), strict=True):
         for run in res["runs"]:

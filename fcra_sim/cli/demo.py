@@ -129,8 +129,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # e.g. a controller name the campaign does not know
         return fail(args, exc)
     summary = compare_report.summarize(camp)
-    scale = {"samples": args.samples, "payloads": args.payloads, "seed": args.seed}
-    command = command_line(args, {"out": shown, **scale, "tasks": args.tasks}, _NOT_IN_RESULTS)
+    always = ("samples", "payloads", "seed", "tasks")  # shown even at their defaults
+    shown_options = {"out": shown} | {name: getattr(args, name) for name in always}
+    command = command_line(args, shown_options, _NOT_IN_RESULTS)
     md = compare_report.markdown(camp, summary, command, goals=False)
     print()
     print(md)

@@ -102,9 +102,8 @@ def _num(x: float | None, digits: int = 3) -> str:
 def _machine(record: dict[str, Any]) -> str:
     """The machine a benchmark ran on as ``"CPU model, N cores"``: the ``machine`` entry
     (:func:`fcra_sim.parallel.machine`) at the top of ``record`` or of its first part that has
-    one. Entries from before every benchmark recorded it that way, which no rerun has replaced
-    (``rl.json``'s learning runs), hold an architecture for ``cpu`` instead of the model: it
-    is shown as it is."""
+    one. Results written before benchmarks recorded it that way hold an architecture for
+    ``cpu`` instead of the model: it is shown as it is."""
     parts = [record, *(v for v in record.values() if isinstance(v, dict))]
     m = next((p["machine"] for p in parts if isinstance(p.get("machine"), dict)), None)
     return "not recorded" if m is None else machine_name(m)
@@ -426,12 +425,11 @@ PERFORMANCE_ROWS: tuple[Row, ...] = (
 
 
 def _performance(results: Results) -> str:
-    rows = (
-        (row.what, row.target, row.measured(record),
-         f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)", _machine(record))
-        for row in PERFORMANCE_ROWS
-        for record in (row.record(results),)
-    )  # fmt: skip
+    rows = []
+    for row in PERFORMANCE_ROWS:
+        record = row.record(results)
+        source = f"`{row.command}` (`{RESULTS.as_posix()}/{row.source}`)"
+        rows.append((row.what, row.target, row.measured(record), source, _machine(record)))
     header = ("what", "target", "measured (median)", "command", "machine")
     return "\n".join(_table(header, rows)) + "\n"
 

@@ -201,17 +201,17 @@ def tracking_by_dataset(
     :meth:`~fcra_sim.loop.RunResult.metrics`.
     """
     cfg = cfg or ArmConfig()
-    runs = (
-        episode(
+    out = []
+    for d in datasets:
+        result = episode(
             SimArm(cfg, payload=payload, seed=seed),
             lambda arm, d=d: fixed_mpc(
                 d, arm.u_max, arm.dt, n_ini=n_ini, settings=settings, tension_free=tension_free
             ),
             lambda start: task_reference(task, cfg, start),
         )
-        for d in datasets
-    )
-    return [{"data_kg": d.payload, **run.metrics()} for d, run in zip(datasets, runs, strict=True)]
+        out.append({"data_kg": d.payload, **result.metrics()})
+    return out
 
 
 def feedforward_ablation(
